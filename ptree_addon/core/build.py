@@ -1,0 +1,288 @@
+"""Bottom-up construction of a probability tree from a regular grid (paper, sections 4 and 5.2).
+
+The tree is a k-D tree over the grid's index space with midpoint splits cycling through the axes.
+An axis of n voxels takes m = ceil(log2 n) splits; the cycle skips an axis once its splits are
+spent, so no level is wasted on an axis with nothing left to split (a 512x512x2 grid has 19 levels,
+a 1x1x1000 grid 10). Cells are aligned to powers of two, as if the grid were zero-padded to the
+next power of two per axis: splits fall on voxel boundaries, the grid is represented exactly and
+never resampled, and the padded part is zero mass that collapses into a single leaf per level.
+
+Nodes are stored breadth first in flat arrays (structure of arrays), the two children of a node
+next to each other:
+
+``threshold[i]``  internal node: the split threshold in the coordinate of the *original* uniform
+                  number of the node's split axis, ``T = lo + (hi - lo) * p0`` where [lo, hi) is the
+                  interval of that uniform that reaches the node. This folds the paper's
+                  renormalisation ``y' = (y - p0) / (1 - p0)`` into the stored values (its section 6
+                  remarks on this), so a descent compares and never divides: nothing drifts,
+                  however deep the tree. NaN marks a leaf.
+``child[i]``      the lower child (the upper one is ``child[i] + 1``); a leaf points to itself.
+``value[i]``      the normalised density (per unit world volume) of the node's cell.
+
+The adaptive criterion (``tolerance`` = eps > 0): a full cell (inside the grid) with mass M
+collapses into one leaf when the bound B <= eps * M, where B is built bottom-up as
+``B = B0 + B1 + |M0 - M1|`` from its children (B = 0 for a voxel). By the triangle inequality the
+L1 error of the cell's constant approximation, sum |f - M/V| over its voxels, is at most B (the two
+halves' means differ from the cell mean by |M0 - M1| / (2 V_half) each). Summing over leaves, the
+total L1 error is at most eps * sum M = eps * (total mass): the relative error bound. With eps = 0
+only exactly constant cells (B = 0) and zero-mass cells collapse, so the tree is exact.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import PTreeError
+
+
+def split_schedule(shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Axis split at each level, and the (depth + 1, k) table of cell sizes in voxels per level."""
+    k = len(shape)
+    remaining = [int(n - 1).bit_length() for n in shape]       # ceil(log2 n); 0 for n == 1
+    axes = []
+    while any(remaining):
+        for a in range(k):
+            if remaining[a]:
+                axes.append(a)
+                remaining[a] -= 1
+    sizes = np.empty((len(axes) + 1, k), dtype=np.int64)
+    size = np.array([1 << int(n - 1).bit_length() for n in shape], dtype=np.int64)
+    sizes[0] = size
+    for level, a in enumerate(axes):
+        size[a] //= 2
+        sizes[level + 1] = size
+    return np.array(axes, dtype=np.intp), sizes
+
+
+def _pair_sum(m: np.ndarray, axis: int) -> np.ndarray:
+    """Sum neighbouring pairs (2j, 2j+1) along ``axis``; an odd last cell pairs with padding."""
+    n = m.shape[axis]
+    lo = [slice(None)] * m.ndim
+    hi = [slice(None)] * m.ndim
+    lo[axis] = slice(0, n, 2)
+    hi[axis] = slice(1, n, 2)
+    out = np.array(m[tuple(lo)], dtype=np.float64)        # copy, ceil(n/2) cells
+    dst = [slice(None)] * m.ndim
+    dst[axis] = slice(0, n // 2)
+    out[tuple(dst)] += m[tuple(hi)]
+    return out
+
+
+def _pair_views(m: np.ndarray, axis: int):
+    """The even and odd cells along ``axis`` (the odd view is one shorter when n is odd)."""
+    n = m.shape[axis]
+    lo = [slice(None)] * m.ndim
+    hi = [slice(None)] * m.ndim
+    lo[axis] = slice(0, n - (n % 2), 2)
+    hi[axis] = slice(1, n, 2)
+    return m[tuple(lo)], m[tuple(hi)]
+
+
+def _full_mask(res: tuple[int, ...], size: np.ndarray, shape: tuple[int, ...]) -> np.ndarray | None:
+    """Boolean grid at resolution ``res``: True where the cell lies wholly inside the grid."""
+    partial = [(int(r) * int(s)) > int(n) for r, s, n in zip(res, size, shape)]
+    if not any(partial):
+        return None
+    mask = np.ones(res, dtype=bool)
+    for a, p in enumerate(partial):
+        if p:
+            idx = [slice(None)] * len(res)
+            idx[a] = slice(res[a] - 1, res[a])
+            mask[tuple(idx)] = False
+    return mask
+
+
+class BuiltTree:
+    """Flat arrays and level bookkeeping of a built tree (see the module docstring)."""
+
+    __slots__ = ("threshold", "child", "value", "offsets", "axes", "sizes", "error", "mass")
+
+    def __init__(self, threshold, child, value, offsets, axes, sizes, error, mass):
+        self.threshold = threshold
+        self.child = child
+        self.value = value
+        self.offsets = offsets
+        self.axes = axes
+        self.sizes = sizes
+        self.error = error
+        self.mass = mass
+
+
+def build(grid: np.ndarray, voxel_volume: float, tolerance: float) -> BuiltTree:
+    """Build the tree for a validated, non-negative, finite grid with positive total mass.
+
+    ``voxel_volume`` is the world volume of one voxel, so leaf values are densities that integrate
+    to one over the box.
+    """
+    shape = grid.shape
+    k = grid.ndim
+    axes, sizes = split_schedule(shape)
+    depth = len(axes)
+
+    # Exact power-of-two rescale into the middle of the float64 range, so sums neither overflow
+    # (1e308 + 1e308) nor lose bits among denormals. Multiplying by 2**e is exact.
+    peak = float(grid.max())
+    e = -int(np.frexp(peak)[1])
+    work = grid
+    if e > 500 or e < -500:
+        work = grid.astype(np.float64) * np.ldexp(1.0, e)
+
+    # Bottom-up masses: levels[L] at resolution ceil(n / sizes[L]); levels[depth] is the grid.
+    levels: list[np.ndarray] = [None] * (depth + 1)
+    levels[depth] = work
+    # "collapsible" flags, only the boolean kept per level (the float bound B lives for one level).
+    collapse: list[np.ndarray | None] = [None] * (depth + 1)
+    bound_next = None                      # B at level L + 1 (None: all zero, the voxel level)
+    exact_next = None                      # with eps = 0: "all voxels below are equal"
+    for level in range(depth - 1, -1, -1):
+        a = int(axes[level])
+        child_level = levels[level + 1]
+        levels[level] = _pair_sum(child_level, a)
+        res = levels[level].shape
+        full = _full_mask(res, sizes[level], shape)
+        m0, m1 = _pair_views(child_level, a)
+        n_pairs = m1.shape[a]
+        # Cells whose odd child is padding are never "full", so only full pairs matter below.
+        sl = [slice(None)] * k
+        sl[a] = slice(0, n_pairs)
+        sl = tuple(sl)
+        if tolerance > 0:
+            bound = np.full(res, np.inf)
+            diff = np.abs(np.subtract(m0[sl], m1, dtype=np.float64))
+            if bound_next is not None:
+                b0, b1 = _pair_views(bound_next, a)
+                diff += b0[sl]
+                diff += b1
+            bound[sl] = diff
+            if full is not None:
+                bound[~full] = np.inf
+            collapse[level] = bound <= tolerance * levels[level]
+            bound_next = bound
+        else:
+            exact = np.zeros(res, dtype=bool)
+            same = m0[sl] == m1
+            if exact_next is not None:
+                e0, e1 = _pair_views(exact_next, a)
+                same &= e0[sl]
+                same &= e1
+            exact[sl] = same
+            if full is not None:
+                exact &= full
+            collapse[level] = exact
+            exact_next = exact
+    del bound_next, exact_next
+
+    total = float(levels[0].reshape(-1)[0])
+    if not total > 0:
+        raise PTreeError("the grid has no positive mass after scaling (all values underflow)")
+
+    # Top-down: emit the nodes of each level breadth first. ``cells`` are flat indices into the
+    # level's grid; ``lo_u``/``hi_u`` the interval of each axis's original uniform reaching them.
+    thresholds, childs, values = [], [], []
+    offsets = [0]
+    cells = np.zeros(1, dtype=np.int64)
+    valid = np.ones(1, dtype=bool)          # False for cells that lie wholly in the padding
+    lo_u = np.zeros((k, 1))
+    hi_u = np.ones((k, 1))
+    n_before = 0
+    error_sum = 0.0
+    for level in range(depth + 1):
+        res = levels[level].shape
+        flat_mass = levels[level].reshape(-1)
+        safe = np.where(valid, cells, 0)
+        mass = np.where(valid, flat_mass[safe], 0.0).astype(np.float64)
+        cell_volume = voxel_volume * float(np.prod(sizes[level]))
+        if level == depth:
+            internal = np.zeros(cells.size, dtype=bool)
+        else:
+            coll = collapse[level].reshape(-1)[safe]
+            internal = valid & (mass > 0) & ~coll
+        n = cells.size
+        node_ids = n_before + np.arange(n, dtype=np.int64)
+        thr = np.full(n, np.nan)
+        chi = node_ids.copy()
+        val = mass / (total * cell_volume)
+        n_internal = int(internal.sum())
+        if level < depth and n_internal:
+            a = int(axes[level])
+            child_res = levels[level + 1].shape
+            icells = cells[internal]
+            multi = np.array(np.unravel_index(icells, res))
+            multi[a] *= 2
+            c0 = np.ravel_multi_index(tuple(multi), child_res)
+            has_c1 = multi[a] + 1 < child_res[a]
+            stride = int(np.prod(child_res[a + 1:], dtype=np.int64))
+            c1 = np.where(has_c1, c0 + stride, 0)
+            child_flat = levels[level + 1].reshape(-1)
+            mm0 = child_flat[c0].astype(np.float64)
+            mm1 = np.where(has_c1, child_flat[c1], 0.0).astype(np.float64)
+            lo = lo_u[a, internal]
+            hi = hi_u[a, internal]
+            with np.errstate(invalid="ignore", divide="ignore"):
+                p0 = mm0 / (mm0 + mm1)
+            t = lo + (hi - lo) * p0
+            # Exact endpoints where one half is empty, so a zero-mass half is unreachable.
+            t = np.where(mm1 == 0, hi, np.where(mm0 == 0, lo, np.clip(t, lo, hi)))
+            thr[internal] = t
+            first_child = n_before + n + 2 * np.arange(n_internal, dtype=np.int64)
+            chi[internal] = first_child
+            # Children, interleaved (lower, upper) per parent.
+            new_cells = np.empty(2 * n_internal, dtype=np.int64)
+            new_cells[0::2] = c0
+            new_cells[1::2] = c1
+            new_valid = np.ones(2 * n_internal, dtype=bool)
+            new_valid[1::2] = has_c1
+            new_lo = np.repeat(lo_u[:, internal], 2, axis=1)
+            new_hi = np.repeat(hi_u[:, internal], 2, axis=1)
+            new_hi[a, 0::2] = t
+            new_lo[a, 1::2] = t
+        else:
+            new_cells = np.zeros(0, dtype=np.int64)
+            new_valid = np.zeros(0, dtype=bool)
+            new_lo = np.zeros((k, 0))
+            new_hi = np.zeros((k, 0))
+        if tolerance > 0 and level < depth:
+            # Exact L1 error of the adaptive leaves (collapsed cells with mass).
+            adaptive = valid & (mass > 0) & ~internal
+            if adaptive.any():
+                error_sum += _leaf_l1_error(levels[depth], cells[adaptive], res,
+                                            sizes[level], mass[adaptive])
+        thresholds.append(thr)
+        childs.append(chi)
+        values.append(val)
+        n_before += n
+        offsets.append(n_before)
+        levels[level] = None                 # no longer needed: free it as we go
+        cells, valid, lo_u, hi_u = new_cells, new_valid, new_lo, new_hi
+
+    threshold = np.concatenate(thresholds)
+    child = np.concatenate(childs)
+    if child.size < 2**31:
+        child = child.astype(np.int32)
+    return BuiltTree(
+        threshold=threshold,
+        child=child,
+        value=np.concatenate(values),
+        offsets=np.array(offsets, dtype=np.int64),
+        axes=axes,
+        sizes=sizes,
+        error=error_sum / total,
+        mass=total,
+    )
+
+
+def _leaf_l1_error(grid, cells, res, size, masses, chunk_voxels=1 << 22) -> float:
+    """sum over the given full cells of sum |f - mean| over their voxels (in scaled units)."""
+    k = grid.ndim
+    size = [int(s) for s in size]
+    multi = np.array(np.unravel_index(cells, res))
+    mean = masses / float(np.prod(size))
+    per_cell = int(np.prod(size))
+    step = max(1, chunk_voxels // per_cell)
+    offs = np.stack(np.meshgrid(*[np.arange(s) for s in size], indexing="ij"), 0).reshape(k, -1)
+    total = 0.0
+    for start in range(0, cells.size, step):
+        sub = multi[:, start:start + step]
+        idx = tuple(sub[a][:, None] * size[a] + offs[a][None, :] for a in range(k))
+        block = grid[idx].astype(np.float64)
+        total += float(np.abs(block - mean[start:start + step, None]).sum())
+    return total
