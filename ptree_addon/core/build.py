@@ -19,12 +19,15 @@ next to each other:
 ``child[i]``      the lower child (the upper one is ``child[i] + 1``); a leaf points to itself.
 ``value[i]``      the normalised density (per unit world volume) of the node's cell.
 
-The adaptive criterion (``tolerance`` = eps > 0): a full cell (inside the grid) with mass M
-collapses into one leaf when the bound B <= eps * M, where B is built bottom-up as
-``B = B0 + B1 + |M0 - M1|`` from its children (B = 0 for a voxel). By the triangle inequality the
-L1 error of the cell's constant approximation, sum |f - M/V| over its voxels, is at most B (the two
-halves' means differ from the cell mean by |M0 - M1| / (2 V_half) each). Summing over leaves, the
-total L1 error is at most eps * sum M = eps * (total mass): the relative error bound. With eps = 0
+The adaptive criterion (``tolerance`` = eps > 0): a full cell (inside the grid) with mass M and
+volume fraction v (its voxels over the grid's) collapses into one leaf when
+``B <= eps/2 * (M + v * M_total)``, where B is built bottom-up as ``B = B0 + B1 + |M0 - M1|``
+from its children (B = 0 for a voxel). By the triangle inequality the L1 error of the cell's
+constant approximation, sum |f - M/V| over its voxels, is at most B (the two halves' means differ
+from the cell mean by |M0 - M1| / (2 V_half) each). The leaves partition the grid, so summing over
+them, the total L1 error is at most eps/2 * (M_total + M_total) = eps * M_total: the relative error
+bound. The first term spends the budget where the mass is, the second where the volume is, so
+faint smooth regions (tails, fog) collapse as well as dense flat ones. With eps = 0
 only exactly constant cells (B = 0) and zero-mass cells collapse, so the tree is exact.
 """
 from __future__ import annotations
@@ -124,8 +127,10 @@ def build(grid: np.ndarray, voxel_volume: float, tolerance: float) -> BuiltTree:
     e = -int(np.frexp(peak)[1])
     work = grid
     if e > 500 or e < -500:
-        work = grid.astype(np.float64) * np.ldexp(1.0, e)
+        work = np.ldexp(grid.astype(np.float64), e)      # exact, no overflowing 2**e
 
+    total_mass = float(np.sum(work, dtype=np.float64))
+    n_voxels = float(grid.size)
     # Bottom-up masses: levels[L] at resolution ceil(n / sizes[L]); levels[depth] is the grid.
     levels: list[np.ndarray] = [None] * (depth + 1)
     levels[depth] = work
@@ -155,7 +160,8 @@ def build(grid: np.ndarray, voxel_volume: float, tolerance: float) -> BuiltTree:
             bound[sl] = diff
             if full is not None:
                 bound[~full] = np.inf
-            collapse[level] = bound <= tolerance * levels[level]
+            share = total_mass * (float(np.prod(sizes[level])) / n_voxels)
+            collapse[level] = bound <= (0.5 * tolerance) * (levels[level] + share)
             bound_next = bound
         else:
             exact = np.zeros(res, dtype=bool)

@@ -77,7 +77,8 @@ def _validate_bounds(bounds, k: int, shape) -> np.ndarray:
     bad = np.flatnonzero(b[:, 1] <= b[:, 0])
     if bad.size:
         a = int(bad[0])
-        raise PTreeError(f"bounds on axis {a} have high <= low ({b[a, 1]!r} <= {b[a, 0]!r})")
+        raise PTreeError(f"bounds on axis {a} have high <= low "
+                         f"({float(b[a, 1])!r} <= {float(b[a, 0])!r})")
     n = np.array(shape, dtype=np.float64)
     width = (b[:, 1] - b[:, 0]) / n
     ulp = np.spacing(np.maximum(np.abs(b[:, 0]), np.abs(b[:, 1])))
@@ -85,7 +86,7 @@ def _validate_bounds(bounds, k: int, shape) -> np.ndarray:
     if bad.size:
         a = int(bad[0])
         raise PTreeError(f"bounds on axis {a} are too narrow for {shape[a]} voxels: a voxel "
-                         f"would be {width[a]!r} wide, under 8 float64 ulps; widen the box")
+                         f"would be {float(width[a])!r} wide, under 8 float64 ulps; widen the box")
     return b
 
 
@@ -220,7 +221,7 @@ class ProbabilityTree:
             bad = ~((arr >= 0.0) & (arr <= 1.0))
             first = int(np.flatnonzero(bad.reshape(-1))[0])
             raise PTreeError(f"{what} must lie in [0, 1]; {int(bad.sum())} entries do not, the "
-                             f"first is {arr.reshape(-1)[first]!r} at row {first // width}")
+                             f"first is {float(arr.reshape(-1)[first])!r} at row {first // width}")
         # 1.0 is allowed and means the top of the interval: clamp to the largest double below 1.
         return np.minimum(arr, ONE_MINUS_EPSILON)
 
@@ -254,8 +255,8 @@ class ProbabilityTree:
                 continue
             low, high = self.bounds[a]
             if not (low <= c <= high):
-                raise PTreeError(f"fixed coordinate {c!r} on axis {a} is outside the box "
-                                 f"[{low!r}, {high!r}]")
+                raise PTreeError(f"fixed coordinate {float(c)!r} on axis {a} is outside the box "
+                                 f"[{float(low)!r}, {float(high)!r}]")
             out[a] = int(self._axis_index(a, np.array([c]))[0])
         return out, f
 
@@ -316,7 +317,7 @@ class ProbabilityTree:
         return x, lv.value[node].copy()
 
     def _zero_plane_message(self, f) -> str:
-        desc = ", ".join(f"axis {a} = {f[a]!r}" for a in range(self.k) if not np.isnan(f[a]))
+        desc = ", ".join(f"axis {a} = {float(f[a])!r}" for a in range(self.k) if not np.isnan(f[a]))
         return (f"the slice {desc} passes through zero mass: no conditional distribution "
                 "exists there; move the slice to where the importance is positive")
 
