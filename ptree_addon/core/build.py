@@ -187,6 +187,9 @@ def build(grid: np.ndarray, voxel_volume: float, tolerance: float) -> BuiltTree:
     offsets = [0]
     cells = np.zeros(1, dtype=np.int64)
     valid = np.ones(1, dtype=bool)          # False for cells that lie wholly in the padding
+    # Every internal node has positive mass, so there are at most 2 * (2 n_voxels) + 1 nodes.
+    index_dtype = np.int32 if 4 * grid.size + 1 < 2**31 else np.int64
+    # Intervals of each axis's uniform, for the internal nodes of the level only, in order.
     lo_u = np.zeros((k, 1))
     hi_u = np.ones((k, 1))
     n_before = 0
@@ -203,9 +206,8 @@ def build(grid: np.ndarray, voxel_volume: float, tolerance: float) -> BuiltTree:
             coll = collapse[level].reshape(-1)[safe]
             internal = valid & (mass > 0) & ~coll
         n = cells.size
-        node_ids = n_before + np.arange(n, dtype=np.int64)
         thr = np.full(n, np.nan)
-        chi = node_ids.copy()
+        chi = np.arange(n_before, n_before + n, dtype=index_dtype)
         val = mass / (total * cell_volume)
         n_internal = int(internal.sum())
         if level < depth and n_internal:
@@ -221,8 +223,8 @@ def build(grid: np.ndarray, voxel_volume: float, tolerance: float) -> BuiltTree:
             child_flat = levels[level + 1].reshape(-1)
             mm0 = child_flat[c0].astype(np.float64)
             mm1 = np.where(has_c1, child_flat[c1], 0.0).astype(np.float64)
-            lo = lo_u[a, internal]
-            hi = hi_u[a, internal]
+            lo = lo_u[a]
+            hi = hi_u[a]
             with np.errstate(invalid="ignore", divide="ignore"):
                 p0 = mm0 / (mm0 + mm1)
             t = lo + (hi - lo) * p0
@@ -237,10 +239,25 @@ def build(grid: np.ndarray, voxel_volume: float, tolerance: float) -> BuiltTree:
             new_cells[1::2] = c1
             new_valid = np.ones(2 * n_internal, dtype=bool)
             new_valid[1::2] = has_c1
-            new_lo = np.repeat(lo_u[:, internal], 2, axis=1)
-            new_hi = np.repeat(hi_u[:, internal], 2, axis=1)
-            new_hi[a, 0::2] = t
-            new_lo[a, 1::2] = t
+            # Uniform intervals only for children that will be internal themselves: the deepest
+            # (and largest) levels are mostly leaves, which need none.
+            if level + 1 < depth:
+                coll1 = collapse[level + 1].reshape(-1)
+                child_mass = np.empty(2 * n_internal)
+                child_mass[0::2] = mm0
+                child_mass[1::2] = mm1
+                grows = new_valid & (child_mass > 0)
+                grows[grows] = ~coll1[new_cells[grows]]
+                pick = np.flatnonzero(grows)
+                parent = pick >> 1
+                upper = (pick & 1).astype(bool)
+                new_lo = lo_u[:, parent]
+                new_hi = hi_u[:, parent]
+                new_hi[a, ~upper] = t[parent[~upper]]
+                new_lo[a, upper] = t[parent[upper]]
+            else:
+                new_lo = np.zeros((k, 0))
+                new_hi = np.zeros((k, 0))
         else:
             new_cells = np.zeros(0, dtype=np.int64)
             new_valid = np.zeros(0, dtype=bool)
@@ -260,14 +277,17 @@ def build(grid: np.ndarray, voxel_volume: float, tolerance: float) -> BuiltTree:
         levels[level] = None                 # no longer needed: free it as we go
         cells, valid, lo_u, hi_u = new_cells, new_valid, new_lo, new_hi
 
+    # One array at a time, dropping its per-level pieces, so the copy never doubles the tree.
     threshold = np.concatenate(thresholds)
+    thresholds.clear()
     child = np.concatenate(childs)
-    if child.size < 2**31:
-        child = child.astype(np.int32)
+    childs.clear()
+    value = np.concatenate(values)
+    values.clear()
     return BuiltTree(
         threshold=threshold,
         child=child,
-        value=np.concatenate(values),
+        value=value,
         offsets=np.array(offsets, dtype=np.int64),
         axes=axes,
         sizes=sizes,
