@@ -291,10 +291,8 @@ class ProbabilityTree:
         arr = np.asarray(u, dtype=np.float64) if not isinstance(u, np.ndarray) else u
         if arr.ndim == 2 and arr.shape[1] == self.k and len(free) != self.k:
             arr = arr[:, free]
-        if not free:
-            n = self._check_u(arr, arr.shape[1] if arr.ndim == 2 else 0).shape[0] \
-                if arr.ndim == 2 else 0
-            x = np.tile(f, (n, 1))
+        if not free:                       # nothing to draw: N copies of the point
+            x = np.tile(f, (arr.shape[0] if arr.ndim else 0, 1))
             return x, self.density(x)
         uf = self._check_u(arr, len(free))
         if not fixed_idx:
