@@ -80,6 +80,18 @@ def _pair_views(m: np.ndarray, axis: int):
     return m[tuple(lo)], m[tuple(hi)]
 
 
+def split_thresholds(lo, hi, m0, m1) -> np.ndarray:
+    """Thresholds T = lo + (hi - lo) * m0 / (m0 + m1) in the uniform's own coordinate.
+
+    Exact endpoints where a half is empty, so a zero-mass half is never reached; a node with no
+    mass at all (possible on a slice plane) gets T = lo and is never reached either.
+    """
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = lo + (hi - lo) * (m0 / (m0 + m1))
+    t = np.where(m1 == 0, hi, np.where(m0 == 0, lo, np.clip(t, lo, hi)))
+    return np.where((m0 + m1) > 0, t, lo)
+
+
 def _full_mask(res: tuple[int, ...], size: np.ndarray, shape: tuple[int, ...]) -> np.ndarray | None:
     """Boolean grid at resolution ``res``: True where the cell lies wholly inside the grid."""
     partial = [(int(r) * int(s)) > int(n) for r, s, n in zip(res, size, shape)]
@@ -225,11 +237,7 @@ def build(grid: np.ndarray, voxel_volume: float, tolerance: float) -> BuiltTree:
             mm1 = np.where(has_c1, child_flat[c1], 0.0).astype(np.float64)
             lo = lo_u[a]
             hi = hi_u[a]
-            with np.errstate(invalid="ignore", divide="ignore"):
-                p0 = mm0 / (mm0 + mm1)
-            t = lo + (hi - lo) * p0
-            # Exact endpoints where one half is empty, so a zero-mass half is unreachable.
-            t = np.where(mm1 == 0, hi, np.where(mm0 == 0, lo, np.clip(t, lo, hi)))
+            t = split_thresholds(lo, hi, mm0, mm1)
             thr[internal] = t
             first_child = n_before + n + 2 * np.arange(n_internal, dtype=np.int64)
             chi[internal] = first_child

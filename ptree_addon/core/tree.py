@@ -14,7 +14,7 @@ from collections import OrderedDict
 import numpy as np
 
 from . import patterns as _patterns
-from .build import build
+from .build import build, split_thresholds
 from .descend import Levels, descend
 from .errors import PTreeError
 from .patterns import ONE_MINUS_EPSILON
@@ -444,11 +444,7 @@ class ProbabilityTree:
                 m0 = masses[r + 1][0::2]
                 m1 = masses[r + 1][1::2]
                 lo, hi = lo_u[a, idx], hi_u[a, idx]
-                with np.errstate(invalid="ignore", divide="ignore"):
-                    t = lo + (hi - lo) * (m0 / (m0 + m1))
-                t = np.where(m1 == 0, hi, np.where(m0 == 0, lo, np.clip(t, lo, hi)))
-                # A zero-mass node on the plane is never reached; keep its threshold finite.
-                t = np.where((m0 + m1) > 0, t, lo)
+                t = split_thresholds(lo, hi, m0, m1)
                 thr[idx] = t
                 chi[idx] = start + n + 2 * np.arange(idx.size)
                 new_lo = np.repeat(lo_u[:, idx], 2, axis=1)
