@@ -109,9 +109,9 @@ def _full_mask(res: tuple[int, ...], size: np.ndarray, shape: tuple[int, ...]) -
 class BuiltTree:
     """Flat arrays and level bookkeeping of a built tree (see the module docstring)."""
 
-    __slots__ = ("threshold", "child", "value", "offsets", "axes", "sizes", "error", "mass")
+    __slots__ = ("threshold", "child", "value", "offsets", "axes", "sizes", "error")
 
-    def __init__(self, threshold, child, value, offsets, axes, sizes, error, mass):
+    def __init__(self, threshold, child, value, offsets, axes, sizes, error):
         self.threshold = threshold
         self.child = child
         self.value = value
@@ -119,7 +119,6 @@ class BuiltTree:
         self.axes = axes
         self.sizes = sizes
         self.error = error
-        self.mass = mass
 
 
 def build(grid: np.ndarray, voxel_volume: float, tolerance: float) -> BuiltTree:
@@ -158,16 +157,17 @@ def build(grid: np.ndarray, voxel_volume: float, tolerance: float) -> BuiltTree:
         full = _full_mask(res, sizes[level], shape)
         m0, m1 = _pair_views(child_level, a)
         n_pairs = m1.shape[a]
-        # Cells whose odd child is padding are never "full", so only full pairs matter below.
+        # Even and odd views hold n // 2 pairs; a last cell whose odd child is padding is never
+        # full, so only the first n // 2 cells of the level get a bound.
         sl = [slice(None)] * k
         sl[a] = slice(0, n_pairs)
         sl = tuple(sl)
         if tolerance > 0:
             bound = np.full(res, np.inf)
-            diff = np.abs(np.subtract(m0[sl], m1, dtype=np.float64))
+            diff = np.abs(np.subtract(m0, m1, dtype=np.float64))
             if bound_next is not None:
                 b0, b1 = _pair_views(bound_next, a)
-                diff += b0[sl]
+                diff += b0
                 diff += b1
             bound[sl] = diff
             if full is not None:
@@ -177,10 +177,10 @@ def build(grid: np.ndarray, voxel_volume: float, tolerance: float) -> BuiltTree:
             bound_next = bound
         else:
             exact = np.zeros(res, dtype=bool)
-            same = m0[sl] == m1
+            same = m0 == m1
             if exact_next is not None:
                 e0, e1 = _pair_views(exact_next, a)
-                same &= e0[sl]
+                same &= e0
                 same &= e1
             exact[sl] = same
             if full is not None:
@@ -300,7 +300,6 @@ def build(grid: np.ndarray, voxel_volume: float, tolerance: float) -> BuiltTree:
         axes=axes,
         sizes=sizes,
         error=error_sum / total,
-        mass=total,
     )
 
 

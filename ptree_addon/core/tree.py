@@ -288,7 +288,11 @@ class ProbabilityTree:
         """
         fixed_idx, f = self._check_fixed(fixed)
         free = [a for a in range(self.k) if a not in fixed_idx]
-        arr = np.asarray(u, dtype=np.float64) if not isinstance(u, np.ndarray) else u
+        try:
+            arr = np.asarray(u, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise PTreeError(f"u must be an (N, {self.k}) or (N, {len(free)}) array of "
+                             "numbers") from None
         if arr.ndim == 2 and arr.shape[1] == self.k and len(free) != self.k:
             arr = arr[:, free]
         if not free:                       # nothing to draw: N copies of the point
