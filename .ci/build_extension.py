@@ -1,0 +1,61 @@
+#!/usr/bin/env python3
+"""Build the installable extension zip: dist/ptree_addon-<version>.zip.
+
+    python3 .ci/build_extension.py [--out DIR]
+
+The zip holds the package's files at its root (blender_manifest.toml beside __init__.py), which
+is the layout Blender's Install from Disk and `blender --command extension build` agree on. It
+is what Blender would build itself, made without needing a Blender binary.
+"""
+import argparse
+import fnmatch
+import os
+import sys
+import zipfile
+
+try:
+    import tomllib
+except ImportError:   # Python < 3.11
+    tomllib = None
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+PKG = os.path.join(ROOT, "ptree_addon")
+EXCLUDE = ("__pycache__", "*.pyc", ".*")
+
+
+def manifest():
+    path = os.path.join(PKG, "blender_manifest.toml")
+    with open(path, "rb") as f:
+        text = f.read()
+    if tomllib is None:
+        import re
+        ver = re.search(rb'^version\s*=\s*"([^"]+)"', text, re.M).group(1).decode()
+        return {"id": "ptree_addon", "version": ver}
+    m = tomllib.loads(text.decode())
+    for key in ("schema_version", "id", "version", "name", "type", "blender_version_min",
+                "license", "maintainer", "tagline"):
+        if key not in m:
+            sys.exit(f"blender_manifest.toml lacks {key!r}")
+    return m
+
+
+def build(out_dir):
+    m = manifest()
+    os.makedirs(out_dir, exist_ok=True)
+    out = os.path.join(out_dir, f"{m['id']}-{m['version']}.zip")
+    with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as z:
+        for dirpath, dirnames, filenames in os.walk(PKG):
+            dirnames[:] = sorted(d for d in dirnames
+                                 if not any(fnmatch.fnmatch(d, p) for p in EXCLUDE))
+            for name in sorted(filenames):
+                if any(fnmatch.fnmatch(name, p) for p in EXCLUDE):
+                    continue
+                full = os.path.join(dirpath, name)
+                z.write(full, os.path.relpath(full, PKG))
+    return out
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", default=os.path.join(ROOT, "dist"))
+    print(build(ap.parse_args().out))

@@ -1,0 +1,117 @@
+"""The one thing every reader returns: a dense numpy grid and where it sits in the world."""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+
+from .errors import BudgetError
+
+
+@dataclass
+class Grid:
+    """A dense scalar grid read from a source, in the add-on's index space.
+
+    ``values``: float32, C-order, shape (nx, ny) or (nx, ny, nz), axis 0 = x. Voxel (i, j, k)
+    spans [i, i+1) x [j, j+1) x [k, k+1) in index space (corner-based, unlike OpenVDB's
+    cell-centred index coordinates; readers convert once).
+    ``index_to_world``: 4x4 float64 taking an index-space point (x, y, z, 1) to world space; for a
+    2D grid the third index coordinate is 0 (the image plane).
+    ``vectors``: optional float32 (nx, ny, nz, 3) vec3 grid on the same voxels (e.g. velocity),
+    in world-space directions.
+    ``source``: the file path or datablock name the grid came from; ``name``: grid or channel;
+    ``frame``: the frame read, or None.
+    """
+    values: np.ndarray
+    index_to_world: np.ndarray
+    source: str = ""
+    name: str = ""
+    frame: Optional[int] = None
+    vectors: Optional[np.ndarray] = None
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def shape(self):
+        return self.values.shape
+
+    def index_to_world_points(self, x: np.ndarray) -> np.ndarray:
+        """(N, k) index-space points to (N, 3) world points."""
+        x = np.asarray(x, dtype=np.float64)
+        p = np.zeros((x.shape[0], 4))
+        p[:, :x.shape[1]] = x
+        p[:, 3] = 1.0
+        return (p @ self.index_to_world.T)[:, :3]
+
+
+def machine_memory() -> int:
+    """Physical memory in bytes (a fallback of 8 GiB where the OS does not say)."""
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return 8 << 30
+
+
+def default_budget() -> int:
+    """A quarter of the machine's memory: the tree build peaks at a few times the grid."""
+    return machine_memory() // 4
+
+
+def check_budget(shape, itemsize: int = 4, budget: Optional[int] = None, path: str = "",
+                 grid: str = "", copies: float = 1.0) -> None:
+    """Refuse a dense grid of ``shape`` whose ``copies`` x size would exceed ``budget`` bytes.
+
+    The error offers the smallest integer downsampling factor per axis that fits.
+    """
+    budget = default_budget() if budget is None else int(budget)
+    cells = 1
+    for n in shape:
+        cells *= int(n)
+    need = cells * itemsize * copies
+    if need <= budget:
+        return
+    k = max(len(shape), 1)
+    factor = 2
+    while True:
+        cells_f = 1
+        for n in shape:
+            cells_f *= -(-int(n) // factor)
+        if cells_f * itemsize * copies <= budget:
+            break
+        factor += 1
+    dims = "x".join(str(int(n)) for n in shape)
+    raise BudgetError(
+        f"a dense copy of the {dims} grid needs {need / 2**20:.0f} MiB, over the memory budget "
+        f"of {budget / 2**20:.0f} MiB; downsample by {factor} per axis (the 'downsample' "
+        f"setting) or raise the budget", factor, path, grid)
+
+
+def downsample(values: np.ndarray, factor: int) -> np.ndarray:
+    """Block-average by an integer ``factor`` per axis (trailing partial blocks average what
+    they hold), so the mass per unit volume is kept."""
+    factor = int(factor)
+    if factor <= 1:
+        return values
+    out = values
+    for axis in range(values.ndim):
+        n = out.shape[axis]
+        m = -(-n // factor)
+        pad = m * factor - n
+        if pad:
+            widths = [(0, 0)] * out.ndim
+            widths[axis] = (0, pad)
+            counts = np.full(m, factor, dtype=np.float64)
+            counts[-1] = factor - pad
+            out = np.pad(out, widths)
+        else:
+            counts = None
+        shp = out.shape[:axis] + (m, factor) + out.shape[axis + 1:]
+        out = out.reshape(shp).sum(axis=axis + 1, dtype=np.float64)
+        if counts is None:
+            out = out / factor
+        else:
+            sh = [1] * out.ndim
+            sh[axis] = m
+            out = out / counts.reshape(sh)
+    return out.astype(np.float32)
