@@ -1,0 +1,17 @@
+"""The Blender layer: settings, operators, the Scatter glyphs panel, and the scene output
+(points mesh + shared glyph node group). Only this package and ``batch`` import bpy at the top."""
+from . import operators, panel, props
+
+_modules = (props, operators, panel)
+
+
+def register():
+    for m in _modules:
+        m.register()
+
+
+def unregister():
+    from .. import pipeline
+    pipeline.CACHE.clear()
+    for m in reversed(_modules):
+        m.unregister()

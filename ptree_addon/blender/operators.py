@@ -1,0 +1,291 @@
+"""The operators: Scatter glyphs, Glyph slice, Clear glyphs.
+
+Each builds everything first (read, tree, points) and writes to the scene in one last step, so
+an error is reported in the status bar with the scene untouched. Settings come from the
+operator's own properties (the redo panel and script keywords); any not given are taken from the
+scene's panel settings, and a successful run writes them back so the panel shows what was done.
+"""
+import time
+from dataclasses import asdict
+
+import bpy
+from .. import pipeline
+from ..core.errors import PTreeError
+from . import glyphs, material, nodes, output, props, sources
+
+
+# ------------------------------------------------------------------------------ shared helpers
+def build_settings(s) -> pipeline.BuildSettings:
+    return pipeline.BuildSettings(
+        importance=s.importance, iso_value=s.iso_value, iso_width=s.iso_width,
+        clamp=(s.clamp_low, s.clamp_high) if s.use_clamp else None, gamma=s.gamma,
+        negatives=s.negatives, tolerance=s.tolerance, orient=s.orient)
+
+
+def glyph_for(scene, s):
+    if s.glyph == "OBJECT":
+        obj = scene.ptree.glyph_object
+        if obj is None:
+            raise glyphs.GlyphError("choose a glyph object in the panel, or one of the "
+                                    "built-in glyphs")
+        return glyphs.glyph_object(obj)
+    return glyphs.ensure_glyph(s.glyph)
+
+
+class _Progress:
+    """window_manager.progress_* where there is a window manager (not in every batch)."""
+
+    def __init__(self, context):
+        self.wm = getattr(context, "window_manager", None)
+
+    def __enter__(self):
+        if self.wm is not None:
+            self.wm.progress_begin(0, 100)
+        return self
+
+    def __call__(self, fraction):
+        if self.wm is not None:
+            self.wm.progress_update(int(100 * fraction))
+
+    def __exit__(self, *exc):
+        if self.wm is not None:
+            self.wm.progress_end()
+        return False
+
+
+def get_built(context, src, bset):
+    """The cached tree of (source, build settings), built on a miss; and whether it was hit."""
+    key = pipeline.TreeCache.key(src.key, bset)
+    built = pipeline.CACHE.get(key)
+    cached = built is not None
+    if built is None:
+        with _Progress(context) as progress:
+            built = pipeline.CACHE.get_or_build(key, src.read, bset, progress)
+    if src.placement is not None and "index_to_object" in built.grid.meta:
+        built.grid.index_to_world = src.placement() @ built.grid.meta["index_to_object"]
+    return built, cached
+
+
+def _apply_glyph_inputs(obj, s, glyph_obj, mat):
+    """Set modifier inputs the panel changed since they were last applied, so tweaks made on
+    the modifier itself survive a re-scatter."""
+    now = {"glyph": s.glyph, "size": round(float(s.glyph_size), 7),
+           "scale_by_value": round(float(s.scale_by_value), 7), "align_axis": s.align_axis}
+    last = obj.get("ptree_glyph_inputs")
+    last = dict(last) if last is not None else {}
+    changed = {k for k in now if last.get(k) != now[k]}
+    nodes.attach_modifier(
+        obj, glyph=glyph_obj if "glyph" in changed or not last else None,
+        material=mat if not last else None,
+        size=s.glyph_size if "size" in changed else None,
+        scale_by_value=s.scale_by_value if "scale_by_value" in changed else None,
+        align_axis=s.align_axis if "align_axis" in changed else None)
+    obj["ptree_glyph_inputs"] = now
+
+
+def run(context, s, role="SCATTER", slice_settings=None):
+    """Read, build (or reuse), sample and write one output. Returns (object, figures)."""
+    scene = context.scene
+    src = sources.resolve(context, s)
+    bset = build_settings(s)
+    built, cached = get_built(context, src, bset)
+    samp = pipeline.SampleSettings(count=int(s.count), seed=int(s.seed), pattern=s.pattern,
+                                   scale_by=s.scale_by, **(slice_settings or {}))
+    sc = pipeline.scatter(built, samp)
+    glyph_obj = glyph_for(scene, s)
+    mat = material.ensure_material()
+    t0 = time.perf_counter()
+    obj = output.write(context, src, role, sc,
+                       configure=lambda o: _apply_glyph_inputs(o, s, glyph_obj, mat),
+                       settings={"build": asdict(bset), "sample": asdict(samp), "grid": s.grid})
+    figures = dict(built.stats(), sample_ms=1000.0 * sc.sample_seconds, count=int(samp.count),
+                   cached=cached, write_ms=1000.0 * (time.perf_counter() - t0),
+                   source=src.ident)
+    _store_figures(scene.ptree, figures)
+    return obj, figures
+
+
+def _store_figures(p, f):
+    p.stat_leaves = f["leaves"]
+    p.stat_kib = f["bytes"] / 1024.0
+    p.stat_error = f["error"]
+    p.stat_build_ms = f["build_ms"]
+    p.stat_sample_ms = f["sample_ms"]
+    p.stat_count = f["count"]
+    p.stat_cached = f["cached"]
+    p.stat_source = f["source"]
+
+
+def summary(f) -> str:
+    how = "cached tree" if f["cached"] else f"built in {f['build_ms']:.0f} ms"
+    return (f"{f['count']} glyphs in {f['sample_ms']:.0f} ms ({how}; {f['leaves']} leaves, "
+            f"{f['bytes'] / 2**20:.1f} MiB, tree error {f['error']:.2g})")
+
+
+def _fill_from_scene(op, context, names):
+    """Properties the caller did not set take the panel's values."""
+    p = context.scene.ptree
+    for name in names:
+        if not op.properties.is_property_set(name):
+            setattr(op, name, getattr(p, name))
+
+
+def _store_to_scene(op, context, names):
+    p = context.scene.ptree
+    for name in names:
+        if getattr(p, name) != getattr(op, name):
+            setattr(p, name, getattr(op, name))
+
+
+def _poll_source(cls, context) -> bool:
+    scene = context.scene
+    if scene is None or not hasattr(scene, "ptree"):
+        return False
+    p = scene.ptree
+    if p.source == "VOLUME":
+        obj = sources.source_object(context)
+        if obj is None or obj.type != 'VOLUME':
+            cls.poll_message_set("Select a volume object, or choose an image or slice stack "
+                                 "as the source")
+            return False
+    elif p.source == "IMAGE" and p.image is None:
+        cls.poll_message_set("Choose an image in the Scatter glyphs panel")
+        return False
+    elif p.source == "STACK" and not p.stack_folder:
+        cls.poll_message_set("Choose a folder of slices in the Scatter glyphs panel")
+        return False
+    return True
+
+
+# ---------------------------------------------------------------------------------- operators
+class PTREE_OT_scatter_glyphs(bpy.types.Operator):
+    """Scatter glyphs through the source by importance sampling a probability tree"""
+    bl_idname = "ptree.scatter_glyphs"
+    bl_label = "Scatter glyphs"
+    bl_options = {'REGISTER', 'UNDO'}
+    __annotations__ = {**props.sample_props(), **props.build_props(), **props.glyph_props()}
+
+    @classmethod
+    def poll(cls, context):
+        return _poll_source(cls, context)
+
+    def execute(self, context):
+        names = props.SETTINGS_NAMES
+        _fill_from_scene(self, context, names)
+        try:
+            obj, f = run(context, self, "SCATTER")
+        except PTreeError as e:
+            self.report({'ERROR'}, str(e))
+            return {'CANCELLED'}
+        _store_to_scene(self, context, names)
+        self.report({'INFO'}, summary(f))
+        return {'FINISHED'}
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        for name in ("count", "seed", "pattern", "importance", "tolerance", "orient",
+                     "scale_by", "glyph", "glyph_size", "scale_by_value", "align_axis"):
+            layout.prop(self, name)
+        if self.importance == "ISOSURFACE":
+            layout.prop(self, "iso_value")
+            layout.prop(self, "iso_width")
+
+
+class PTREE_OT_glyph_slice(bpy.types.Operator):
+    """Glyphs on a plane (or slab) through the volume, drawn from the conditional density by
+    unification, reusing the built tree"""
+    bl_idname = "ptree.glyph_slice"
+    bl_label = "Glyph slice"
+    bl_options = {'REGISTER', 'UNDO'}
+    __annotations__ = {**props.slice_props(), **props.sample_props()}
+
+    @classmethod
+    def poll(cls, context):
+        if not _poll_source(cls, context):
+            return False
+        if context.scene.ptree.source == "IMAGE":
+            cls.poll_message_set("Slices are for volumes and slice stacks")
+            return False
+        return True
+
+    def execute(self, context):
+        names = ("slice_axis", "slice_position", "slab") + tuple(props.sample_props())
+        _fill_from_scene(self, context, names)
+        try:
+            obj, f = run(context, _Merged(self, context.scene.ptree), "SLICE",
+                         slice_settings=dict(slice_axis=self.slice_axis,
+                                             slice_position=float(self.slice_position),
+                                             slab=float(self.slab)))
+        except PTreeError as e:
+            self.report({'ERROR'}, str(e))
+            return {'CANCELLED'}
+        p = context.scene.ptree
+        live, p.slice_live = p.slice_live, False      # storing must not re-trigger the slice
+        try:
+            _store_to_scene(self, context, names)
+        finally:
+            p.slice_live = live
+        self.report({'INFO'}, f"slice {self.slice_axis} = {self.slice_position:.3f}: "
+                    + summary(f))
+        return {'FINISHED'}
+
+
+class _Merged:
+    """The operator's own properties first, the scene's panel settings for the rest."""
+
+    def __init__(self, op, scene_settings):
+        self._op, self._p = op, scene_settings
+
+    def __getattr__(self, name):
+        if name in self._op.__annotations__:
+            return getattr(self._op, name)
+        return getattr(self._p, name)
+
+
+class PTREE_OT_clear_glyphs(bpy.types.Operator):
+    """Remove the add-on's glyph output (scatter and slice) of the active source"""
+    bl_idname = "ptree.clear_glyphs"
+    bl_label = "Clear glyphs"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        return _poll_source(cls, context)
+
+    def execute(self, context):
+        try:
+            src = sources.resolve(context, context.scene.ptree)
+        except PTreeError as e:
+            self.report({'ERROR'}, str(e))
+            return {'CANCELLED'}
+        n = output.clear(src.ident)
+        self.report({'INFO'}, f"removed {n} glyph object(s) of {src.label}")
+        return {'FINISHED'}
+
+
+def live_slice(context):
+    """Redraw an existing slice from the panel's sliders (no operator, so no undo step per
+    slider tick); errors go to the console, the slice stays as it was."""
+    p = context.scene.ptree
+    try:
+        src = sources.resolve(context, p)
+        if not output.find_outputs(src.ident, "SLICE"):
+            return
+        run(context, p, "SLICE", slice_settings=dict(
+            slice_axis=p.slice_axis, slice_position=float(p.slice_position), slab=float(p.slab)))
+    except PTreeError as e:
+        print(f"ptree: slice not updated: {e}")
+
+
+classes = (PTREE_OT_scatter_glyphs, PTREE_OT_glyph_slice, PTREE_OT_clear_glyphs)
+
+
+def register():
+    for c in classes:
+        bpy.utils.register_class(c)
+
+
+def unregister():
+    for c in reversed(classes):
+        bpy.utils.unregister_class(c)

@@ -1,0 +1,109 @@
+"""Write a scatter into the scene: one points mesh per source and role, instanced by the shared
+glyph node group. Everything is built off-scene first and swapped in at the end, so a failure
+leaves the scene as it was; re-running replaces only this source's own output object's mesh and
+keeps the modifier (the user's glyph, size and material choices survive a re-scatter)."""
+import json
+
+import bpy
+import numpy as np
+
+from . import nodes
+
+COLLECTION = "PTree Glyphs"
+ROLES = ("SCATTER", "SLICE")
+
+
+def _collection(scene) -> bpy.types.Collection:
+    coll = bpy.data.collections.get(COLLECTION)
+    if coll is None:
+        coll = bpy.data.collections.new(COLLECTION)
+    if coll.name not in scene.collection.children:
+        scene.collection.children.link(coll)
+    return coll
+
+
+def find_outputs(ident: str, role: str = None):
+    """The add-on's output objects for a source identity (and role)."""
+    return [o for o in bpy.data.objects
+            if o.get("ptree_output") and o.get("ptree_source") == ident
+            and (role is None or o.get("ptree_output") == role)]
+
+
+def build_mesh(name: str, scatter) -> bpy.types.Mesh:
+    """A new mesh of loose vertices carrying the scatter's attributes (not yet in the scene)."""
+    n = scatter.positions.shape[0]
+    mesh = bpy.data.meshes.new(name)
+    try:
+        mesh.vertices.add(n)
+        mesh.vertices.foreach_set("co", np.ascontiguousarray(scatter.positions,
+                                                             np.float32).ravel())
+        for attr, data, kind in (("ptree_value", scatter.value, 'FLOAT'),
+                                 ("ptree_pdf", scatter.pdf, 'FLOAT'),
+                                 ("ptree_scale", scatter.scale, 'FLOAT'),
+                                 ("ptree_direction", scatter.direction, 'FLOAT_VECTOR')):
+            a = mesh.attributes.new(attr, kind, 'POINT')
+            key = "vector" if kind == 'FLOAT_VECTOR' else "value"
+            a.data.foreach_set(key, np.ascontiguousarray(data, np.float32).ravel())
+        mesh.update()
+    except Exception:
+        bpy.data.meshes.remove(mesh)
+        raise
+    return mesh
+
+
+def write(context, source, role: str, scatter, configure=None,
+          settings: dict = None) -> bpy.types.Object:
+    """Put ``scatter`` in the scene as the (source, role) output; returns the object.
+
+    ``configure(obj)`` sets the modifier's glyph inputs; it runs before the object is linked,
+    so if it fails the scene is left as it was."""
+    assert role in ROLES
+    suffix = "Glyphs" if role == "SCATTER" else "Slice"
+    name = f"{source.label} {suffix}"
+    group = nodes.ensure_node_group()
+    mesh = build_mesh(name, scatter)
+    existing = find_outputs(source.ident, role)
+    old = existing[0].data if existing else None
+    obj = None
+    try:
+        if existing:
+            obj = existing[0]
+            obj.data = mesh
+        else:
+            obj = bpy.data.objects.new(name, mesh)
+        mod = nodes.attach_modifier(obj)
+        if mod.node_group != group:
+            mod.node_group = group
+        if configure is not None:
+            configure(obj)
+        obj["ptree_output"] = role
+        obj["ptree_source"] = source.ident
+        if source.obj is not None:
+            obj["ptree_source_object"] = source.obj
+        if settings is not None:
+            obj["ptree_settings"] = json.dumps(settings, sort_keys=True)   # plain data only
+        if not existing:
+            _collection(context.scene).objects.link(obj)
+    except Exception:
+        # put back what was there: the old mesh on the old object, or no new object at all
+        if existing:
+            obj.data = old
+        elif obj is not None:
+            bpy.data.objects.remove(obj)
+        if mesh.users == 0:
+            bpy.data.meshes.remove(mesh)
+        raise
+    if old is not None and old.users == 0:
+        bpy.data.meshes.remove(old)
+    return obj
+
+
+def clear(ident: str) -> int:
+    """Remove every output object (and its points mesh) of a source; returns how many."""
+    objs = find_outputs(ident)
+    for obj in objs:
+        mesh = obj.data
+        bpy.data.objects.remove(obj)
+        if mesh is not None and mesh.users == 0:
+            bpy.data.meshes.remove(mesh)
+    return len(objs)

@@ -1,0 +1,82 @@
+"""A Workbench picture of a glyph output, with a camera framed on it (batch ``--render``)."""
+import math
+
+import bpy
+import numpy as np
+from mathutils import Matrix, Vector
+
+from ..core.errors import PTreeError
+
+CAMERA = "PTree Camera"
+
+
+class RenderError(PTreeError):
+    """The picture could not be made (nothing to frame, or the file could not be written)."""
+
+
+def frame_points(obj):
+    """Centre and radius of the points an output object holds (world space)."""
+    n = len(obj.data.vertices)
+    if n == 0:
+        raise RenderError(f"{obj.name} has no glyphs to frame")
+    co = np.empty(3 * n, np.float32)
+    obj.data.vertices.foreach_get("co", co)
+    co = co.reshape(-1, 3).astype(np.float64)
+    mw = np.array(obj.matrix_world)
+    co = co @ mw[:3, :3].T + mw[:3, 3]
+    lo, hi = co.min(axis=0), co.max(axis=0)
+    return (lo + hi) / 2, max(float(np.linalg.norm(hi - lo)) / 2, 1e-6), hi - lo
+
+
+def ensure_camera(scene, center, radius, extent, lens=50.0):
+    """A camera that sees a sphere of ``radius`` about ``center``; top-down for flat outputs."""
+    cam = bpy.data.objects.get(CAMERA)
+    if cam is None or cam.type != 'CAMERA':
+        cam = bpy.data.objects.new(CAMERA, bpy.data.cameras.new(CAMERA))
+        scene.collection.objects.link(cam)
+    elif cam.name not in scene.objects:
+        scene.collection.objects.link(cam)
+    cam.data.lens = lens
+    half_fov = math.atan(cam.data.sensor_width / (2 * lens))
+    r = radius * 1.1
+    dist = r / math.sin(half_fov)
+    flat = int(np.argmin(extent)) if extent.min() < 1e-3 * max(extent.max(), 1e-12) else None
+    if flat is not None:
+        direction = Vector([1.0 if i == flat else 0.0 for i in range(3)])
+        dist = r / math.tan(half_fov)
+    else:
+        direction = Vector((1.0, -1.2, 0.8)).normalized()
+    eye = Vector(center) + direction * dist
+    if flat == 2:      # looking straight down: the camera's rest pose, image up = world +Y
+        rot = Matrix.Identity(4)
+    else:              # image up as close to world +Z as the view allows
+        rot = (Vector(center) - eye).to_track_quat('-Z', 'Y').to_matrix().to_4x4()
+    cam.matrix_world = Matrix.Translation(eye) @ rot
+    cam.data.clip_end = dist + 4 * r
+    cam.data.clip_start = max(dist - 4 * r, dist * 1e-3)
+    scene.camera = cam
+    return cam
+
+
+def workbench(context, obj, path, resolution=(960, 720)):
+    """Render ``obj`` (and whatever else is visible) with Workbench to ``path`` (PNG)."""
+    scene = context.scene
+    center, radius, extent = frame_points(obj)
+    ensure_camera(scene, center, radius, extent)
+    scene.render.engine = 'BLENDER_WORKBENCH'
+    scene.render.resolution_x, scene.render.resolution_y = resolution
+    scene.render.resolution_percentage = 100
+    scene.render.image_settings.file_format = 'PNG'
+    shading = scene.display.shading
+    shading.light = 'STUDIO'
+    shading.color_type = 'MATERIAL'
+    shading.show_cavity = False
+    scene.render.film_transparent = False
+    if scene.world is None:
+        scene.world = bpy.data.worlds.new("World")
+    scene.render.filepath = path
+    try:
+        bpy.ops.render.render(write_still=True)
+    except RuntimeError as e:
+        raise RenderError(f"could not render {path!r}: {e}") from None
+    return path

@@ -1,0 +1,302 @@
+"""The add-on end to end in the bpy wheel: operators, output, cache, save/reopen, errors.
+
+Glyph counts are taken from the evaluated depsgraph (instances of our output object), so they
+test what Blender draws, not only what we wrote.
+"""
+import os
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+from ptree_addon import pipeline  # noqa: E402
+from ptree_addon.io import vdb  # noqa: E402
+
+
+@pytest.fixture(scope="module", autouse=True)
+def addon():
+    import ptree_addon
+    if not hasattr(bpy.types.Scene, "ptree"):
+        ptree_addon.register()
+    yield
+    if hasattr(bpy.types.Scene, "ptree"):
+        ptree_addon.unregister()
+
+
+@pytest.fixture
+def scene():
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    pipeline.CACHE.clear()
+    yield bpy.context.scene
+
+
+def two_blobs(n=24):
+    i, j, k = np.meshgrid(*(np.arange(n) + 0.5,) * 3, indexing="ij")
+    c1, c2 = 0.3 * n, 0.7 * n
+    v = (np.exp(-((i - c1) ** 2 + (j - c1) ** 2 + (k - c1) ** 2) / (0.02 * n * n))
+         + 0.6 * np.exp(-((i - c2) ** 2 + (j - c2) ** 2 + (k - c2) ** 2) / (0.01 * n * n)))
+    v[v < 0.05] = 0.0
+    return v.astype(np.float32)
+
+
+def volume_object(tmp_path, values, name="Blobs", voxel=0.1, origin=(0.0, 0.0, 0.0),
+                  matrix=None):
+    path = str(tmp_path / f"{name}.vdb")
+    vdb.write_vdb(path, {"density": values}, voxel_size=voxel, origin=origin)
+    vol = bpy.data.volumes.new(name)
+    vol.filepath = path
+    obj = bpy.data.objects.new(name, vol)
+    bpy.context.scene.collection.objects.link(obj)
+    if matrix is not None:
+        obj.matrix_world = matrix
+    bpy.context.view_layer.objects.active = obj
+    obj.select_set(True)
+    bpy.context.view_layer.update()
+    return obj
+
+
+def instances_of(obj):
+    dg = bpy.context.evaluated_depsgraph_get()
+    dg.update()
+    mats = [np.array(inst.matrix_world) for inst in dg.object_instances
+            if inst.is_instance and inst.parent and inst.parent.original == obj]
+    return np.array(mats).reshape(-1, 4, 4)
+
+
+def outputs():
+    return [o for o in bpy.data.objects if o.get("ptree_output")]
+
+
+def point_attr(obj, name, width=1):
+    a = obj.data.attributes[name]
+    out = np.empty(len(a.data) * width, np.float32)
+    a.data.foreach_get("vector" if width == 3 else "value", out)
+    return out.reshape(-1, width) if width > 1 else out
+
+
+def positions(obj):
+    co = np.empty(3 * len(obj.data.vertices), np.float32)
+    obj.data.vertices.foreach_get("co", co)
+    return co.reshape(-1, 3)
+
+
+def index_of_world(obj_matrix, voxel, origin, p):
+    """World points to our corner-based index space of a write_vdb grid (box starting at 0)."""
+    inv = np.linalg.inv(np.array(obj_matrix))
+    local = (np.c_[p, np.ones(len(p))] @ inv.T)[:, :3]
+    return (local - np.asarray(origin)) / voxel + 0.5
+
+
+def test_scatter_exact_count_inside_bbox_none_in_empty(scene, tmp_path):
+    from mathutils import Matrix
+    v = two_blobs()
+    m = Matrix.Translation((1, 2, 3)) @ Matrix.Rotation(0.5, 4, 'Z') @ Matrix.Scale(2.0, 4)
+    obj = volume_object(tmp_path, v, matrix=m)
+    assert bpy.ops.ptree.scatter_glyphs(count=777, seed=3, orient="GRADIENT") == {'FINISHED'}
+    out = outputs()
+    assert len(out) == 1 and out[0].name == "Blobs Glyphs"
+    inst = instances_of(out[0])
+    assert inst.shape[0] == 777
+    # inside the volume's bounding box, in the volume object's own axes
+    bb = np.array([list(c) for c in obj.bound_box])
+    local = (np.c_[inst[:, :3, 3], np.ones(777)] @ np.linalg.inv(np.array(obj.matrix_world)).T)
+    assert np.all(local[:, :3] >= bb.min(0) - 1e-5) and np.all(local[:, :3] <= bb.max(0) + 1e-5)
+    # none where the density is zero: the active box starts at the first non-zero voxel
+    nz = np.argwhere(v > 0)
+    lo = nz.min(0)
+    x = index_of_world(obj.matrix_world, 0.1, lo * 0.1, inst[:, :3, 3])
+    j = np.clip(np.floor(x).astype(int), 0, None) + lo
+    j = np.minimum(j, np.array(v.shape) - 1)
+    assert np.all(v[j[:, 0], j[:, 1], j[:, 2]] > 0)
+    # attributes
+    attrs = out[0].data.attributes
+    for name, kind in (("ptree_value", 'FLOAT'), ("ptree_pdf", 'FLOAT'),
+                       ("ptree_direction", 'FLOAT_VECTOR')):
+        assert attrs[name].data_type == kind and attrs[name].domain == 'POINT'
+    d = point_attr(out[0], "ptree_direction", 3)
+    np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0, atol=1e-4)
+    assert np.all(point_attr(out[0], "ptree_pdf") > 0)
+    assert np.all(point_attr(out[0], "ptree_value") > 0)
+    assert scene.ptree.stat_count == 777 and scene.ptree.stat_leaves > 0
+
+
+def test_rerun_replaces_only_its_own_output_and_reuses_the_tree(scene, tmp_path):
+    obj = volume_object(tmp_path, two_blobs())
+    bystander = bpy.data.objects.new("Blobs Glyphs", bpy.data.meshes.new("user mesh"))
+    scene.collection.objects.link(bystander)
+    bpy.ops.ptree.scatter_glyphs(count=100)
+    assert not scene.ptree.stat_cached
+    first = outputs()
+    assert len(first) == 1 and first[0] != bystander
+    bpy.ops.ptree.scatter_glyphs(count=250, seed=9)
+    assert scene.ptree.stat_cached, "a change of count and seed must not rebuild the tree"
+    out = outputs()
+    assert len(out) == 1 and out[0] == first[0]
+    assert len(out[0].data.vertices) == 250
+    assert bystander.name in bpy.data.objects and len(bystander.data.vertices) == 0
+    assert len([m for m in bpy.data.meshes if m.name.startswith("Blobs Glyphs")]) == 1
+    # a second volume gets its own output; clearing one leaves the other
+    obj2 = volume_object(tmp_path, two_blobs(16), name="Other")
+    bpy.ops.ptree.scatter_glyphs(count=50)
+    assert len(outputs()) == 2
+    bpy.ops.ptree.clear_glyphs()
+    assert [o.get("ptree_source") for o in outputs()] == ["VOLUME:Blobs"]
+    assert obj.name in bpy.data.objects and obj2.name in bpy.data.objects
+
+
+def test_modifier_tweaks_survive_a_rescatter(scene, tmp_path):
+    from ptree_addon.blender import nodes
+    volume_object(tmp_path, two_blobs())
+    bpy.ops.ptree.scatter_glyphs(count=100, glyph_size=0.2)
+    obj = outputs()[0]
+    mod = obj.modifiers[nodes.MODIFIER_NAME]
+    nodes.set_modifier_input(mod, "Size", 0.7)
+    bpy.ops.ptree.scatter_glyphs(count=120)          # panel size unchanged: keep the tweak
+    assert nodes.modifier_inputs(obj.modifiers[nodes.MODIFIER_NAME])["Size"] == \
+        pytest.approx(0.7)
+    bpy.ops.ptree.scatter_glyphs(count=120, glyph_size=0.3)   # an explicit change applies
+    assert nodes.modifier_inputs(obj.modifiers[nodes.MODIFIER_NAME])["Size"] == \
+        pytest.approx(0.3)
+
+
+def test_moved_volume_moves_its_glyphs_without_rebuilding(scene, tmp_path):
+    from mathutils import Matrix
+    obj = volume_object(tmp_path, two_blobs())
+    bpy.ops.ptree.scatter_glyphs(count=200, seed=1)
+    p0 = positions(outputs()[0]).copy()
+    obj.matrix_world = Matrix.Translation((5, 0, 0))
+    bpy.context.view_layer.update()
+    bpy.ops.ptree.scatter_glyphs(count=200, seed=1)
+    assert scene.ptree.stat_cached
+    np.testing.assert_allclose(positions(outputs()[0]) - p0, np.tile([5, 0, 0], (200, 1)),
+                               atol=1e-5)
+
+
+def test_slice_puts_every_glyph_on_the_plane(scene, tmp_path):
+    v = two_blobs()
+    obj = volume_object(tmp_path, v, voxel=0.1)
+    bpy.ops.ptree.scatter_glyphs(count=100)
+    assert bpy.ops.ptree.glyph_slice(slice_axis='Z', slice_position=0.4, count=300) \
+        == {'FINISHED'}
+    sl = [o for o in outputs() if o["ptree_output"] == "SLICE"]
+    assert len(sl) == 1 and len(sl[0].data.vertices) == 300
+    assert instances_of(sl[0]).shape[0] == 300
+    # the position is a fraction of the grid's active box (voxel corners), inside Blender's
+    # own bounds (which round out to OpenVDB's leaf nodes)
+    nz = np.argwhere(v > 0)[:, 2]
+    zlo, zhi = (nz.min() - 0.5) * 0.1, (nz.max() + 0.5) * 0.1
+    bb = np.array([list(c) for c in obj.bound_box])
+    assert bb[:, 2].min() <= zlo + 1e-6 and bb[:, 2].max() >= zhi - 1e-6
+    z = zlo + 0.4 * (zhi - zlo)
+    np.testing.assert_allclose(positions(sl[0])[:, 2], z, atol=1e-5)
+    # the scatter output is still there, and moving the slider redraws the slice live
+    assert len(outputs()) == 2
+    scene.ptree.slice_position = 0.6
+    z6 = zlo + 0.6 * (zhi - zlo)
+    np.testing.assert_allclose(positions(sl[0])[:, 2], z6, atol=1e-5)
+
+
+def test_save_and_reopen_keeps_every_point_and_attribute(scene, tmp_path):
+    volume_object(tmp_path, two_blobs())
+    bpy.ops.ptree.scatter_glyphs(count=400, seed=4)
+    obj = outputs()[0]
+    before = {n: point_attr(obj, n, 3 if n == "ptree_direction" else 1).copy()
+              for n in ("ptree_value", "ptree_pdf", "ptree_direction")}
+    p = positions(obj).copy()
+    path = str(tmp_path / "scene.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    obj = outputs()[0]
+    np.testing.assert_array_equal(positions(obj), p)
+    for n, a in before.items():
+        np.testing.assert_array_equal(point_attr(obj, n, 3 if n == "ptree_direction" else 1), a)
+    assert instances_of(obj).shape[0] == 400
+
+
+def test_image_scatter_follows_the_image(scene):
+    img = bpy.data.images.new("half", 32, 16, alpha=True)
+    px = np.zeros((16, 32, 4), np.float32)
+    px[..., 3] = 1.0
+    px[:, 24:, :3] = 1.0            # only the right quarter is bright
+    img.pixels.foreach_set(px.ravel())
+    scene.ptree.source = "IMAGE"
+    scene.ptree.image = img
+    assert bpy.ops.ptree.scatter_glyphs(count=500, orient="NONE") == {'FINISHED'}
+    p = positions(outputs()[0])
+    # image plane: x in [-2, 2] (aspect 2), the bright quarter is x >= 1
+    assert np.all(p[:, 0] >= 1.0 - 1e-5) and np.all(p[:, 0] <= 2.0 + 1e-5)
+    assert np.all(np.abs(p[:, 1]) <= 1.0 + 1e-5) and np.all(p[:, 2] == 0)
+
+
+BAD_FILES = {
+    "missing": None,
+    "empty": b"",
+    "text": b"this is not a volume\n",
+    "png": b"\x89PNG\r\n\x1a\n" + b"\0" * 64,
+    "truncated": "truncate",
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_FILES))
+def test_bad_files_give_a_clear_error_and_leave_the_scene(scene, tmp_path, case):
+    good = tmp_path / "good.vdb"
+    vdb.write_vdb(str(good), {"density": two_blobs(16)})
+    path = tmp_path / f"{case}.vdb"
+    data = BAD_FILES[case]
+    if data == "truncate":
+        path.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    elif data is not None:
+        path.write_bytes(data)
+    vol = bpy.data.volumes.new(case)
+    vol.filepath = str(path)
+    obj = bpy.data.objects.new(case, vol)
+    scene.collection.objects.link(obj)
+    bpy.context.view_layer.objects.active = obj
+    counts = (len(bpy.data.objects), len(bpy.data.meshes), len(bpy.data.node_groups),
+              len(bpy.data.collections))
+    with pytest.raises(RuntimeError) as e:
+        bpy.ops.ptree.scatter_glyphs(count=10)
+    assert case in str(e.value) or str(path) in str(e.value), str(e.value)
+    assert (len(bpy.data.objects), len(bpy.data.meshes), len(bpy.data.node_groups),
+            len(bpy.data.collections)) == counts
+
+
+def test_wrong_grid_name_lists_the_grids(scene, tmp_path):
+    volume_object(tmp_path, two_blobs(16))
+    with pytest.raises(RuntimeError, match="density"):
+        bpy.ops.ptree.scatter_glyphs(count=10, grid="temperature")
+    assert not outputs()
+
+
+def test_failure_while_writing_leaves_the_scene_as_it_was(scene, tmp_path, monkeypatch):
+    from ptree_addon.blender import operators
+    volume_object(tmp_path, two_blobs(16))
+    bpy.ops.ptree.scatter_glyphs(count=50)
+    obj = outputs()[0]
+    p = positions(obj).copy()
+    counts = (len(bpy.data.objects), len(bpy.data.meshes))
+
+    def boom(*a, **k):
+        raise operators.PTreeError("injected failure between steps")
+    monkeypatch.setattr(operators, "_apply_glyph_inputs", boom)
+    with pytest.raises(RuntimeError, match="injected"):
+        bpy.ops.ptree.scatter_glyphs(count=80, glyph_size=0.5)
+    assert (len(bpy.data.objects), len(bpy.data.meshes)) == counts
+    np.testing.assert_array_equal(positions(outputs()[0]), p)
+
+
+def test_poll_needs_a_source(scene):
+    assert not bpy.ops.ptree.scatter_glyphs.poll()
+    scene.ptree.source = "IMAGE"
+    assert not bpy.ops.ptree.scatter_glyphs.poll()
+
+
+def test_operator_properties_fill_the_redo_panel_from_the_scene(scene, tmp_path):
+    volume_object(tmp_path, two_blobs(16))
+    scene.ptree.count = 321
+    scene.ptree.pattern = "jitter"
+    bpy.ops.ptree.scatter_glyphs()
+    assert len(outputs()[0].data.vertices) == 321
+    bpy.ops.ptree.scatter_glyphs(count=123)
+    assert scene.ptree.count == 123          # what was done shows in the panel
