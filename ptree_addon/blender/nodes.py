@@ -1,0 +1,393 @@
+"""The shared geometry-nodes group that turns a scatter's points into oriented glyph instances.
+
+The scatter object is a mesh of bare vertices (world-space glyph positions) carrying the point
+attributes ``ptree_value``, ``ptree_pdf`` and ``ptree_direction``. The group instances the glyph
+on every vertex, never realising the instances (10^5..10^6 glyphs stay cheap):
+
+    Object Info(Glyph, original space) -> Set Material -> Instance on Points <- points
+    rotation = Align Rotation to Vector(ptree_direction) along X / Y / Z (Menu Switch)
+    scale    = Size * mix(1, ptree_scale / max(ptree_scale), Scale by Value)
+    ptree_value_norm = value / max(value) stored on the points, so it reaches the instances
+    (with ptree_value, ptree_pdf, ptree_direction) where the material's Attribute node reads it.
+
+Version notes, probed on 4.5.15, 5.0.1 and 5.2.2 (node idnames and the socket identifiers used
+here are the same in all three):
+  * Modifier inputs: up to 5.0 they are ID properties, ``mod[identifier]``, and a Menu input is
+    an int (the Menu Switch item id). 5.2 dropped ID properties on the modifier (``mod.keys()``
+    raises); inputs are ``mod.properties.inputs.<identifier>.value`` and a Menu is the item name.
+  * 5.0 added a Boolean output per Menu Switch item (same ``Item_<n>`` identifiers as the
+    inputs); 5.2 gives dynamic nodes (Compare) only their available sockets and changed Mix's
+    default factor to 1 and the Switch node's default type to Float. Sockets are therefore
+    looked up by identifier and every default that matters is set explicitly.
+"""
+import bpy
+
+from ..core.errors import PTreeError
+from . import glyphs as _glyphs
+
+GROUP_NAME = "PTree Glyphs"
+MODIFIER_NAME = "PTree Glyphs"
+VERSION_PROP = "ptree_glyphs_version"
+NODES_VERSION = 2                      # bump whenever _build_nodes changes
+AXES = ("X", "Y", "Z")
+DEFAULT_AXIS = "Z"
+
+VALUE_ATTR = "ptree_value"
+PDF_ATTR = "ptree_pdf"
+DIRECTION_ATTR = "ptree_direction"
+VALUE_NORM_ATTR = "ptree_value_norm"
+SCALE_ATTR = "ptree_scale"
+
+# (in_out, name, socket_type, interface settings), in interface order.
+_INTERFACE = (
+    ("OUTPUT", "Geometry", "NodeSocketGeometry", {}),
+    ("INPUT", "Geometry", "NodeSocketGeometry", {}),
+    ("INPUT", "Glyph", "NodeSocketObject", {}),
+    ("INPUT", "Size", "NodeSocketFloat",
+     {"subtype": "DISTANCE", "default_value": 0.05, "min_value": 0.0}),
+    ("INPUT", "Scale by Value", "NodeSocketFloat",
+     {"subtype": "FACTOR", "default_value": 1.0, "min_value": 0.0, "max_value": 1.0}),
+    ("INPUT", "Align Axis", "NodeSocketMenu", {}),   # default set once the Menu Switch is linked
+    ("INPUT", "Material", "NodeSocketMaterial", {}),
+)
+_DESCRIPTIONS = {
+    "Glyph": "Object whose geometry is instanced on every point (its own transform is ignored)",
+    "Size": "Glyph scale for the largest value",
+    "Scale by Value": "0: every glyph has Size; 1: scale proportional to ptree_value / max",
+    "Align Axis": "Glyph axis turned along ptree_direction (zero direction: no rotation)",
+    "Material": "Material set on the glyph geometry (replaces the glyph's own materials)",
+}
+
+
+# -- small helpers -------------------------------------------------------------------------------
+
+def _socket(sockets, identifier):
+    """A node socket by identifier; names repeat (Math has three 'Value' inputs)."""
+    for sock in sockets:
+        if sock.identifier == identifier:
+            return sock
+    raise KeyError(f"no socket {identifier!r} among {[s.identifier for s in sockets]}")
+
+
+def _interface_sockets(tree, in_out=None):
+    return [item for item in tree.interface.items_tree
+            if item.item_type == "SOCKET" and (in_out is None or item.in_out == in_out)]
+
+
+def _interface_matches(tree):
+    have = [(s.in_out, s.name, s.socket_type) for s in _interface_sockets(tree)]
+    want = [(io, name, st) for io, name, st, _ in _INTERFACE]
+    return sorted(have) == sorted(want)
+
+
+def _find_group():
+    tree = bpy.data.node_groups.get(GROUP_NAME)
+    if tree is not None and tree.bl_idname == "GeometryNodeTree" and VERSION_PROP in tree \
+            and tree.library is None:
+        return tree
+    # Renamed by the user, or the name was taken by someone else's group: find ours by marker.
+    return next((t for t in bpy.data.node_groups if t.bl_idname == "GeometryNodeTree"
+                 and VERSION_PROP in t and t.library is None), None)
+
+
+# -- building ------------------------------------------------------------------------------------
+
+def _build_interface(tree):
+    tree.interface.clear()
+    for in_out, name, socket_type, settings in _INTERFACE:
+        sock = tree.interface.new_socket(name, in_out=in_out, socket_type=socket_type)
+        sock.description = _DESCRIPTIONS.get(name, "")
+        for key, value in settings.items():
+            setattr(sock, key, value)
+
+
+def _set_menu_items(switch, names):
+    items = switch.enum_items
+    # Rename the node's default items rather than replacing them, so item ids stay 0, 1, 2.
+    for item, name in zip(items, names):
+        item.name = name
+    for name in names[len(items):]:
+        items.new(name)
+    while len(items) > len(names):
+        items.remove(items[len(items) - 1])
+
+
+def _build_nodes(tree):
+    nodes, links = tree.nodes, tree.links
+    nodes.clear()
+
+    def add(idname, x, y, label="", **props):
+        node = nodes.new(idname)
+        node.location = (x, y)
+        node.label = label
+        for key, value in props.items():
+            setattr(node, key, value)
+        return node
+
+    def link(from_node, from_id, to_node, to_id):
+        links.new(_socket(from_node.outputs, from_id), _socket(to_node.inputs, to_id))
+
+    ids = {s.name: s.identifier for s in _interface_sockets(tree, "INPUT")}
+    out_id = _interface_sockets(tree, "OUTPUT")[0].identifier
+
+    group_in = add("NodeGroupInput", -1100, 0)
+    group_out = add("NodeGroupOutput", 800, 0)
+
+    # Glyph geometry: real geometry (As Instance off) in the glyph's own space, so Set Material
+    # applies (it does nothing to instances) and the library object's transform is ignored.
+    info = add("GeometryNodeObjectInfo", -750, 380, transform_space="ORIGINAL")
+    _socket(info.inputs, "As Instance").default_value = False
+    set_material = add("GeometryNodeSetMaterial", -450, 380)
+    link(group_in, ids["Glyph"], info, "Object")
+    link(info, "Geometry", set_material, "Geometry")
+    link(group_in, ids["Material"], set_material, "Material")
+
+    # value_norm = value / max(value); Math divide returns 0 for a zero max (all-zero values).
+    value = add("GeometryNodeInputNamedAttribute", -1100, -300, label=VALUE_ATTR,
+                data_type="FLOAT")
+    _socket(value.inputs, "Name").default_value = VALUE_ATTR
+    stats = add("GeometryNodeAttributeStatistic", -750, -120, data_type="FLOAT", domain="POINT")
+    norm = add("ShaderNodeMath", -500, -300, label="Value / Max", operation="DIVIDE")
+    link(group_in, ids["Geometry"], stats, "Geometry")
+    link(value, "Attribute", stats, "Attribute")
+    link(value, "Attribute", norm, "Value")
+    link(stats, "Max", norm, "Value_001")
+
+    # Stored on the points; Instance on Points carries point attributes over to the instances.
+    store = add("GeometryNodeStoreNamedAttribute", -250, 120, label=VALUE_NORM_ATTR,
+                data_type="FLOAT", domain="POINT")
+    _socket(store.inputs, "Name").default_value = VALUE_NORM_ATTR
+    link(group_in, ids["Geometry"], store, "Geometry")
+    link(norm, "Value", store, "Value")
+
+    # scale = Size * mix(1, scale / max(scale), Scale by Value); ptree_scale is what the
+    # scatter chose to size glyphs by (value, importance or magnitude), colour stays the value
+    scale_attr = add("GeometryNodeInputNamedAttribute", -1100, -450, label=SCALE_ATTR,
+                     data_type="FLOAT")
+    _socket(scale_attr.inputs, "Name").default_value = SCALE_ATTR
+    scale_stats = add("GeometryNodeAttributeStatistic", -750, -420, data_type="FLOAT",
+                      domain="POINT")
+    scale_norm = add("ShaderNodeMath", -500, -420, label="Scale / Max", operation="DIVIDE")
+    link(group_in, ids["Geometry"], scale_stats, "Geometry")
+    link(scale_attr, "Attribute", scale_stats, "Attribute")
+    link(scale_attr, "Attribute", scale_norm, "Value")
+    link(scale_stats, "Max", scale_norm, "Value_001")
+    mix = add("ShaderNodeMix", -250, -300, label="Scale by Value", data_type="FLOAT",
+              clamp_factor=True)
+    _socket(mix.inputs, "A_Float").default_value = 1.0
+    size = add("ShaderNodeMath", 0, -300, label="* Size", operation="MULTIPLY")
+    link(group_in, ids["Scale by Value"], mix, "Factor_Float")
+    link(scale_norm, "Value", mix, "B_Float")
+    link(mix, "Result_Float", size, "Value")
+    link(group_in, ids["Size"], size, "Value_001")
+
+    # Rotation: one Align node per axis (its axis is a node property, not a socket) picked by
+    # the menu. A zero vector leaves the input (identity) rotation, so undirected glyphs stay put.
+    direction = add("GeometryNodeInputNamedAttribute", -1100, -650, label=DIRECTION_ATTR,
+                    data_type="FLOAT_VECTOR")
+    _socket(direction.inputs, "Name").default_value = DIRECTION_ATTR
+    switch = add("GeometryNodeMenuSwitch", 0, -620, label="Align Axis", data_type="ROTATION")
+    _set_menu_items(switch, AXES)
+    item_inputs = [s for s in switch.inputs if s.identifier.startswith("Item_")]
+    for i, (axis, item_input) in enumerate(zip(AXES, item_inputs)):
+        align = add("FunctionNodeAlignRotationToVector", -500, -520 - 150 * i,
+                    label=f"Align {axis}", axis=axis, pivot_axis="AUTO")
+        link(direction, "Attribute", align, "Vector")
+        links.new(_socket(align.outputs, "Rotation"), item_input)
+    link(group_in, ids["Align Axis"], switch, "Menu")
+
+    instance = add("GeometryNodeInstanceOnPoints", 450, 0)
+    link(store, "Geometry", instance, "Points")
+    link(set_material, "Geometry", instance, "Instance")
+    link(switch, "Output", instance, "Rotation")
+    link(size, "Value", instance, "Scale")
+    link(instance, "Instances", group_out, out_id)
+
+
+def _set_menu_default(tree):
+    # Only valid once the menu socket is linked to the Menu Switch that defines its items.
+    for sock in _interface_sockets(tree, "INPUT"):
+        if sock.socket_type == "NodeSocketMenu":
+            sock.default_value = DEFAULT_AXIS
+
+
+def ensure_node_group():
+    """The shared "PTree Glyphs" group: reused as is when current, else (re)built in place.
+
+    In place means the same datablock, so existing modifiers keep pointing at it. A version
+    bump alone rebuilds only the nodes, which keeps every modifier's settings. The interface is
+    rebuilt only when it no longer matches; that gives the sockets new identifiers, so each
+    modifier's values are carried over by socket name (defaults for inputs that are new).
+    """
+    tree = _find_group()
+    if tree is None:
+        tree = bpy.data.node_groups.new(GROUP_NAME, "GeometryNodeTree")
+    saved = None
+    if not _interface_matches(tree):
+        saved = [(mod, _snapshot(mod)) for mod in _users(tree)]
+        _build_interface(tree)
+    if saved is not None or tree.get(VERSION_PROP) != NODES_VERSION:
+        _build_nodes(tree)
+        _set_menu_default(tree)
+        tree[VERSION_PROP] = NODES_VERSION
+    if saved:
+        for mod, values in saved:
+            _restore(mod, values)
+    if hasattr(tree, "is_modifier"):
+        tree.is_modifier = True        # offered in the modifier's group selector
+    return tree
+
+
+def _users(tree):
+    return [mod for obj in bpy.data.objects if obj.library is None
+            for mod in obj.modifiers if mod.type == "NODES" and mod.node_group == tree]
+
+
+def _snapshot(mod):
+    """{name: (socket_type, value)} of a modifier's inputs, as far as they can be read."""
+    values = {}
+    for sock in _interface_sockets(mod.node_group, "INPUT"):
+        if sock.socket_type == "NodeSocketGeometry":
+            continue
+        try:
+            values[sock.name] = (sock.socket_type, get_modifier_input(mod, sock.name))
+        except Exception:              # a stale or foreign input: it gets the default instead
+            pass
+    return values
+
+
+def _restore(mod, values):
+    # The modifier's properties for new sockets start at 0 / None rather than the interface
+    # defaults (they are created before the defaults are set), so every input is written.
+    for sock in _interface_sockets(mod.node_group, "INPUT"):
+        if sock.socket_type == "NodeSocketGeometry":
+            continue
+        socket_type, value = values.get(sock.name, (None, None))
+        if socket_type != sock.socket_type or (sock.socket_type == "NodeSocketMenu"
+                                               and value not in AXES):
+            value = getattr(sock, "default_value", None)
+        if value is not None:
+            set_modifier_input(mod, sock.name, value)
+
+
+# -- modifier inputs -----------------------------------------------------------------------------
+
+def _input_structs(mod):
+    """5.2+: the modifier's per-input RNA structs; None before (inputs are ID properties)."""
+    props = getattr(mod, "properties", None)
+    return getattr(props, "inputs", None) if props is not None else None
+
+
+def _input_socket(mod, name):
+    if mod.node_group is None:
+        raise PTreeError(f"modifier {mod.name!r} has no node group")
+    for sock in _interface_sockets(mod.node_group, "INPUT"):
+        if sock.name == name:
+            return sock
+    names = [s.name for s in _interface_sockets(mod.node_group, "INPUT")]
+    raise KeyError(f"node group {mod.node_group.name!r} has no input {name!r}; it has {names}")
+
+
+def _menu_items(mod, identifier):
+    """(name, stored int) pairs of a menu input, for the ID-property API (up to 5.0)."""
+    ui = mod.id_properties_ui(identifier).as_dict()
+    return [(item[1], item[4]) for item in ui.get("items", ())]
+
+
+def _sync_idprops(mod, identifier):
+    # A modifier creates its ID properties when the group is assigned or its interface changes;
+    # reassigning syncs a modifier whose group was rebuilt since.
+    if identifier not in mod.keys():
+        mod.node_group = mod.node_group
+
+
+def set_modifier_input(mod, name, value):
+    """Set a group input of a geometry-nodes modifier by its interface name.
+
+    Menu inputs take the item name ("X", "Y", "Z"); objects and materials take the datablock.
+    """
+    sock = _input_socket(mod, name)
+    ident = sock.identifier
+    structs = _input_structs(mod)
+    if structs is not None:
+        try:
+            getattr(structs, ident).value = value
+        except (TypeError, ValueError) as exc:   # e.g. an unknown menu item: RNA's TypeError
+            raise PTreeError(f"cannot set {name} to {value!r}: {exc}") from None
+    else:
+        _sync_idprops(mod, ident)
+        if sock.socket_type == "NodeSocketMenu":
+            items = dict(_menu_items(mod, ident))
+            if value not in items:
+                raise PTreeError(f"{name} must be one of {sorted(items)}, not {value!r}")
+            value = items[value]
+        elif sock.socket_type in ("NodeSocketFloat", "NodeSocketInt"):
+            value = float(value) if sock.socket_type == "NodeSocketFloat" else int(value)
+        mod[ident] = value
+    # ID-property writes don't tag the depsgraph; harmless where RNA already did.
+    mod.id_data.update_tag()
+
+
+def get_modifier_input(mod, name):
+    sock = _input_socket(mod, name)
+    ident = sock.identifier
+    structs = _input_structs(mod)
+    if structs is not None:
+        return getattr(structs, ident).value
+    _sync_idprops(mod, ident)
+    value = mod[ident]
+    if sock.socket_type == "NodeSocketMenu":
+        return {stored: item for item, stored in _menu_items(mod, ident)}.get(value, value)
+    return value
+
+
+def modifier_inputs(mod):
+    """{input name: value} for every non-geometry input of the modifier's group."""
+    return {sock.name: get_modifier_input(mod, sock.name)
+            for sock in _interface_sockets(mod.node_group, "INPUT")
+            if sock.socket_type != "NodeSocketGeometry"}
+
+
+def _axis_name(align_axis):
+    if isinstance(align_axis, str) and align_axis.upper() in AXES:
+        return align_axis.upper()
+    if isinstance(align_axis, int) and not isinstance(align_axis, bool) and 0 <= align_axis < 3:
+        return AXES[align_axis]
+    raise PTreeError(f"align_axis must be one of {AXES} or 0..2, not {align_axis!r}")
+
+
+def attach_modifier(obj, *, glyph=None, size=None, scale_by_value=None, align_axis=None,
+                    material=None):
+    """Add (or reuse) the "PTree Glyphs" modifier on ``obj`` and set the given inputs.
+
+    ``glyph`` is a kind from glyphs.GLYPHS or an object; None leaves an input as it is (a new
+    modifier starts from the group defaults: no glyph, Size 0.05, Scale by Value 1, axis Z).
+    """
+    if not isinstance(obj, bpy.types.Object) or obj.type not in ("MESH", "POINTCLOUD"):
+        raise PTreeError(f"glyphs are scattered from a mesh or point cloud object, not {obj!r}")
+    # Validate everything before touching the object.
+    glyph_obj = None
+    if glyph is not None:
+        glyph_obj = _glyphs.glyph_object(glyph)
+        if glyph_obj == obj:
+            raise _glyphs.GlyphError(f"object {obj.name!r} cannot be its own glyph")
+    if size is not None and not float(size) >= 0.0:
+        raise PTreeError(f"size must be >= 0, not {size!r}")
+    if scale_by_value is not None and not 0.0 <= float(scale_by_value) <= 1.0:
+        raise PTreeError(f"scale_by_value must be in [0, 1], not {scale_by_value!r}")
+    axis = _axis_name(align_axis) if align_axis is not None else None
+    if material is not None and not isinstance(material, bpy.types.Material):
+        raise PTreeError(f"material must be a bpy.types.Material, not {material!r}")
+
+    group = ensure_node_group()
+    mod = next((m for m in obj.modifiers if m.type == "NODES" and m.node_group == group), None)
+    if mod is None:
+        mod = obj.modifiers.get(MODIFIER_NAME)
+        if mod is None or mod.type != "NODES":
+            mod = obj.modifiers.new(MODIFIER_NAME, "NODES")
+        mod.node_group = group
+    for name, value in (("Glyph", glyph_obj), ("Size", size), ("Scale by Value", scale_by_value),
+                        ("Align Axis", axis), ("Material", material)):
+        if value is not None:
+            set_modifier_input(mod, name, value)
+    return mod
