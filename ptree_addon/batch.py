@@ -88,6 +88,8 @@ def parser():
     p.add_argument("--slab", type=float, default=0.0, help="slice thickness (fraction)")
     p.add_argument("--out", metavar="OUT.blend", help="save the scene here")
     p.add_argument("--render", metavar="OUT.png", help="render a Workbench picture here")
+    p.add_argument("--engine", choices=("WORKBENCH", "CYCLES"), type=str.upper,
+                   default="WORKBENCH", help="Cycles colours glyphs by value")
     p.add_argument("--resolution", type=int, nargs=2, default=(960, 720), metavar=("W", "H"))
     return p
 
@@ -117,6 +119,9 @@ def main(argv=None) -> int:
             print(f"ptree batch: error: {what} {path!r} does not exist", file=sys.stderr)
             return EXIT_DATA
     import bpy
+    if not bpy.data.filepath:
+        # no scene given: start from an empty one, not the startup file's cube and lamp
+        bpy.ops.wm.read_factory_settings(use_empty=True)
     addon = _import_addon()
     from ptree_addon.core.errors import PTreeError
     if not hasattr(bpy.types.Scene, "ptree"):
@@ -152,19 +157,14 @@ def main(argv=None) -> int:
         print(f"ptree batch: error: {e}", file=sys.stderr)
         return EXIT_ARGS
     if args.size is None:
-        # a size that reads at any scale: 1/60 of what the glyphs span
         from ptree_addon.blender import nodes
-        import numpy as np
-        co = np.empty(3 * len(obj.data.vertices), np.float32)
-        obj.data.vertices.foreach_get("co", co)
-        span = float(np.ptp(co.reshape(-1, 3), axis=0).max()) if co.size else 1.0
-        p.glyph_size = max(span or extent, 1e-6) / 60.0
+        p.glyph_size = _auto_size(obj, extent)
         nodes.attach_modifier(obj, size=p.glyph_size)
     print(f"ptree batch: {obj.name}: {operators.summary(f)}")
     if args.render:
         try:
             path = render.workbench(bpy.context, obj, os.path.abspath(args.render),
-                                    resolution=tuple(args.resolution))
+                                    resolution=tuple(args.resolution), engine=args.engine)
         except PTreeError as e:
             print(f"ptree batch: error: {e}", file=sys.stderr)
             return EXIT_DATA
@@ -174,6 +174,20 @@ def main(argv=None) -> int:
         bpy.ops.wm.save_as_mainfile(filepath=out, check_existing=False)
         print(f"ptree batch: saved {out}")
     return EXIT_OK
+
+
+def _auto_size(obj, extent) -> float:
+    """A glyph size that reads at any scale: about the mean spacing of the glyphs over the box
+    they fill (cube root of volume per glyph; square root of area on a plane)."""
+    import numpy as np
+    n = len(obj.data.vertices)
+    co = np.empty(3 * n, np.float32)
+    obj.data.vertices.foreach_get("co", co)
+    span = np.ptp(co.reshape(-1, 3), axis=0).astype(np.float64) if n else np.zeros(3)
+    span = span[span > 1e-6 * max(span.max(), 1e-30)]
+    if n < 2 or span.size == 0:
+        return max(extent / 60.0, 1e-6)
+    return float(1.5 * (np.prod(span) / n) ** (1.0 / span.size))
 
 
 def _set_source(bpy, scene, args) -> float:
@@ -223,8 +237,12 @@ def _set_source(bpy, scene, args) -> float:
 
 
 if __name__ == "__main__":
-    code = main()
+    try:
+        code = main()
+    except SystemExit as e:          # argparse's exit 2, passed on as it is
+        code = e.code if isinstance(e.code, int) else EXIT_ARGS
     sys.stdout.flush()
     sys.stderr.flush()
-    # inside Blender a plain SystemExit is enough; os._exit avoids Blender's own exit code
-    sys.exit(code)
+    # everything is written by now; os._exit gives Blender (which would otherwise carry on and
+    # exit 0) our code, and skips a teardown the bpy wheel can hang in after a render
+    os._exit(code)

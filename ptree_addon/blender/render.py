@@ -8,6 +8,7 @@ from mathutils import Matrix, Vector
 from ..core.errors import PTreeError
 
 CAMERA = "PTree Camera"
+SUN = "PTree Sun"
 
 
 class RenderError(PTreeError):
@@ -58,25 +59,55 @@ def ensure_camera(scene, center, radius, extent, lens=50.0):
     return cam
 
 
-def workbench(context, obj, path, resolution=(960, 720)):
-    """Render ``obj`` (and whatever else is visible) with Workbench to ``path`` (PNG)."""
+def _sun(scene):
+    sun = bpy.data.objects.get(SUN)
+    if sun is None or sun.type != 'LIGHT':
+        sun = bpy.data.objects.new(SUN, bpy.data.lights.new(SUN, 'SUN'))
+        sun.data.energy = 3.0
+        sun.rotation_euler = (0.7, 0.2, 0.6)
+    if sun.name not in scene.objects:
+        scene.collection.objects.link(sun)
+    return sun
+
+
+def workbench(context, obj, path, resolution=(960, 720), engine="WORKBENCH", samples=24):
+    """Render ``obj`` to ``path`` (PNG) with Workbench (the material's viewport colour) or
+    Cycles (glyphs coloured by value through the material). Volume objects are left out of
+    the picture so the glyphs show; the scene keeps its own settings otherwise."""
     scene = context.scene
     center, radius, extent = frame_points(obj)
     ensure_camera(scene, center, radius, extent)
-    scene.render.engine = 'BLENDER_WORKBENCH'
-    scene.render.resolution_x, scene.render.resolution_y = resolution
-    scene.render.resolution_percentage = 100
-    scene.render.image_settings.file_format = 'PNG'
-    shading = scene.display.shading
-    shading.light = 'STUDIO'
-    shading.color_type = 'MATERIAL'
-    shading.show_cavity = False
-    scene.render.film_transparent = False
+    r = scene.render
+    if engine == "CYCLES":
+        r.engine = 'CYCLES'
+        scene.cycles.samples = samples
+        scene.cycles.use_denoising = False
+        scene.cycles.device = 'CPU'
+        _sun(scene)
+    else:
+        r.engine = 'BLENDER_WORKBENCH'
+        shading = scene.display.shading
+        shading.light = 'STUDIO'
+        shading.color_type = 'MATERIAL'
+        shading.show_cavity = False
+        scene.display.render_aa = '8'
+    r.resolution_x, r.resolution_y = resolution
+    r.resolution_percentage = 100
+    r.image_settings.file_format = 'PNG'
+    r.film_transparent = False
     if scene.world is None:
         scene.world = bpy.data.worlds.new("World")
-    scene.render.filepath = path
+    if engine == "CYCLES":
+        scene.world.color = (0.8, 0.8, 0.8)
+    r.filepath = path
+    hidden = [o for o in scene.objects if o.type == 'VOLUME' and not o.hide_render]
+    for o in hidden:
+        o.hide_render = True
     try:
         bpy.ops.render.render(write_still=True)
     except RuntimeError as e:
         raise RenderError(f"could not render {path!r}: {e}") from None
+    finally:
+        for o in hidden:
+            o.hide_render = False
     return path
