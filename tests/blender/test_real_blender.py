@@ -1,0 +1,77 @@
+"""The add-on in a real Blender binary (Debian's 5.2, Python 3.14, numpy 2): the packaged
+extension installed and used, and the batch CLI as `blender -b -P batch.py`. These skip, with
+the reason, where ../shared/tools/real-blender is absent or not set up."""
+import os
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+TOOL = os.environ.get("REAL_BLENDER_TOOL") or os.path.join(ROOT, "..", "shared", "tools",
+                                                           "real-blender")
+
+
+def _available():
+    if not os.path.exists(TOOL):
+        return f"no real-blender tool at {TOOL}"
+    try:
+        r = subprocess.run([TOOL, "blender", "--version"], cwd=ROOT, capture_output=True,
+                           text=True, timeout=120)
+    except (OSError, subprocess.TimeoutExpired) as e:
+        return f"real-blender did not run: {e}"
+    if r.returncode != 0 or "Blender" not in r.stdout:
+        return "real-blender is not set up (run `real-blender setup` as root)"
+    return ""
+
+
+REASON = _available()
+pytestmark = pytest.mark.skipif(bool(REASON), reason=REASON or "available")
+
+
+def blender(args, timeout=600):
+    return subprocess.run([TOOL, "blender"] + args, cwd=ROOT, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory):
+    """A plume VDB and the extension zip under /tmp (which the chroot shares)."""
+    d = tmp_path_factory.mktemp("real")
+    import bpy  # noqa: F401  (the wheel writes the test VDB)
+    sys.path.insert(0, ROOT)
+    from ptree_addon.io import vdb
+    from blend_examples.make_examples import plume_fields
+    dens, vel, h, o = plume_fields((24, 24, 40))
+    vdb.write_vdb(str(d / "plume.vdb"), {"density": dens, "velocity": vel}, voxel_size=h,
+                  origin=o)
+    sys.path.insert(0, os.path.join(ROOT, ".ci"))
+    import build_extension
+    z = build_extension.build(str(d))
+    return d, z
+
+
+def test_extension_in_real_blender(work):
+    d, z = work
+    r = blender(["-b", "--factory-startup", "-P", "tests/blender/realblender_addon_check.py",
+                 "--", z, str(d / "plume.vdb"), str(d)])
+    assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-2000:]
+    for name in ("install", "scatter", "slice", "save_reopen", "bad_file"):
+        assert f"PASS {name}" in r.stdout
+
+
+def test_batch_in_real_blender(work):
+    d, _ = work
+    out = d / "batch.blend"
+    r = blender(["-b", "--factory-startup", "-P", "ptree_addon/batch.py", "--",
+                 "--volume", str(d / "plume.vdb"), "--count", "1500", "--orient", "VECTOR",
+                 "--out", str(out)])
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert "1500 glyphs" in r.stdout and out.exists()
+    r = blender(["-b", "--factory-startup", "-P", "ptree_addon/batch.py", "--",
+                 "--volume", str(d / "plume.vdb"), "--count", "-3"])
+    assert r.returncode == 2, r.stderr[-2000:]
+    r = blender(["-b", "--factory-startup", "-P", "ptree_addon/batch.py", "--",
+                 "--volume", str(d / "plume.vdb"), "--grid", "heat"])
+    assert r.returncode == 1 and "heat" in r.stderr, r.stderr[-2000:]
