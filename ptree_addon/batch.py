@@ -83,6 +83,8 @@ def parser():
     p.add_argument("--invert", action="store_true", help="image: glyphs where it is dark")
     p.add_argument("--voxel-size", type=float, nargs=3, default=(1.0, 1.0, 1.0),
                    metavar=("X", "Y", "Z"), help="slice stack voxel size")
+    p.add_argument("--top-down", action="store_true",
+                   help="slice stack: the first slice is the top of the volume")
     p.add_argument("--slice", type=_slice_arg, metavar="AXIS=POS",
                    help="a glyph slice by unification instead of the whole volume")
     p.add_argument("--slab", type=float, default=0.0, help="slice thickness (fraction)")
@@ -90,6 +92,8 @@ def parser():
     p.add_argument("--render", metavar="OUT.png", help="render a Workbench picture here")
     p.add_argument("--engine", choices=("WORKBENCH", "CYCLES"), type=str.upper,
                    default="WORKBENCH", help="Cycles colours glyphs by value")
+    p.add_argument("--view", choices=("ISO", "FRONT", "BACK", "SIDE", "LEFT", "TOP"),
+                   type=str.upper, default="ISO", help="camera direction for --render")
     p.add_argument("--resolution", type=int, nargs=2, default=(960, 720), metavar=("W", "H"))
     return p
 
@@ -164,7 +168,8 @@ def main(argv=None) -> int:
     if args.render:
         try:
             path = render.workbench(bpy.context, obj, os.path.abspath(args.render),
-                                    resolution=tuple(args.resolution), engine=args.engine)
+                                    resolution=tuple(args.resolution), engine=args.engine,
+                                    view=args.view)
         except PTreeError as e:
             print(f"ptree batch: error: {e}", file=sys.stderr)
             return EXIT_DATA
@@ -233,6 +238,7 @@ def _set_source(bpy, scene, args) -> float:
     p.stack_folder = os.path.abspath(args.stack)
     p.channel = args.channel
     p.voxel_size = args.voxel_size
+    p.top_down = args.top_down
     return 256.0 * max(args.voxel_size)
 
 

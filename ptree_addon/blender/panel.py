@@ -1,15 +1,44 @@
-"""View3D > Sidebar > Glyphs: the Scatter glyphs panel."""
+"""View3D > Sidebar > Glyphs: the Scatter glyphs panel and its sub-panels."""
+import os
+
 import bpy
 
+from ..core.errors import PTreeError
+from ..io import vdb as vdb_io
 from . import sources
 
+_grid_cache = {}
 
-class PTREE_PT_scatter_glyphs(bpy.types.Panel):
-    bl_label = "Scatter glyphs"
-    bl_idname = "PTREE_PT_scatter_glyphs"
+
+def grid_list(obj):
+    """The grids of a volume object's file, from its header (pure Python, cached per file and
+    modification time): the panel must not load grids or touch openvdb while drawing."""
+    vol = obj.data
+    path = bpy.path.abspath(vol.filepath, library=vol.library)
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    key = (path, st.st_mtime_ns, st.st_size)
+    if key not in _grid_cache:
+        try:
+            _grid_cache[key] = vdb_io.list_grids(path)
+        except PTreeError:
+            _grid_cache[key] = None
+        if len(_grid_cache) > 64:
+            _grid_cache.pop(next(iter(_grid_cache)))
+    return _grid_cache[key]
+
+
+class _Sidebar:
     bl_space_type = 'VIEW_3D'
     bl_region_type = 'UI'
     bl_category = "Glyphs"
+
+
+class PTREE_PT_scatter_glyphs(_Sidebar, bpy.types.Panel):
+    bl_label = "Scatter glyphs"
+    bl_idname = "PTREE_PT_scatter_glyphs"
 
     def draw(self, context):
         layout = self.layout
@@ -22,13 +51,19 @@ class PTREE_PT_scatter_glyphs(bpy.types.Panel):
         if p.source == "VOLUME":
             obj = sources.source_object(context)
             if obj is not None and obj.type == 'VOLUME':
-                col.label(text=obj.name, icon='VOLUME_DATA')
-                col.prop_search(p, "grid", obj.data, "grids")
+                col.label(text=obj.name, icon='OUTLINER_OB_VOLUME')
+                col.prop(p, "grid")
+                grids = grid_list(obj) if obj.data.packed_file is None else None
+                if grids:
+                    names = {n for n, _ in grids}
+                    if p.grid not in names:
+                        col.label(text=f"no grid {p.grid!r} in this file", icon='ERROR')
+                    col.label(text="Grids: " + ", ".join(
+                        f"{n} ({k.lower()})" for n, k in grids))
                 if p.orient == "VECTOR":
-                    col.prop_search(p, "vector_grid", obj.data, "grids")
+                    col.prop(p, "vector_grid")
             else:
                 col.label(text="Select a volume object", icon='INFO')
-                col.prop(p, "grid")
         elif p.source == "IMAGE":
             col.template_ID(p, "image", open="image.open")
             col.prop(p, "channel")
@@ -42,76 +77,117 @@ class PTREE_PT_scatter_glyphs(bpy.types.Panel):
             col.prop(p, "stack_folder")
             col.prop(p, "channel")
             col.prop(p, "voxel_size")
+            col.prop(p, "top_down")
 
-        col = layout.column(heading="Importance")
-        col.prop(p, "importance", text="Importance")
+        col = layout.column()
+        col.prop(p, "importance")
         if p.importance == "ISOSURFACE":
             col.prop(p, "iso_value")
             col.prop(p, "iso_width")
-        col.prop(p, "negatives")
-        col.prop(p, "gamma")
-        row = col.row(heading="Clamp")
-        row.prop(p, "use_clamp", text="")
-        sub = row.row(align=True)
-        sub.active = p.use_clamp
-        sub.prop(p, "clamp_low", text="")
-        sub.prop(p, "clamp_high", text="")
-        col.prop(p, "tolerance")
-        col.prop(p, "downsample")
-
-        col = layout.column()
         col.prop(p, "count")
         col.prop(p, "seed")
         col.prop(p, "pattern")
-
-        col = layout.column()
-        col.prop(p, "glyph")
-        if p.glyph == "OBJECT":
-            col.prop(p, "glyph_object")
-        col.prop(p, "glyph_size")
-        col.prop(p, "orient")
-        if p.orient != "NONE":
-            col.prop(p, "align_axis")
-        col.prop(p, "scale_by")
-        col.prop(p, "scale_by_value")
 
         row = layout.row(align=True)
         row.scale_y = 1.4
         row.operator("ptree.scatter_glyphs", icon='OUTLINER_OB_POINTCLOUD')
         row.operator("ptree.clear_glyphs", text="", icon='TRASH')
 
-        if p.source != "IMAGE":
-            box = layout.box()
-            box.label(text="Slice by unification", icon='MOD_EDGESPLIT')
-            bcol = box.column()
-            bcol.prop(p, "slice_axis", expand=False)
-            bcol.prop(p, "slice_position", slider=True)
-            bcol.prop(p, "slab", slider=True)
-            bcol.prop(p, "slice_live")
-            op = bcol.operator("ptree.glyph_slice", icon='MESH_PLANE')
-            op.slice_axis = p.slice_axis
-            op.slice_position = p.slice_position
-            op.slab = p.slab
 
-        if p.stat_count:
-            box = layout.box()
-            box.label(text=f"Last: {p.stat_source}", icon='INFO')
-            grid = box.grid_flow(columns=2, even_columns=True)
-            grid.label(text="Glyphs")
-            grid.label(text=f"{p.stat_count:,}")
-            grid.label(text="Leaves")
-            grid.label(text=f"{p.stat_leaves:,}")
-            grid.label(text="Tree")
-            grid.label(text=f"{p.stat_kib / 1024:.2f} MiB")
-            grid.label(text="Tree error")
-            grid.label(text=f"{p.stat_error:.3g}")
-            grid.label(text="Build")
-            grid.label(text="cached" if p.stat_cached else f"{p.stat_build_ms:.0f} ms")
-            grid.label(text="Sampling")
-            grid.label(text=f"{p.stat_sample_ms:.0f} ms")
+class PTREE_PT_importance(_Sidebar, bpy.types.Panel):
+    bl_label = "Importance"
+    bl_parent_id = "PTREE_PT_scatter_glyphs"
+    bl_options = {'DEFAULT_CLOSED'}
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        p = context.scene.ptree
+        col = layout.column()
+        col.prop(p, "negatives")
+        col.prop(p, "gamma")
+        col.prop(p, "use_clamp")
+        sub = col.column(align=True)
+        sub.active = p.use_clamp
+        sub.prop(p, "clamp_low")
+        sub.prop(p, "clamp_high")
+        col.separator()
+        col.prop(p, "tolerance")
+        col.prop(p, "downsample")
 
 
-classes = (PTREE_PT_scatter_glyphs,)
+class PTREE_PT_glyph(_Sidebar, bpy.types.Panel):
+    bl_label = "Glyph"
+    bl_parent_id = "PTREE_PT_scatter_glyphs"
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        p = context.scene.ptree
+        col = layout.column()
+        col.prop(p, "glyph")
+        if p.glyph == "OBJECT":
+            col.prop(p, "glyph_object")
+        col.prop(p, "glyph_size")
+        col.prop(p, "orient")
+        if p.orient == "VECTOR" and p.source != "VOLUME":
+            col.label(text="Vector grids come with volumes", icon='ERROR')
+        if p.orient != "NONE":
+            col.prop(p, "align_axis")
+        col.prop(p, "scale_by")
+        col.prop(p, "scale_by_value")
+
+
+class PTREE_PT_slice(_Sidebar, bpy.types.Panel):
+    bl_label = "Slice by unification"
+    bl_parent_id = "PTREE_PT_scatter_glyphs"
+
+    @classmethod
+    def poll(cls, context):
+        return context.scene.ptree.source != "IMAGE"
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        p = context.scene.ptree
+        col = layout.column()
+        col.prop(p, "slice_axis")
+        col.prop(p, "slice_position", slider=True)
+        col.prop(p, "slab", slider=True)
+        col.prop(p, "slice_live")
+        op = col.operator("ptree.glyph_slice", icon='MESH_PLANE')
+        op.slice_axis = p.slice_axis
+        op.slice_position = p.slice_position
+        op.slab = p.slab
+
+
+class PTREE_PT_figures(_Sidebar, bpy.types.Panel):
+    bl_label = "Last scatter"
+    bl_parent_id = "PTREE_PT_scatter_glyphs"
+
+    @classmethod
+    def poll(cls, context):
+        return context.scene.ptree.stat_count > 0
+
+    def draw(self, context):
+        p = context.scene.ptree
+        layout = self.layout
+        layout.label(text=p.stat_source, icon='INFO')
+        grid = layout.grid_flow(row_major=True, columns=2, even_columns=True, align=True)
+        rows = (("Glyphs", f"{p.stat_count:,}"), ("Leaves", f"{p.stat_leaves:,}"),
+                ("Tree", f"{p.stat_kib / 1024:.2f} MiB"), ("Tree error", f"{p.stat_error:.3g}"),
+                ("Build", "cached" if p.stat_cached else f"{p.stat_build_ms:.0f} ms"),
+                ("Sampling", f"{p.stat_sample_ms:.1f} ms"))
+        for name, value in rows:
+            grid.label(text=name)
+            grid.label(text=value)
+
+
+classes = (PTREE_PT_scatter_glyphs, PTREE_PT_importance, PTREE_PT_glyph, PTREE_PT_slice,
+           PTREE_PT_figures)
 
 
 def register():

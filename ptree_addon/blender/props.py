@@ -147,6 +147,9 @@ class PTreeSettings(bpy.types.PropertyGroup):
         "voxel_size": FloatVectorProperty(name="Voxel size", size=3, default=(1.0, 1.0, 1.0),
                                           min=1e-6, description="Slice stack voxel size "
                                           "(x, y, slice spacing)"),
+        "top_down": BoolProperty(name="First slice on top", default=False,
+                                 description="The first slice is the top of the volume "
+                                 "(scanners often run head to foot)"),
         "glyph_object": PointerProperty(name="Glyph object", type=bpy.types.Object,
                                         poll=_poll_glyph),
         **sample_props(), **build_props(), **glyph_props(), **slice_props(_live_slice),

@@ -29,8 +29,13 @@ def frame_points(obj):
     return (lo + hi) / 2, max(float(np.linalg.norm(hi - lo)) / 2, 1e-6), hi - lo
 
 
-def ensure_camera(scene, center, radius, extent, lens=50.0):
-    """A camera that sees a sphere of ``radius`` about ``center``; top-down for flat outputs."""
+VIEWS = {"ISO": (1.0, -1.2, 0.8), "FRONT": (0.0, -1.0, 0.0), "BACK": (0.0, 1.0, 0.0),
+         "SIDE": (1.0, 0.0, 0.0), "LEFT": (-1.0, 0.0, 0.0), "TOP": (0.0, 0.0, 1.0)}
+
+
+def ensure_camera(scene, center, radius, extent, lens=50.0, view="ISO"):
+    """A camera that sees a sphere of ``radius`` about ``center`` from ``view``; flat outputs
+    (an image, a slice) are seen head-on."""
     cam = bpy.data.objects.get(CAMERA)
     if cam is None or cam.type != 'CAMERA':
         cam = bpy.data.objects.new(CAMERA, bpy.data.cameras.new(CAMERA))
@@ -46,7 +51,11 @@ def ensure_camera(scene, center, radius, extent, lens=50.0):
         direction = Vector([1.0 if i == flat else 0.0 for i in range(3)])
         dist = r / math.tan(half_fov)
     else:
-        direction = Vector((1.0, -1.2, 0.8)).normalized()
+        if view not in VIEWS:
+            raise RenderError(f"view must be one of {sorted(VIEWS)}, got {view!r}")
+        direction = Vector(VIEWS[view]).normalized()
+        if view == "TOP":
+            flat = 2      # the rest pose below looks straight down
     eye = Vector(center) + direction * dist
     if flat == 2:      # looking straight down: the camera's rest pose, image up = world +Y
         rot = Matrix.Identity(4)
@@ -70,13 +79,14 @@ def _sun(scene):
     return sun
 
 
-def workbench(context, obj, path, resolution=(960, 720), engine="WORKBENCH", samples=24):
+def workbench(context, obj, path, resolution=(960, 720), engine="WORKBENCH", samples=24,
+              view="ISO"):
     """Render ``obj`` to ``path`` (PNG) with Workbench (the material's viewport colour) or
     Cycles (glyphs coloured by value through the material). Volume objects are left out of
     the picture so the glyphs show; the scene keeps its own settings otherwise."""
     scene = context.scene
     center, radius, extent = frame_points(obj)
-    ensure_camera(scene, center, radius, extent)
+    ensure_camera(scene, center, radius, extent, view=view)
     r = scene.render
     if engine == "CYCLES":
         r.engine = 'CYCLES'
@@ -97,8 +107,8 @@ def workbench(context, obj, path, resolution=(960, 720), engine="WORKBENCH", sam
     r.film_transparent = False
     if scene.world is None:
         scene.world = bpy.data.worlds.new("World")
-    if engine == "CYCLES":
-        scene.world.color = (0.8, 0.8, 0.8)
+    if engine != "CYCLES":
+        scene.world.color = (0.92, 0.92, 0.92)     # Workbench: glyphs on a light ground
     r.filepath = path
     hidden = [o for o in scene.objects if o.type == 'VOLUME' and not o.hide_render]
     for o in hidden:

@@ -112,11 +112,12 @@ def resolve(context, s) -> Source:
             raise SourceError("choose the folder of image slices in the Scatter glyphs panel")
         vs = tuple(float(v) for v in settings.voxel_size)
         key = ("STACK", os.path.normpath(folder), _stamp(folder), settings.channel, vs,
-               int(s.downsample))
+               settings.top_down, int(s.downsample))
         label = os.path.basename(os.path.normpath(folder)) or "stack"
 
         def read():
             return image_io.read_stack(folder, channel=settings.channel, voxel_size=vs,
-                                       downsample=int(s.downsample))
+                                       downsample=int(s.downsample),
+                                       top_down=settings.top_down)
         return Source("STACK", label, f"STACK:{os.path.normpath(folder)}", key, read, None)
     raise SourceError(f"unknown source kind {kind!r}")

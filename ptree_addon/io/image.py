@@ -392,7 +392,7 @@ def _stack_files(source) -> tuple:
 def read_stack(source, *, channel: str = "LUMINANCE",
                voxel_size: Sequence[float] = (1.0, 1.0, 1.0), budget: Optional[int] = None,
                downsample: int = 1, center: bool = True,
-               use_alpha: bool = True, invert: bool = False) -> Grid:
+               use_alpha: bool = True, invert: bool = False, top_down: bool = False) -> Grid:
     """A stack of equally sized slices as a 3D ``Grid`` of shape (width, height, n_slices)
     / ``downsample``, slice index = z.
 
@@ -402,10 +402,14 @@ def read_stack(source, *, channel: str = "LUMINANCE",
     centred at the origin if ``center``, else its corner sits there. The budget is checked on
     the downsampled grid (from the first slice's size) before the other slices load; slices are
     then read and downsampled a block of ``downsample`` slices at a time, so the full-resolution
-    volume is never held. Every datablock loaded is removed again.
+    volume is never held. Every datablock loaded is removed again. ``top_down``: the first
+    slice is the top of the volume (scanners often run head to foot), so it goes to the
+    largest z and the volume stands upright.
     """
     ch = _check_channel(channel)
     files, label = _stack_files(source)
+    if top_down:
+        files = list(reversed(files))
     k = max(int(downsample), 1)
     vs = np.asarray(voxel_size, dtype=np.float64).reshape(-1)
     if vs.shape != (3,) or not np.all(np.isfinite(vs)) or np.any(vs <= 0):

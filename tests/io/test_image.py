@@ -458,3 +458,24 @@ def test_stack_budget(bpy, clean_scene, tmp_path):
     g = read_stack(folder, budget=need // 3, downsample=k)
     assert g.shape == tuple(-(-s // k) for s in (8, 6, 6))
     np.testing.assert_allclose(g.values.mean(), np.mean(np.arange(1, 7)) / 255, rtol=1e-5)
+
+
+def test_stack_top_down_reverses_the_slices(clean_scene, tmp_path):
+    from ptree_addon.io import image as image_io
+    bpy = pytest.importorskip("bpy")
+    paths = []
+    for i in range(3):
+        img = bpy.data.images.new(f"s{i}", 4, 2, alpha=False)
+        px = np.ones((2, 4, 4), np.float32)
+        px[..., :3] = i / 2.0
+        img.pixels.foreach_set(px.ravel())
+        p = str(tmp_path / f"{i + 1}.png")
+        img.filepath_raw = p
+        img.file_format = 'PNG'
+        img.save()
+        bpy.data.images.remove(img)
+        paths.append(p)
+    up = image_io.read_stack(str(tmp_path))
+    down = image_io.read_stack(str(tmp_path), top_down=True)
+    np.testing.assert_allclose(up.values[0, 0], [0, 0.5, 1], atol=1 / 255)
+    np.testing.assert_allclose(down.values[..., ::-1], up.values)
