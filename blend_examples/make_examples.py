@@ -102,26 +102,32 @@ def main():
     vdb.write_vdb(plume, {"density": density, "velocity": vel}, voxel_size=h, origin=origin)
     out = lambda name: os.path.join(HERE, name)   # noqa: E731
     pic = lambda name: os.path.join(DOCS, f"example_{name}.png")   # noqa: E731
-    batch(["--volume", plume, "--count", "20000", "--orient", "VECTOR", "--glyph", "ARROW",
-           "--out", out("plume.blend"), "--render", pic("plume")])
-    batch(["--volume", plume, "--count", "30000", "--importance", "ISOSURFACE",
+    look = ["--engine", "CYCLES", "--resolution", "640", "480"]
+    batch(["--volume", plume, "--count", "8000", "--orient", "VECTOR", "--glyph", "ARROW",
+           "--scale-by-value", "0.6", "--out", out("plume.blend"), "--render", pic("plume")]
+          + look)
+    batch(["--volume", plume, "--count", "12000", "--importance", "ISOSURFACE",
            "--iso-value", "0.3", "--iso-width", "0.04", "--orient", "GRADIENT",
            "--glyph", "CONE", "--scale-by-value", "0", "--out", out("plume_iso.blend"),
-           "--render", pic("plume_iso")])
-    batch(["--volume", plume, "--count", "10000", "--slice", "Y=0.45", "--orient", "VECTOR",
-           "--glyph", "ARROW", "--out", out("plume_slice.blend"), "--render", pic("plume_slice")])
+           "--render", pic("plume_iso")] + look)
+    batch(["--volume", plume, "--count", "2500", "--slice", "Y=0.45", "--orient", "VECTOR",
+           "--glyph", "ARROW", "--scale-by-value", "0.3", "--out", out("plume_slice.blend"),
+           "--render", pic("plume_slice")] + look)
     stipple = os.path.join(HERE, "stipple.png")
     write_png(stipple, stipple_image())
-    batch(["--image", stipple, "--invert", "--count", "12000", "--orient", "NONE",
+    batch(["--image", stipple, "--invert", "--gamma", "2", "--count", "9000", "--orient", "NONE",
            "--glyph", "ELLIPSOID", "--scale-by-value", "0", "--out", out("stipple.blend"),
-           "--render", pic("stipple")])
+           "--render", pic("stipple"), "--resolution", "720", "480"])
     ct = os.path.join(HERE, "cthead-8bit")
     if os.path.isdir(CTHEAD_SRC) and not os.path.isdir(ct):
-        shutil.copytree(CTHEAD_SRC, ct)
-    batch(["--stack", ct, "--voxel-size", "1", "1", "2", "--count", "40000",
+        os.makedirs(ct)
+        for name in sorted(os.listdir(CTHEAD_SRC)):   # files only, writable copies
+            shutil.copyfile(os.path.join(CTHEAD_SRC, name), os.path.join(ct, name))
+    batch(["--stack", ct, "--voxel-size", "1", "1", "2", "--top-down", "--view", "SIDE",
+           "--count", "30000", "--size", "3.5",
            "--importance", "ISOSURFACE", "--iso-value", "0.45", "--iso-width", "0.05",
            "--orient", "GRADIENT", "--glyph", "CONE", "--scale-by-value", "0",
-           "--out", out("cthead.blend"), "--render", pic("cthead")])
+           "--out", out("cthead.blend"), "--render", pic("cthead")] + look)
     print("examples written to", HERE)
 
 
