@@ -176,6 +176,11 @@ def main(argv=None) -> int:
         print(f"ptree batch: rendered {path}")
     if args.out:
         out = os.path.abspath(args.out)
+        if p.source == "STACK":      # keep the scene portable, like Blender's own paths
+            try:
+                p.stack_folder = bpy.path.relpath(p.stack_folder, start=os.path.dirname(out))
+            except ValueError:       # another drive: stays absolute
+                pass
         bpy.ops.wm.save_as_mainfile(filepath=out, check_existing=False)
         print(f"ptree batch: saved {out}")
     return EXIT_OK

@@ -119,5 +119,7 @@ def resolve(context, s) -> Source:
             return image_io.read_stack(folder, channel=settings.channel, voxel_size=vs,
                                        downsample=int(s.downsample),
                                        top_down=settings.top_down)
-        return Source("STACK", label, f"STACK:{os.path.normpath(folder)}", key, read, None)
+        # identity by folder name, so a .blend that stores the folder relative to itself
+        # still replaces its own output after a move
+        return Source("STACK", label, f"STACK:{label}", key, read, None)
     raise SourceError(f"unknown source kind {kind!r}")
