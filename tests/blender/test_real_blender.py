@@ -75,3 +75,30 @@ def test_batch_in_real_blender(work):
     r = blender(["-b", "--factory-startup", "-P", "ptree_addon/batch.py", "--",
                  "--volume", str(d / "plume.vdb"), "--grid", "heat"])
     assert r.returncode == 1 and "heat" in r.stderr, r.stderr[-2000:]
+
+
+def test_undo_in_a_real_window(work):
+    """Undo needs a window (the bpy wheel has none): scatter in Blender's GUI under Xvfb, undo
+    must remove exactly what the scatter added, redo must bring it back."""
+    import json
+    import time
+    d, _ = work
+    out = d / "undo.json"
+    script = os.path.join(ROOT, "tests", "blender", "realblender_undo_check.py")
+    subprocess.run([TOOL, "gui-start", "-P", script, "--",
+                    str(d / "plume.vdb"), str(out)], cwd=ROOT, stdout=subprocess.DEVNULL,
+                   stderr=subprocess.DEVNULL, timeout=180)   # no pipes: the GUI outlives it
+    try:
+        for _ in range(60):
+            if out.exists():
+                break
+            time.sleep(1)
+    finally:
+        subprocess.run([TOOL, "gui-stop"], cwd=ROOT, capture_output=True, timeout=60)
+        subprocess.run(["pkill", "-f", "Xvfb :99"], capture_output=True)
+    r = json.loads(out.read_text())
+    assert "error" not in r, r.get("error")
+    assert r["scatter"] == ["FINISHED"]
+    assert "plume Glyphs" in r["after"] and "plume Glyphs" not in r["before"]
+    assert r["undone"] == r["before"], r
+    assert r["redone"] == r["after"], r
