@@ -9,8 +9,10 @@ import sys
 import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-TOOL = os.environ.get("REAL_BLENDER_TOOL") or os.path.join(ROOT, "..", "shared", "tools",
-                                                           "real-blender")
+_CANDIDATES = [os.environ.get("REAL_BLENDER_TOOL", ""),
+               os.path.join(ROOT, "..", "shared", "tools", "real-blender"),
+               "/work/shared/tools/real-blender"]
+TOOL = next((c for c in _CANDIDATES if c and os.path.exists(c)), _CANDIDATES[1])
 
 
 def _available():
