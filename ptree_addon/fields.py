@@ -531,7 +531,8 @@ def gradient_at(values, x_index, spacing=None) -> np.ndarray:
 
     Only the voxels the points touch are differentiated, so a few thousand glyphs on a large
     grid cost a few thousand operator evaluations, not a gradient field the size of the grid
-    (which is made instead when the points touch more than half the voxels).
+    (which is made instead when the points would touch more than 1/200 of the voxels:
+    point-wise costs ~1.5 us per voxel, the field ~10 ns).
     """
     f = _as_grid(values)
     x = _as_array(x_index, "x_index")
@@ -541,7 +542,7 @@ def gradient_at(values, x_index, spacing=None) -> np.ndarray:
     x = x.astype(np.float64)
     _check_finite(x, "x_index")
     sp = np.array(_spacing(spacing, k), dtype=np.float64)
-    if x.shape[0] * (1 << k) > f.size // 2:
+    if x.shape[0] * (1 << k) * 200 > f.size:      # cheaper as a whole field (see pipeline)
         return trilinear_at(zucker_hummel_gradient(f, spacing), x)
     lo, t = [], []
     for a in range(k):

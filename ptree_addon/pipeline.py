@@ -130,6 +130,7 @@ class Built:
     importance: np.ndarray
     build_seconds: float
     spacing: np.ndarray = field(default=None)
+    gradient: Optional[np.ndarray] = None   # the Zucker-Hummel field, made on first big need
 
     @property
     def k(self) -> int:
@@ -309,7 +310,14 @@ def _directions(built: Built, x: np.ndarray):
                                 "'velocity') or orient by GRADIENT")
         v = fields.trilinear_at(grid.vectors, x).astype(np.float64)
     else:
-        g_index = fields.gradient_at(grid.values, x)      # (n, k) per index step
+        # point-wise costs ~1.5 us per voxel touched, the whole field ~10 ns per voxel: make
+        # (and keep) the field once the glyphs would touch more than 1/200 of the grid
+        if built.gradient is None and n * (1 << grid.values.ndim) * 200 > grid.values.size:
+            built.gradient = fields.zucker_hummel_gradient(grid.values)
+        if built.gradient is not None:
+            g_index = fields.trilinear_at(built.gradient, x)
+        else:
+            g_index = fields.gradient_at(grid.values, x)  # (n, k) per index step
         # the world gradient of a field given in index coordinates is A^-T g_index for the
         # linear part A of index_to_world (pinv covers an image's 3x2 plane map)
         A = np.asarray(grid.index_to_world, dtype=np.float64)[:3, :grid.values.ndim]
@@ -361,7 +369,8 @@ class TreeCache:
 
     def _trim(self):
         def size(b):
-            return b.tree.nbytes + b.grid.values.nbytes + b.importance.nbytes
+            extra = b.gradient.nbytes if b.gradient is not None else 0
+            return b.tree.nbytes + b.grid.values.nbytes + b.importance.nbytes + extra
         while len(self._items) > self.capacity or (
                 len(self._items) > 1 and sum(size(b) for b in self._items.values())
                 > self.max_bytes):

@@ -6,6 +6,11 @@ low_i) / n_i, and b_0 = low_i, b_n = high_i exactly. Every world coordinate is m
 by those same boundaries (``voxel_index``), so a sample drawn in voxel j is in voxel j when looked up
 again, to the last bit. A coordinate exactly on a voxel boundary (a split plane) belongs to the
 upper voxel; ``high`` itself belongs to the last voxel (the box is closed there).
+
+Smoothing. ``generate``, ``unify``, ``sample``, ``density`` and ``marginal`` take ``order``: 0 (the
+default) is the piecewise-constant tree, 1 and 2 its linear and quadratic B-spline reconstruction
+through the voxel centres, sampled by adding uniform offsets of one voxel width (section 8's urn
+interpretation; the why and the boundary treatment are in ``ptree_addon.core.smooth``).
 """
 from __future__ import annotations
 
@@ -14,6 +19,7 @@ from collections import OrderedDict
 import numpy as np
 
 from . import patterns as _patterns
+from . import smooth as _smooth
 from .build import build, split_thresholds
 from .descend import Levels, descend
 from .errors import PTreeError
@@ -134,6 +140,7 @@ class ProbabilityTree:
         self._levels = Levels(built.threshold, built.child, built.value, built.offsets,
                               built.axes, built.sizes)
         self._planes: OrderedDict = OrderedDict()
+        self._inner = None                 # per node "internal?", for smoothing (built on use)
         return self
 
     # ----------------------------------------------------------------------------- properties
@@ -154,7 +161,8 @@ class ProbabilityTree:
     @property
     def nbytes(self) -> int:
         """Bytes held by the tree's arrays (cached slice trees included)."""
-        return self._levels.nbytes + sum(p[0].nbytes for p in self._planes.values())
+        inner = 0 if self._inner is None else self._inner.nbytes
+        return self._levels.nbytes + inner + sum(p[0].nbytes for p in self._planes.values())
 
     def __repr__(self) -> str:
         return (f"ProbabilityTree(shape={self.shape}, leaves={self.n_leaves}, depth={self.depth}, "
@@ -261,18 +269,41 @@ class ProbabilityTree:
         return out, f
 
     # ------------------------------------------------------------------------------- sampling
-    def generate(self, u):
+    def generate(self, u, order: int = 0):
         """Warp uniforms ``u`` (N, k) in [0, 1] onto the density (the paper's Figure 4).
 
         Returns ``x`` (N, k) inside ``bounds`` and ``pdf`` (N,), the joint density at ``x``.
         The warp is monotone per level, so a stratified ``u`` stays stratified.
+
+        ``order`` 1 or 2 samples the linear or quadratic B-spline reconstruction instead: ``u``
+        is then (N, k * (1 + order)), the first k columns for the warp and then one block of k
+        per offset (see ``smooth``), and ``pdf`` is the smoothed density, reflection included,
+        which ``density(x, order)`` gives too.
         """
+        order = _smooth.check_order(order)
+        if order:
+            u = self._check_u_order(u, self.k, order)
+            node, corner, y = descend(self._levels, np.ascontiguousarray(u[:, :self.k].T))
+            x = self._positions(self._levels, node, corner, y, range(self.k))
+            _smooth.offset(self, x, u[:, self.k:], range(self.k), order)
+            return x, _smooth.density(self, x, order)
         u = self._check_u(u, self.k)
         node, corner, y = descend(self._levels, np.ascontiguousarray(u.T))
         x = self._positions(self._levels, node, corner, y, range(self.k))
         return x, self._levels.value[node].copy()
 
-    def unify(self, u, fixed, exact: bool = True):
+    def _check_u_order(self, u, d: int, order: int, what: str = "u") -> np.ndarray:
+        """u for ``order`` >= 1: (N, d * (1 + order)) columns, with a message that says so."""
+        width = d * (1 + order)
+        shape = np.shape(u)
+        if len(shape) == 2 and shape[1] != width:
+            raise PTreeError(
+                f"{what} must have shape (N, {width}) for order={order}: {d} columns for the "
+                f"warp, then {order} x {d} for the offsets ({d} * (1 + order) in all), got "
+                f"{shape}")
+        return self._check_u(u, width, what)
+
+    def unify(self, u, fixed, exact: bool = True, order: int = 0):
         """Sample the free axes from the conditional density given the fixed ones (Figure 5).
 
         ``fixed``: length k, NaN for a free axis, a world coordinate for a fixed one. ``u`` is
@@ -285,7 +316,22 @@ class ProbabilityTree:
         plane (per voxel layer) and cached. ``exact=False`` is the paper's one-pass Figure 5: free
         splits use the whole node's p0, marginalised over the fixed axes inside the node, which is
         exact only where the density is separable in every node (it may even return pdf 0).
+
+        ``order`` 1 or 2 samples the conditional of the smoothed density (see ``generate``): the
+        plane lies between voxel-centre layers, so the conditional is the mixture of the
+        neighbouring layers' restricted trees, each weighted by its plane mass times the B-spline
+        weight of the fixed coordinates (layers mirrored at the faces, as in ``density``); the
+        free axes then get their offsets. ``u`` is (N, d * (1 + order)) for d free axes (warp
+        columns, then one block of d per offset) or (N, k * (1 + order)) laid out as in
+        ``generate`` (the fixed axes' columns ignored). The layer is picked from the first free
+        uniform, which is then rescaled within the picked layer's share and drives the warp as
+        before: no extra dimension, and its strata map to the layers in order. ``pdf`` is the
+        joint smoothed density; ``marginal(fixed, order)`` the smoothed marginal. Smoothing
+        needs the layers' plane masses, so it requires ``exact=True``.
         """
+        order = _smooth.check_order(order)
+        if order:
+            return self._unify_smooth(u, fixed, exact, order)
         fixed_idx, f = self._check_fixed(fixed)
         free = [a for a in range(self.k) if a not in fixed_idx]
         try:
@@ -318,42 +364,107 @@ class ProbabilityTree:
             x[:, a] = f[a]
         return x, lv.value[node].copy()
 
+    def _unify_smooth(self, u, fixed, exact: bool, order: int):
+        fixed_idx, f = self._check_fixed(fixed)
+        k = self.k
+        free = [a for a in range(k) if a not in fixed_idx]
+        d = len(free)
+        if not exact:
+            raise PTreeError(f"order={order} needs exact=True: the smoothed conditional mixes "
+                             "the neighbouring layers by their plane masses, which only the "
+                             "restricted (exact) trees provide")
+        try:
+            arr = np.asarray(u, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise PTreeError(f"u must be an (N, {d * (1 + order)}) or (N, {k * (1 + order)}) "
+                             "array of numbers") from None
+        if arr.ndim == 2 and d < k and arr.shape[1] == k * (1 + order):
+            arr = arr[:, [blk * k + a for blk in range(1 + order) for a in free]]
+        if not free:                       # nothing to draw: N copies of the point
+            x = np.tile(f, (arr.shape[0] if arr.ndim else 0, 1))
+            return x, _smooth.density(self, x, order)
+        if arr.ndim == 2 and arr.shape[1] != d * (1 + order):
+            raise PTreeError(
+                f"u must have shape (N, {d * (1 + order)}) for order={order} with {d} free "
+                f"axes ({d} warp columns, then {order} x {d} offset columns), or "
+                f"(N, {k * (1 + order)}) laid out as for generate; got {arr.shape}")
+        uf = self._check_u(arr, d * (1 + order))
+        if not fixed_idx:
+            return self.generate(uf, order=order)
+        layers = []
+        for idx, weight in _smooth.layer_mixture(self, {a: f[a] for a in fixed_idx}, order):
+            lv, marg = self._plane(idx)
+            if weight * marg > 0:
+                layers.append((lv, weight * marg))
+        if not layers:
+            raise PTreeError(self._zero_plane_message(f))
+        pick, rest = _smooth.split_uniform(uf[:, 0], np.array([m for _, m in layers]))
+        x = np.empty((uf.shape[0], k))
+        for i in np.unique(pick):
+            rows = np.flatnonzero(pick == i)
+            lv = layers[i][0]
+            urows = np.full((k, rows.size), 0.5)
+            urows[free] = uf[rows, :d].T
+            urows[free[0]] = rest[rows]
+            node, corner, y = descend(lv, urows)
+            x[rows[:, None], free] = self._positions(lv, node, corner, y, free)[:, free]
+        for a in fixed_idx:
+            x[:, a] = f[a]
+        _smooth.offset(self, x, uf[:, d:], free, order)
+        return x, _smooth.density(self, x, order)
+
     def _zero_plane_message(self, f) -> str:
         desc = ", ".join(f"axis {a} = {float(f[a])!r}" for a in range(self.k) if not np.isnan(f[a]))
         return (f"the slice {desc} passes through zero mass: no conditional distribution "
                 "exists there; move the slice to where the importance is positive")
 
-    def density(self, x) -> np.ndarray:
+    def density(self, x, order: int = 0) -> np.ndarray:
         """(N,) joint density of the tree's approximation at world points ``x`` (N, k).
 
-        It integrates to 1 over ``bounds`` and is 0 outside them.
+        It integrates to 1 over ``bounds`` and is 0 outside them. ``order`` 1 or 2: the smoothed
+        density that ``generate(u, order)`` samples, a sum over the 2^k (3^k) voxels around x of
+        their tree densities times tent (quadratic B-spline) weights, the grid mirrored at the
+        faces (see ``smooth``).
         """
+        order = _smooth.check_order(order)
         x = self._check_points(x)
+        if order:
+            return _smooth.density(self, x, order)
         inside = np.all((x >= self.bounds[:, 0]) & (x <= self.bounds[:, 1]), axis=1)
         j = self._voxel_index(x)
         forced = {a: np.ascontiguousarray(j[:, a]) for a in range(self.k)}
         node, _, _ = descend(self._levels, np.zeros((self.k, x.shape[0])), forced=forced)
         return np.where(inside, self._levels.value[node], 0.0)
 
-    def marginal(self, fixed) -> float:
+    def marginal(self, fixed, order: int = 0) -> float:
         """Marginal density of the fixed coordinates: the joint density integrated over the free
         axes (so ``conditional = joint / marginal``). No fixed axis gives 1; all fixed, the
-        joint density at the point."""
+        joint density at the point. ``order``: of the smoothed density, the B-spline-weighted
+        sum of the neighbouring layers' plane masses (mirrored at the faces)."""
+        order = _smooth.check_order(order)
         fixed_idx, f = self._check_fixed(fixed)
         if not fixed_idx:
             return 1.0
         if len(fixed_idx) == self.k:
-            return float(self.density(f[None, :])[0])
+            return float(self.density(f[None, :], order=order)[0])
+        if order:
+            mixture = _smooth.layer_mixture(self, {a: f[a] for a in fixed_idx}, order)
+            return float(sum(weight * self._plane(idx)[1] for idx, weight in mixture))
         return float(self._plane(fixed_idx)[1])
 
     def sample(self, n: int, seed=None, pattern: str = "sobol", fixed=None,
-               return_pdf: bool = False, exact: bool = True):
+               return_pdf: bool = False, exact: bool = True, order: int = 0):
         """``n`` positions (n, k) drawn by warping a ``pattern`` of uniforms.
 
         ``pattern``: ``"random"``, ``"jitter"`` (one point in each of n equal-volume strata, any n)
         or ``"sobol"`` (scrambled Sobol', nested: the first n rows do not depend on how many are
         asked for). ``fixed`` as in :meth:`unify`. The same seed gives the same points everywhere.
+        ``order`` as in :meth:`generate`: the pattern is asked for (1 + order) times as many
+        dimensions, so one stratified point drives both the warp and the offsets.
         """
+        order = _smooth.check_order(order)
+        if order:
+            return self._sample_smooth(n, seed, pattern, fixed, return_pdf, exact, order)
         if pattern not in _patterns.PATTERNS:
             raise PTreeError(f"unknown pattern {pattern!r}: it must be one of "
                              f"{_patterns.PATTERNS}")
@@ -366,6 +477,21 @@ class ProbabilityTree:
             d = self.k - len(fixed_idx)
             u = _patterns.points(pattern, n, max(d, 1), seed)[:, :d]
             x, pdf = self.unify(u, fixed, exact=exact)
+        return (x, pdf) if return_pdf else x
+
+    def _sample_smooth(self, n, seed, pattern, fixed, return_pdf, exact, order):
+        if pattern not in _patterns.PATTERNS:
+            raise PTreeError(f"unknown pattern {pattern!r}: it must be one of "
+                             f"{_patterns.PATTERNS}")
+        seed = _patterns.resolve_seed(seed)
+        if fixed is None:
+            u = _patterns.points(pattern, n, self.k * (1 + order), seed)
+            x, pdf = self.generate(u, order=order)
+        else:
+            fixed_idx, _ = self._check_fixed(fixed)
+            d = (self.k - len(fixed_idx)) * (1 + order)
+            u = _patterns.points(pattern, n, max(d, 1), seed)[:, :d]
+            x, pdf = self.unify(u, fixed, exact=exact, order=order)
         return (x, pdf) if return_pdf else x
 
     # -------------------------------------------------------------------------- plane trees

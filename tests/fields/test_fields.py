@@ -476,3 +476,17 @@ def test_gradient_at_many_points_uses_the_field_and_agrees():
 def test_gradient_at_bad_points():
     with pytest.raises(fields.FieldError, match="x_index"):
         fields.gradient_at(np.ones((4, 4, 4), np.float32), np.zeros((3, 2)))
+
+
+def test_gradient_at_point_wise_path_on_a_large_grid():
+    # 30 points on 40^3 voxels stay under the 1/200 threshold, so only touched voxels are
+    # differentiated; the answer must equal the interpolated whole field
+    rng = np.random.default_rng(13)
+    v = rng.random((40, 40, 40)).astype(np.float32)
+    x = rng.random((30, 3)) * 40
+    x[0] = 0.0
+    x[1] = 40.0
+    assert x.shape[0] * 8 * 200 < v.size
+    np.testing.assert_allclose(fields.gradient_at(v, x, (1.0, 2.0, 0.5)),
+                               fields.trilinear_at(fields.zucker_hummel_gradient(
+                                   v, (1.0, 2.0, 0.5)), x), rtol=1e-5, atol=1e-5)
