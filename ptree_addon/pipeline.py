@@ -16,7 +16,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from . import fields
-from .core import ProbabilityTree, PTreeError
+from .core import ProbabilityTree, PTreeError, smooth
 from .core.patterns import PATTERNS
 from .io.grid import Grid, check_budget
 
@@ -76,6 +76,10 @@ class SampleSettings:
     conditional (``unify``); ``slab`` > 0 (a fraction of the extent) draws from the slab of that
     thickness about the plane instead, exactly: the fixed coordinate from the tree's marginal
     within the slab, then the rest by ``unify`` on its voxel layer.
+
+    ``order`` 0 draws from the tree's piecewise-constant density (glyphs in voxel-shaped blocks);
+    1 and 2 from its linear and quadratic B-spline reconstruction (``ptree_addon.core.smooth``),
+    on a plane and in a slab too, and the pdf is then that smoothed density's.
     """
     count: int = 10000
     seed: int = 0
@@ -84,6 +88,7 @@ class SampleSettings:
     slice_position: float = 0.5
     slab: float = 0.0
     scale_by: str = "VALUE"
+    order: int = 0
 
     def validate(self, k: int = 3) -> "SampleSettings":
         if isinstance(self.count, bool) or not isinstance(self.count, (int, np.integer)):
@@ -97,6 +102,10 @@ class SampleSettings:
             raise SettingsError(f"pattern must be one of {PATTERNS}, got {self.pattern!r}")
         if self.scale_by not in SCALE_BY:
             raise SettingsError(f"scale_by must be one of {SCALE_BY}, got {self.scale_by!r}")
+        if isinstance(self.order, bool) or not isinstance(self.order, (int, np.integer)) \
+                or not 0 <= self.order <= 2:
+            raise SettingsError(f"order must be 0, 1 or 2 (constant, linear or quadratic "
+                                f"B-spline), got {self.order!r}")
         if self.slice_axis is not None:
             if self.slice_axis not in AXES[:k]:
                 raise SettingsError(f"slice axis must be one of {AXES[:k]} for a {k}D grid, "
@@ -210,7 +219,8 @@ def scatter(built: Built, s: SampleSettings) -> Scatter:
     t0 = time.perf_counter()
     n = int(s.count)
     if s.slice_axis is None:
-        x, pdf = tree.sample(n, seed=s.seed, pattern=s.pattern, return_pdf=True)
+        x, pdf = tree.sample(n, seed=s.seed, pattern=s.pattern, return_pdf=True,
+                             order=int(s.order))
         pdf_world = pdf / _volume_scale(built.grid, range(tree.k))
     else:
         x, pdf_world = _slice(built, s, n)
@@ -249,14 +259,20 @@ def _slice(built: Built, s: SampleSettings, n: int):
     pos = float(s.slice_position) * na
     pos = min(pos, np.nextafter(float(na), 0.0))   # the far face belongs to the last layer
     fixed = np.full(tree.k, np.nan)
+    order = int(s.order)
     if s.slab <= 0.0:
         fixed[a] = pos
-        x, joint = tree.unify(_free_uniforms(s, n, len(free)), fixed)
-        marg = tree.marginal(fixed)
+        x, joint = tree.unify(_free_uniforms(s, n, len(free) * (1 + order)), fixed, order=order)
+        marg = tree.marginal(fixed, order=order)
         return x, joint / marg / area
+    half = 0.5 * float(s.slab) * na
+    if order:
+        # the smoothed density restricted to the slab, exactly (see core.smooth.slab)
+        x, joint, total = smooth.slab(tree, _free_uniforms(s, n, 1 + len(free) * (1 + order)),
+                                      a, max(0.0, pos - half), min(float(na), pos + half), order)
+        return x, joint / total / (area * _volume_scale(built.grid, [a]))
     # slab: the tree's density is constant along the axis within a voxel layer, so the layer's
     # mass inside the slab is its marginal times the overlap; draw layers, then unify per layer
-    half = 0.5 * float(s.slab) * na
     lo, hi = max(0.0, pos - half), min(float(na), pos + half)
     layers = np.arange(int(np.floor(lo)), int(np.ceil(hi)))
     overlap = np.minimum(layers + 1.0, hi) - np.maximum(layers.astype(float), lo)
@@ -354,6 +370,11 @@ class TreeCache:
             self._items.move_to_end(key)
             self.hits += 1
         return built
+
+    def put(self, key, built: Built) -> None:
+        self._items[key] = built
+        self._items.move_to_end(key)
+        self._trim()
 
     def get_or_build(self, key, read: Callable[[], Grid], settings: BuildSettings,
                      progress: Optional[Callable] = None) -> Built:

@@ -5,6 +5,7 @@ an error is reported in the status bar with the scene untouched. Settings come f
 operator's own properties (the redo panel and script keywords); any not given are taken from the
 scene's panel settings, and a successful run writes them back so the panel shows what was done.
 """
+import threading
 import time
 from dataclasses import asdict
 
@@ -53,11 +54,37 @@ class _Progress:
         return False
 
 
+class BuildJob(threading.Thread):
+    """``pipeline.build`` on a grid already read: numpy and the core only (no bpy), so it may
+    run beside Blender's main thread. A PTreeError is kept for the operator to report."""
+
+    def __init__(self, grid, bset, key):
+        super().__init__(daemon=True, name="ptree build")
+        self.grid, self.bset, self.key = grid, bset, key
+        self.built = None
+        self.error = None
+        self.fraction = 0.0
+        self.cancelled = False
+
+    def _progress(self, fraction):
+        self.fraction = fraction
+
+    def run(self):
+        try:
+            self.built = pipeline.build(self.grid, self.bset, self._progress)
+        except PTreeError as e:
+            self.error = e
+        except MemoryError:
+            self.error = PTreeError("out of memory while building the tree: raise Downsample")
+
+
 def get_built(context, src, bset):
     """The cached tree of (source, build settings), built on a miss; and whether it was hit."""
     key = pipeline.TreeCache.key(src.key, bset)
     built = pipeline.CACHE.get(key)
-    cached = built is not None
+    cached = built is not None and not getattr(built, "fresh", False)
+    if built is not None:
+        built.fresh = False
     if built is None:
         with _Progress(context) as progress:
             built = pipeline.CACHE.get_or_build(key, src.read, bset, progress)
@@ -180,6 +207,58 @@ class PTREE_OT_scatter_glyphs(bpy.types.Operator):
         _store_to_scene(self, context, names)
         self.report({'INFO'}, summary(f))
         return {'FINISHED'}
+
+    # A click in the panel: a tree that is not cached yet is built in a worker thread while
+    # Blender stays responsive, so Esc can cancel it. The scene is only written once the tree
+    # is there, so a cancel leaves nothing behind.
+    def invoke(self, context, event):
+        _fill_from_scene(self, context, props.SETTINGS_NAMES)
+        if context.window is None:
+            return self.execute(context)
+        try:
+            src = sources.resolve(context, self)
+            bset = build_settings(self)
+            key = pipeline.TreeCache.key(src.key, bset)
+            if pipeline.CACHE.get(key) is not None:
+                return self.execute(context)
+            grid = src.read()          # datablocks and files: on Blender's own thread
+        except PTreeError as e:
+            self.report({'ERROR'}, str(e))
+            return {'CANCELLED'}
+        self._job = BuildJob(grid, bset, key)
+        self._job.start()
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(0.1, window=context.window)
+        wm.progress_begin(0, 100)
+        wm.modal_handler_add(self)
+        context.workspace.status_text_set("Building the probability tree... (Esc to cancel)")
+        return {'RUNNING_MODAL'}
+
+    def _end_modal(self, context):
+        wm = context.window_manager
+        wm.event_timer_remove(self._timer)
+        wm.progress_end()
+        context.workspace.status_text_set(None)
+
+    def modal(self, context, event):
+        job = self._job
+        if event.type == 'ESC':
+            job.cancelled = True       # the thread finishes on its own; its tree is dropped
+            self._end_modal(context)
+            self.report({'WARNING'}, "Scatter cancelled: the scene is unchanged")
+            return {'CANCELLED'}
+        if event.type != 'TIMER':
+            return {'PASS_THROUGH'}
+        context.window_manager.progress_update(int(100 * job.fraction))
+        if job.is_alive():
+            return {'RUNNING_MODAL'}
+        self._end_modal(context)
+        if job.error is not None:
+            self.report({'ERROR'}, str(job.error))
+            return {'CANCELLED'}
+        job.built.fresh = True         # built by this click: the figures show its build time
+        pipeline.CACHE.put(job.key, job.built)
+        return self.execute(context)
 
     def draw(self, context):
         layout = self.layout

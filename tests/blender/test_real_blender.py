@@ -104,3 +104,39 @@ def test_undo_in_a_real_window(work):
     assert "plume Glyphs" in r["after"] and "plume Glyphs" not in r["before"]
     assert r["undone"] == r["before"], r
     assert r["redone"] == r["after"], r
+
+
+def test_escape_cancels_a_build_and_leaves_nothing(work):
+    """A panel click builds in a worker thread; Esc during it must cancel with the scene as it
+    was, and a second click must then run to the end (real window, simulated Esc)."""
+    import json
+    import time
+    d, _ = work
+    import numpy as np
+    from ptree_addon.io import vdb
+    big = d / "big.vdb"
+    if not big.exists():
+        n = 192            # a build of about half a second here, long enough to press Esc
+        i = (np.arange(n) + 0.5) / n
+        x, y, z = np.meshgrid(i, i, i, indexing="ij")
+        v = np.exp(-((x - 0.5) ** 2 + (y - 0.5) ** 2 + (z - 0.5) ** 2) / 0.05)
+        vdb.write_vdb(str(big), {"density": v.astype(np.float32)}, voxel_size=1.0 / n)
+    out = d / "cancel.json"
+    script = os.path.join(ROOT, "tests", "blender", "realblender_cancel_check.py")
+    subprocess.run([TOOL, "gui-start", "--enable-event-simulate", "-P", script, "--",
+                    str(big), str(out)], cwd=ROOT, stdout=subprocess.DEVNULL,
+                   stderr=subprocess.DEVNULL, timeout=180)
+    try:
+        for _ in range(90):
+            if out.exists():
+                break
+            time.sleep(1)
+    finally:
+        subprocess.run([TOOL, "gui-stop"], cwd=ROOT, capture_output=True, timeout=60)
+        subprocess.run(["pkill", "-f", "Xvfb :99"], capture_output=True)
+    r = json.loads(out.read_text())
+    assert "error" not in r, r.get("error")
+    assert r["invoke"] == ["RUNNING_MODAL"], r
+    assert r["after_cancel"] == r["before"], r
+    assert "big Glyphs" in r["after_finish"], r
+    assert r["figures"]["count"] == 500 and not r["figures"]["cached"], r
