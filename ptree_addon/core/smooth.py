@@ -12,8 +12,9 @@ B-spline, the sampled density is
 x_j the voxel centres and R_o the unit-integral centred B-spline of degree o: the box (o = 0,
 the tree itself), the tent on [-1, 1] (o = 1: multilinear interpolation of the voxel densities
 between the voxel centres) and the quadratic B-spline on [-3/2, 3/2] (o = 2: a C1 approximation,
-which does not interpolate). Evaluating (1) at a point takes (o + 1)^k voxel densities, looked up
-in the tree (``lookup``): the density is a sum of basis functions, as the paper says.
+which does not interpolate). Evaluating (1) at a point takes (o + 1)^k voxel densities, from the
+tree (``lookup``) or a per-voxel table of it (``voxel_densities``): the density is a sum of basis
+functions, as the paper says.
 
 Boundary: reflection. An offset sample that leaves ``bounds`` is mirrored back at the face it
 crossed (per axis; offsets never exceed one voxel, so one mirror suffices even for a one-voxel
@@ -22,9 +23,11 @@ is (1) for the grid extended by mirroring at every face (voxel -1 is voxel 0, vo
 n - 1, ...), folded back: the kernel is symmetric, so the image of a sample mirrored at a face is
 the sample of the mirrored grid. Hence ``density`` folds the tap indices (``fold``) and the
 reflected contributions simply add. Near a face the reconstruction therefore has zero slope
-across the face (Neumann), rather than sagging towards zero as a clamp to the box or a zero
-extension would do. A mirrored coordinate that rounds onto ``high`` is put one ulp below it, so
-every coordinate keeps the voxel convention of ``tree`` (x < high).
+across the face (Neumann). The alternatives are worse: clamping piles mass onto the face,
+dropping what leaves loses mass (renormalising then depends on the whole grid), and re-drawing
+the offset gives a density with a per-voxel acceptance factor and no simple sum like (1).
+Mirroring costs two comparisons per axis. A mirrored coordinate that rounds onto ``high``
+is put one ulp below it, so every coordinate keeps the voxel convention of ``tree`` (x < high).
 
 Stratification. The offsets are further dimensions of the same uniform point: ``generate`` takes
 u (N, k * (1 + order)), the first k columns for the warp and then one block of k per offset, so a
@@ -34,7 +37,8 @@ piecewise-constant one (the paper's warning); tests/core/test_smooth.py measures
 
 Adaptive trees (``tolerance > 0``): the offsets are scaled to the finest voxel, not to the leaf,
 everywhere: (1) then holds with c_j the leaf's density at voxel j, one kernel everywhere, and the
-smoothing blurs leaf edges by at most a voxel or so, not by a leaf's width.
+smoothing blurs leaf edges by at most one voxel (half a voxel for order 1), not by a leaf's
+width: the reconstruction of the same approximation the tree samples at order 0.
 """
 from __future__ import annotations
 
@@ -42,11 +46,12 @@ import itertools
 
 import numpy as np
 
-from .descend import Levels
+from .descend import Levels, descend
 from .errors import PTreeError
 from .patterns import ONE_MINUS_EPSILON
 
 ORDERS = (0, 1, 2)
+DENSE_MAX_BYTES = 256 << 20      # the largest per-voxel table ``voxel_densities`` builds
 _CHUNK = 1 << 16
 
 
@@ -137,18 +142,17 @@ def _centre_coordinate(tree, a: int, xa):
 # ------------------------------------------------------------------------------- densities
 def _inner(tree) -> np.ndarray:
     """Per node: is it internal (cached on the tree, built on first use)."""
-    inner = getattr(tree, "_inner", None)
+    inner = tree._smooth_cache.get("inner")
     if inner is None:
         inner = ~np.isnan(tree._levels.threshold)
-        tree._inner = inner
+        tree._smooth_cache["inner"] = inner
     return inner
 
 
 def lookup(lv: Levels, inner: np.ndarray, idx: np.ndarray) -> np.ndarray:
     """Leaf densities at voxel indices ``idx`` (k, N), all inside the grid.
 
-    A descent by position only: no uniforms, no intervals, just the index's bit at each level
-    (the cheap core of ``density``, which calls it (order + 1)^k times).
+    A descent by position only: no uniforms, no intervals, just the index's bit at each level.
     """
     n = idx.shape[1]
     out = np.empty(n)
@@ -166,22 +170,73 @@ def lookup(lv: Levels, inner: np.ndarray, idx: np.ndarray) -> np.ndarray:
     return out
 
 
+def voxel_densities(tree):
+    """The tree's density per voxel as a flat array, or None where that would cost too much.
+
+    ``density`` needs (order + 1)^k voxel densities per point. A descent costs one random gather
+    per level (21 levels for 128^3: ~0.18 s per million lookups here), a flat table one gather.
+    An exact tree holds about 40 bytes per voxel (two nodes of threshold, child and value), so an
+    8-byte table adds ~20%; it is built (once, by ``lookup``) only while it is at most half the
+    tree's own bytes and under DENSE_MAX_BYTES, so a compressed adaptive tree or a huge grid keeps
+    the descent. Same leaf values either way: the result does not depend on the choice.
+    """
+    if "dense" in tree._smooth_cache:
+        return tree._smooth_cache["dense"]
+    size = int(np.prod(tree._n))
+    dense = None
+    if 8 * size <= min(tree._levels.nbytes // 2, DENSE_MAX_BYTES):
+        inner = _inner(tree)
+        dense = np.empty(size)
+        step = 1 << 20
+        for s in range(0, size, step):
+            flat = np.arange(s, min(size, s + step), dtype=np.int64)
+            idx = np.array(np.unravel_index(flat, tree.shape), dtype=np.int64)
+            dense[s:s + flat.size] = lookup(tree._levels, inner, idx)
+        tree._smooth_cache.pop("inner")            # only the descent needs it
+    tree._smooth_cache["dense"] = dense
+    return dense
+
+
 def density(tree, x: np.ndarray, order: int) -> np.ndarray:
-    """(1) with reflection at the faces, at checked points ``x`` (N, k); 0 outside the box."""
+    """(1) with reflection at the faces, at checked points ``x`` (N, k); 0 outside the box.
+
+    In chunks of points, so the (order + 1) * k tap arrays stay in cache and memory stays flat.
+    """
+    out = np.empty(x.shape[0])
+    for s in range(0, x.shape[0], _CHUNK):
+        out[s:s + _CHUNK] = _density_chunk(tree, x[s:s + _CHUNK], order)
+    return out
+
+
+def _density_chunk(tree, x: np.ndarray, order: int) -> np.ndarray:
     k = tree.k
+    n_pts = x.shape[0]
     inside = np.all((x >= tree.bounds[:, 0]) & (x <= tree.bounds[:, 1]), axis=1)
     xin = np.where(inside[:, None], x, tree.bounds[:, 0])        # any point: masked below
     per_axis = [taps(_centre_coordinate(tree, a, xin[:, a]), int(tree._n[a]), order)
                 for a in range(k)]
-    inner = _inner(tree)
-    total = np.zeros(x.shape[0])
-    idx = np.empty((k, x.shape[0]), dtype=np.int64)
+    dense = voxel_densities(tree)
+    total = np.zeros(n_pts)
+    if dense is not None:
+        strides = np.cumprod((list(tree.shape[1:]) + [1])[::-1])[::-1]
+        per_axis = [[(j * int(strides[a]), wgt) for j, wgt in taps_a]
+                    for a, taps_a in enumerate(per_axis)]
+        for combo in itertools.product(range(order + 1), repeat=k):
+            flat, weight = per_axis[0][combo[0]]
+            weight = weight.copy()
+            for a in range(1, k):
+                j, wgt = per_axis[a][combo[a]]
+                flat = flat + j
+                weight *= wgt
+            total += weight * dense[flat]
+        return np.where(inside, total, 0.0)
+    idx = np.empty((k, n_pts), dtype=np.int64)
     for combo in itertools.product(range(order + 1), repeat=k):
-        weight = np.ones(x.shape[0])
+        weight = np.ones(n_pts)
         for a, c in enumerate(combo):
             idx[a] = per_axis[a][c][0]
             weight *= per_axis[a][c][1]
-        total += weight * lookup(tree._levels, inner, idx)
+        total += weight * lookup(tree._levels, _inner(tree), idx)
     return np.where(inside, total, 0.0)
 
 
@@ -253,8 +308,6 @@ def slab(tree, u, axis: int, lo: float, hi: float, order: int):
     columns). Returns x, the joint density (1) at x and the slab's mass (divide the first by the
     second for the density of the restricted distribution).
     """
-    from .descend import descend            # local: tree imports this module
-
     order = check_order(order)
     k = tree.k
     free = [b for b in range(k) if b != axis]
@@ -280,7 +333,8 @@ def slab(tree, u, axis: int, lo: float, hi: float, order: int):
     layers, c_lo, c_hi, mass = layers[keep], c_lo[keep], c_hi[keep], mass[keep]
     total = float(mass.sum())
     if not total > 0:
-        raise PTreeError(f"the slab [{lo!r}, {hi!r}] on axis {axis} holds no mass")
+        raise PTreeError(f"the slab [{lo!r}, {hi!r}] on axis {axis} holds no mass: move or "
+                         "widen it to where the importance is positive")
     pick, rest = split_uniform(u[:, 0], mass)
     t = kernel_inverse_cdf(c_lo[pick] + rest * (c_hi[pick] - c_lo[pick]), order)
     x = np.empty((u.shape[0], k))

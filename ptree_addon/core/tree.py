@@ -140,7 +140,7 @@ class ProbabilityTree:
         self._levels = Levels(built.threshold, built.child, built.value, built.offsets,
                               built.axes, built.sizes)
         self._planes: OrderedDict = OrderedDict()
-        self._inner = None                 # per node "internal?", for smoothing (built on use)
+        self._smooth_cache: dict = {}      # lookup tables of ``smooth`` (built on first use)
         return self
 
     # ----------------------------------------------------------------------------- properties
@@ -160,9 +160,10 @@ class ProbabilityTree:
 
     @property
     def nbytes(self) -> int:
-        """Bytes held by the tree's arrays (cached slice trees included)."""
-        inner = 0 if self._inner is None else self._inner.nbytes
-        return self._levels.nbytes + inner + sum(p[0].nbytes for p in self._planes.values())
+        """Bytes held by the tree's arrays (cached slice trees and smoothing tables included)."""
+        tables = sum(t.nbytes for t in self._smooth_cache.values() if t is not None)
+        return (self._levels.nbytes + tables
+                + sum(p[0].nbytes for p in self._planes.values()))
 
     def __repr__(self) -> str:
         return (f"ProbabilityTree(shape={self.shape}, leaves={self.n_leaves}, depth={self.depth}, "
@@ -463,23 +464,6 @@ class ProbabilityTree:
         dimensions, so one stratified point drives both the warp and the offsets.
         """
         order = _smooth.check_order(order)
-        if order:
-            return self._sample_smooth(n, seed, pattern, fixed, return_pdf, exact, order)
-        if pattern not in _patterns.PATTERNS:
-            raise PTreeError(f"unknown pattern {pattern!r}: it must be one of "
-                             f"{_patterns.PATTERNS}")
-        seed = _patterns.resolve_seed(seed)
-        if fixed is None:
-            u = _patterns.points(pattern, n, self.k, seed)
-            x, pdf = self.generate(u)
-        else:
-            fixed_idx, _ = self._check_fixed(fixed)
-            d = self.k - len(fixed_idx)
-            u = _patterns.points(pattern, n, max(d, 1), seed)[:, :d]
-            x, pdf = self.unify(u, fixed, exact=exact)
-        return (x, pdf) if return_pdf else x
-
-    def _sample_smooth(self, n, seed, pattern, fixed, return_pdf, exact, order):
         if pattern not in _patterns.PATTERNS:
             raise PTreeError(f"unknown pattern {pattern!r}: it must be one of "
                              f"{_patterns.PATTERNS}")
