@@ -128,7 +128,27 @@ def main():
            "--importance", "ISOSURFACE", "--iso-value", "0.45", "--iso-width", "0.05",
            "--orient", "GRADIENT", "--glyph", "CONE", "--scale-by-value", "0",
            "--out", out("cthead.blend"), "--render", pic("cthead")] + look)
+    smoothing_pair(pic)
     print("examples written to", HERE)
+
+
+def smoothing_pair(pic):
+    """The same coarse 24^3 volume, 10^5 glyphs in a slab one voxel thick, at order 0 (the
+    voxel blocks show) and order 1 (tent B-spline: they do not). Writes docs/example_order*.png."""
+    import tempfile
+    from ptree_addon.io import vdb
+    n = 24
+    i = (np.arange(n) + 0.5) / n
+    X, Y, Z = np.meshgrid(i, i, i, indexing="ij")
+    v = (np.exp(-((X - 0.35) ** 2 + (Y - 0.5) ** 2 + (Z - 0.4) ** 2) / 0.02)
+         + 0.7 * np.exp(-((X - 0.7) ** 2 + (Y - 0.5) ** 2 + (Z - 0.65) ** 2) / 0.01))
+    path = os.path.join(tempfile.mkdtemp(), "coarse.vdb")
+    vdb.write_vdb(path, {"density": v.astype(np.float32)}, voxel_size=1.0 / n)
+    for order in (0, 1):
+        batch(["--volume", path, "--count", "100000", "--slice", "Y=0.5", "--slab", str(1 / n),
+               "--order", str(order), "--orient", "NONE", "--glyph", "CUBE", "--size", "0.004",
+               "--scale-by-value", "0", "--view", "FRONT", "--render", pic(f"order{order}"),
+               "--resolution", "480", "480"])
 
 
 if __name__ == "__main__":

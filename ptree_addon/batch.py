@@ -60,6 +60,8 @@ def parser():
     p.add_argument("--count", type=_positive_int, default=5000)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--pattern", choices=("sobol", "jitter", "random"), default="sobol")
+    p.add_argument("--order", type=int, choices=(0, 1, 2), default=0,
+                   help="smoothing: 0 voxels, 1 linear, 2 quadratic B-spline")
     p.add_argument("--importance", choices=("VALUE", "ISOSURFACE", "GRADIENT"),
                    type=str.upper, default="VALUE")
     p.add_argument("--iso-value", type=float, default=0.5)
@@ -142,7 +144,8 @@ def main(argv=None) -> int:
                             ("gamma", args.gamma), ("negatives", args.negatives),
                             ("tolerance", args.tolerance), ("downsample", args.downsample),
                             ("orient", args.orient), ("scale_by", args.scale_by),
-                            ("glyph", args.glyph), ("scale_by_value", args.scale_by_value)):
+                            ("glyph", args.glyph), ("scale_by_value", args.scale_by_value),
+                            ("order", str(args.order))):
             setattr(p, name, value)
         if args.size is not None:
             p.glyph_size = args.size

@@ -117,7 +117,8 @@ def run(context, s, role="SCATTER", slice_settings=None):
     bset = build_settings(s)
     built, cached = get_built(context, src, bset)
     samp = pipeline.SampleSettings(count=int(s.count), seed=int(s.seed), pattern=s.pattern,
-                                   scale_by=s.scale_by, **(slice_settings or {}))
+                                   scale_by=s.scale_by, order=int(s.order),
+                                   **(slice_settings or {}))
     sc = pipeline.scatter(built, samp)
     glyph_obj = glyph_for(scene, s)
     mat = material.ensure_material()
@@ -263,7 +264,7 @@ class PTREE_OT_scatter_glyphs(bpy.types.Operator):
     def draw(self, context):
         layout = self.layout
         layout.use_property_split = True
-        for name in ("count", "seed", "pattern", "importance", "tolerance", "orient",
+        for name in ("count", "seed", "pattern", "order", "importance", "tolerance", "orient",
                      "scale_by", "glyph", "glyph_size", "scale_by_value", "align_axis"):
             layout.prop(self, name)
         if self.importance == "ISOSURFACE":

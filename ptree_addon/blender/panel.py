@@ -87,6 +87,7 @@ class PTREE_PT_scatter_glyphs(_Sidebar, bpy.types.Panel):
         col.prop(p, "count")
         col.prop(p, "seed")
         col.prop(p, "pattern")
+        col.prop(p, "order")
 
         row = layout.row(align=True)
         row.scale_y = 1.4

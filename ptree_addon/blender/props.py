@@ -42,6 +42,11 @@ GLYPH_ITEMS = [
     ("ARROW", "Arrow", ""), ("CONE", "Cone", ""), ("ELLIPSOID", "Ellipsoid", ""),
     ("CUBE", "Cube", ""), ("OBJECT", "Object", "A mesh object of your own"),
 ]
+ORDER_ITEMS = [
+    ("0", "Voxels", "Constant per voxel: exact to the grid (glyphs show the voxel blocks)"),
+    ("1", "Linear", "Tent (linear B-spline) through the voxel centres: no voxel steps"),
+    ("2", "Quadratic", "Quadratic B-spline: smoother still"),
+]
 AXIS_ITEMS = [("X", "X", ""), ("Y", "Y", ""), ("Z", "Z", "")]
 CHANNEL_ITEMS = [(c, c.title() if len(c) > 1 else c, "") for c in CHANNELS]
 PLANE_ITEMS = [
@@ -58,6 +63,8 @@ def sample_props():
         "seed": IntProperty(name="Seed", default=0, min=0),
         "pattern": EnumProperty(name="Pattern", items=PATTERN_ITEMS, default="sobol"),
         "scale_by": EnumProperty(name="Scale by", items=SCALE_ITEMS, default="VALUE"),
+        "order": EnumProperty(name="Smoothing", items=ORDER_ITEMS, default="0",
+                              description="Reconstruction the glyph density follows"),
     }
 
 

@@ -300,3 +300,13 @@ def test_operator_properties_fill_the_redo_panel_from_the_scene(scene, tmp_path)
     assert len(outputs()[0].data.vertices) == 321
     bpy.ops.ptree.scatter_glyphs(count=123)
     assert scene.ptree.count == 123          # what was done shows in the panel
+
+
+def test_smoothing_order_from_the_operator(scene, tmp_path):
+    volume_object(tmp_path, two_blobs(16))
+    assert bpy.ops.ptree.scatter_glyphs(count=400, order="1") == {'FINISHED'}
+    obj = outputs()[0]
+    assert instances_of(obj).shape[0] == 400
+    settings = __import__("json").loads(obj["ptree_settings"])
+    assert settings["sample"]["order"] == 1
+    assert scene.ptree.order == "1"

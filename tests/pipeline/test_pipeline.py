@@ -226,3 +226,28 @@ def test_cache_reuses_the_tree_for_sampling_changes():
         s3 = pipeline.BuildSettings(orient="NONE", tolerance=t)
         cache.get_or_build(cache.key(("test", 1), s3), read, s3)
     assert len(cache) == 2      # capacity holds
+
+
+@pytest.mark.parametrize("order", [1, 2])
+def test_smoothed_scatter_pdf_is_the_smoothed_density(order):
+    v = _blob((6, 5, 4))
+    M = _affine()
+    g = _grid(v, M)
+    built = pipeline.build(g, pipeline.BuildSettings(orient="NONE"))
+    sc = pipeline.scatter(built, pipeline.SampleSettings(count=3000, seed=4, order=order))
+    x = _index_points(g, sc.positions)
+    assert np.all(x >= -1e-4) and np.all(x <= np.array(v.shape) + 1e-4)
+    want = built.tree.density(sc.meta["index_points"], order=order) / abs(
+        np.linalg.det(M[:3, :3]))
+    np.testing.assert_allclose(sc.pdf, want, rtol=1e-5)
+
+
+def test_smoothed_slice_stays_on_the_plane_with_the_conditional_pdf():
+    v = _blob((6, 5, 8))
+    built = pipeline.build(_grid(v), pipeline.BuildSettings(orient="NONE"))
+    sc = pipeline.scatter(built, pipeline.SampleSettings(
+        count=2000, seed=1, slice_axis="Z", slice_position=0.4, order=1))
+    np.testing.assert_allclose(sc.positions[:, 2], 0.4 * 8, atol=1e-5)
+    fixed = [np.nan, np.nan, 0.4 * 8]
+    joint = built.tree.density(sc.meta["index_points"], order=1)
+    np.testing.assert_allclose(sc.pdf, joint / built.tree.marginal(fixed, order=1), rtol=1e-5)
