@@ -480,16 +480,21 @@ def trilinear_at(field, x_index) -> np.ndarray:
         lo.append(i0)
         t.append(u - i0)
     tail = f.shape[k:]
+    # one flat gather per corner (cheaper than a k-array fancy index); float64 weights and
+    # sum, so constant fields stay exact and results stay within the field's range
+    strides = np.cumprod((1,) + f.shape[:k][::-1])[:k][::-1]
+    flat = f.reshape((-1,) + tail)
     acc = np.zeros((x.shape[0],) + tail, dtype=np.float64)
     for corner in range(1 << k):                         # 2^k corners, vectorised over points
-        idx, w = [], np.ones(x.shape[0])
+        index = np.zeros(x.shape[0], dtype=np.intp)
+        w = np.ones(x.shape[0])
         for a in range(k):
             up = (corner >> a) & 1
-            idx.append(np.minimum(lo[a] + up, f.shape[a] - 1))
-            w = w * (t[a] if up else 1.0 - t[a])
-        vals = _looked_up(f[tuple(idx)], "trilinear_at").astype(np.float64)
-        acc += vals * w.reshape((-1,) + (1,) * len(tail))
-    return acc.astype(np.float32)
+            index += np.minimum(lo[a] + up, f.shape[a] - 1) * int(strides[a])
+            w *= t[a] if up else 1.0 - t[a]
+        acc += flat[index] * w.reshape((-1,) + (1,) * len(tail))
+    # a NaN or inf read anywhere (even at weight 0) leaves a non-finite sum
+    return _looked_up(acc, "trilinear_at").astype(np.float32)
 
 
 def _zh_at_voxels(f: np.ndarray, idx: np.ndarray) -> np.ndarray:
