@@ -29,7 +29,11 @@ Where the constants come from: ``FITTED`` was fitted to the measured TV (mean ov
 of the bench study ``tests/benchmarks/error_vs_time.py`` (full run, recorded in
 ``docs/error_vs_time.md``): blobs 128^3, stiff 64^3, the bundled plume (k = 3), a CT slice (k = 2)
 and a 1-D profile, at 8 and 32 bins per axis, N = 10^3 .. 10^6, points with n >= 4 x the occupied
-bins. ``random`` uses the binomial law above (the fit agreed with it to within a few percent).
+bins (26 points for k = 3, 12 for k = 2, 14 for k = 1). The law fits each pattern to within an
+RMS factor of 1.04 - 1.16. ``random`` uses the binomial law above: the free fit gave C = 0.399,
+alpha = 0.500 in 2-D and 3-D (0.389 in 1-D). The measured exponents sit near the stratification
+argument for jitter (0.64, 0.76, 1.02 against 2/3, 3/4, 1) and above it for sobol (0.78, 0.88,
+0.95). Refit by rerunning the study; its report prints the fitted values beside these.
 """
 from __future__ import annotations
 
@@ -44,15 +48,15 @@ from .core.patterns import PATTERNS
 #: random: the binomial law. jitter, sobol: fitted (see the module docstring; the fit's spread
 #: about the law, as a factor, is in docs/error_vs_time.md).
 FITTED = {
-    ("random", 1): (1.0 / math.sqrt(2.0 * math.pi), 0.5),
-    ("random", 2): (1.0 / math.sqrt(2.0 * math.pi), 0.5),
-    ("random", 3): (1.0 / math.sqrt(2.0 * math.pi), 0.5),
-    ("jitter", 1): (0.25, 1.0),
-    ("jitter", 2): (0.25, 0.75),
-    ("jitter", 3): (0.25, 2.0 / 3.0),
-    ("sobol", 1): (0.25, 1.0),
-    ("sobol", 2): (0.25, 0.75),
-    ("sobol", 3): (0.25, 2.0 / 3.0),
+    ("random", 1): (1.0 / math.sqrt(2.0 * math.pi), 0.5),     # fit: 0.389, 0.500
+    ("random", 2): (1.0 / math.sqrt(2.0 * math.pi), 0.5),     # fit: 0.399, 0.500
+    ("random", 3): (1.0 / math.sqrt(2.0 * math.pi), 0.5),     # fit: 0.399, 0.500
+    ("jitter", 1): (0.235, 1.015),                            # spread x1.05 (14 points)
+    ("jitter", 2): (0.352, 0.755),                            # spread x1.04 (12 points)
+    ("jitter", 3): (0.363, 0.635),                            # spread x1.09 (26 points)
+    ("sobol", 1): (0.267, 0.945),                             # spread x1.10 (14 points)
+    ("sobol", 2): (0.346, 0.880),                             # spread x1.07 (12 points)
+    ("sobol", 3): (0.359, 0.780),                             # spread x1.16 (26 points)
 }
 
 _MAX_CELLS = 1 << 24          # bins^k above this is refused (a histogram that large is a mistake)
@@ -123,19 +127,24 @@ def estimated_tv(n, pattern: str, k: int = 3, bins: int = 8, masses=None) -> flo
 
     ``masses`` (optional, shape (bins,)*k): the target's bin masses (e.g. ``tree_bin_masses``);
     without it the mass is taken as spread evenly over the bins, the worst case. The law holds
-    for n well above the number of occupied bins; below, the estimate is capped at 1 (it is then
-    only a bound: the TV of n points over m >> n equal bins is about 1 - n/m).
+    for n well above the number of occupied bins; below, a stratified pattern's estimate is capped
+    by random's and every estimate at 1 (it is then only a bound: the TV of n points over
+    m >> n equal bins is about 1 - n/m). For a panel, ``masses=bin_masses(importance, bins)``
+    costs one pass over the grid (tens of ms at 256^3) and is reusable for every n.
     """
     n = _int(n, "n", 1)
     pattern = _pattern(pattern)
     k = _k(k)
     bins = _bins(bins, k)
-    c, alpha = FITTED[(pattern, k)]
-    if masses is None:
-        s = _even_factor(bins ** k, alpha)
-    else:
-        s = mass_factor(_masses(masses, k, bins), alpha)
-    return float(min(1.0, c * n ** -alpha * s))
+    p = None if masses is None else _masses(masses, k, bins)
+
+    def law(name):
+        c, alpha = FITTED[(name, k)]
+        s = _even_factor(bins ** k, alpha) if p is None else mass_factor(p, alpha)
+        return c * n ** -alpha * s
+    # a stratified pattern is no worse than independent points: where its steeper law would
+    # cross above random's (n well below the bins, outside either law's range), take random's
+    return float(min(1.0, law(pattern), law("random")))
 
 
 # ----------------------------------------------------------------------------- measurements

@@ -128,9 +128,27 @@ def run(context, s, role="SCATTER", slice_settings=None):
                        settings={"build": asdict(bset), "sample": asdict(samp), "grid": s.grid})
     figures = dict(built.stats(), sample_ms=1000.0 * sc.sample_seconds, count=int(samp.count),
                    cached=cached, write_ms=1000.0 * (time.perf_counter() - t0),
-                   source=src.ident)
+                   source=src.ident, est_tv=_estimated_error(built, samp))
     _store_figures(scene.ptree, figures)
     return obj, figures
+
+
+def _estimated_error(built, samp):
+    """Distribution error (TV at 8^k bins) a scatter of this size and pattern is expected to
+    have, from the convergence measured in docs/error_vs_time.md and this volume's own bin
+    masses (one pass over the grid, kept with the tree). None where the fit does not apply
+    (slices, smoothing orders above 0)."""
+    if samp.slice_axis is not None or samp.order != 0:
+        return None
+    from .. import convergence
+    masses = getattr(built, "bin_masses", None)
+    if masses is None:
+        masses = built.bin_masses = convergence.bin_masses(built.importance, 8)
+    try:
+        return convergence.estimated_tv(samp.count, samp.pattern, k=built.k, bins=8,
+                                        masses=masses)
+    except PTreeError:
+        return None
 
 
 def _store_figures(p, f):
@@ -142,12 +160,14 @@ def _store_figures(p, f):
     p.stat_count = f["count"]
     p.stat_cached = f["cached"]
     p.stat_source = f["source"]
+    p.stat_est_tv = -1.0 if f.get("est_tv") is None else f["est_tv"]
 
 
 def summary(f) -> str:
     how = "cached tree" if f["cached"] else f"built in {f['build_ms']:.0f} ms"
+    est = "" if f.get("est_tv") is None else f"; expected distribution error {f['est_tv']:.2g}"
     return (f"{f['count']} glyphs in {f['sample_ms']:.0f} ms ({how}; {f['leaves']} leaves, "
-            f"{f['bytes'] / 2**20:.1f} MiB, tree error {f['error']:.2g})")
+            f"{f['bytes'] / 2**20:.1f} MiB, tree error {f['error']:.2g}{est})")
 
 
 def _fill_from_scene(op, context, names):

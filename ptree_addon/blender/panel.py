@@ -181,10 +181,14 @@ class PTREE_PT_figures(_Sidebar, bpy.types.Panel):
         rows = (("Glyphs", f"{p.stat_count:,}"), ("Leaves", f"{p.stat_leaves:,}"),
                 ("Tree", f"{p.stat_kib / 1024:.2f} MiB"), ("Tree error", f"{p.stat_error:.3g}"),
                 ("Build", "cached" if p.stat_cached else f"{p.stat_build_ms:.0f} ms"),
-                ("Sampling", f"{p.stat_sample_ms:.1f} ms"))
+                ("Sampling", f"{p.stat_sample_ms:.1f} ms"),
+                ("Expected error", "-" if p.stat_est_tv < 0 else f"{p.stat_est_tv:.3g}"))
         for name, value in rows:
             grid.label(text=name)
             grid.label(text=value)
+        if p.stat_est_tv >= 0:
+            layout.label(text="Expected error: total variation at 8^3 bins, from the measured "
+                         "convergence (docs/error_vs_time.md)")
 
 
 classes = (PTREE_PT_scatter_glyphs, PTREE_PT_importance, PTREE_PT_glyph, PTREE_PT_slice,

@@ -171,6 +171,7 @@ class PTreeSettings(bpy.types.PropertyGroup):
         "stat_count": IntProperty(name="Glyphs", default=0),
         "stat_cached": BoolProperty(name="Cached", default=False),
         "stat_source": StringProperty(name="Source", default=""),
+        "stat_est_tv": FloatProperty(name="Expected error", default=-1.0, precision=4),
     }
 
 

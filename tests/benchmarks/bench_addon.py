@@ -50,7 +50,9 @@ def native_points(obj, count):
             dist.mode = 'DENSITY_RANDOM'
         else:                                     # 5.0+: a menu socket
             dist.inputs["Mode"].default_value = "Random"
-        dist.inputs["Threshold"].default_value = 0.0   # every non-zero voxel, like the tree
+        for sock in dist.inputs:       # 4.5 hides Threshold in Random mode: find it by name
+            if sock.name == "Threshold":
+                sock.default_value = 0.0    # every non-zero voxel, like the tree
         group.links.new(gi.outputs[0], dist.inputs["Volume"])
         group.links.new(dist.outputs[0], go.inputs[0])
     dist = [n for n in group.nodes if n.bl_idname == "GeometryNodeDistributePointsInVolume"][0]

@@ -310,3 +310,14 @@ def test_smoothing_order_from_the_operator(scene, tmp_path):
     settings = __import__("json").loads(obj["ptree_settings"])
     assert settings["sample"]["order"] == 1
     assert scene.ptree.order == "1"
+
+
+def test_figures_include_the_expected_distribution_error(scene, tmp_path):
+    volume_object(tmp_path, two_blobs(16))
+    bpy.ops.ptree.scatter_glyphs(count=2000, pattern="random")
+    random_tv = scene.ptree.stat_est_tv
+    assert 0 < random_tv < 1
+    bpy.ops.ptree.scatter_glyphs(count=2000, pattern="sobol")
+    assert 0 < scene.ptree.stat_est_tv < random_tv       # stratified: smaller at equal N
+    bpy.ops.ptree.glyph_slice(count=100)
+    assert scene.ptree.stat_est_tv == -1.0               # no fit for slices
