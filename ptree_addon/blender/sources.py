@@ -32,7 +32,9 @@ class Source:
     placement: Optional[Callable[[], np.ndarray]] = None   # current object matrix, for moves
 
 
-def _stamp(path: str):
+def _stamp(path):
+    if not path:
+        return None
     try:
         st = os.stat(path)
         return (st.st_mtime_ns, st.st_size)
@@ -65,15 +67,11 @@ def resolve(context, s) -> Source:
             raise SourceError("select a volume object (or set the source to Image or Slice "
                               "stack in the Scatter glyphs panel)")
         vol = obj.data
-        path = bpy.path.abspath(vol.filepath, library=vol.library)
         frame = scene.frame_current
-        try:
-            vol.grids.load()
-            frame_path = vol.grids.frame_filepath or path
-        except (RuntimeError, AttributeError):
-            frame_path = path
-        frame_path = bpy.path.abspath(frame_path, library=vol.library)
         packed = vol.packed_file.size if vol.packed_file else None
+        # the file the frame reads, by Blender's sequence rules but computed in Python: asking
+        # Blender (grids.load) would hand an unchecked file to native code
+        frame_path = None if packed else vdb_io._volume_file(obj, frame)[0]
         vector = s.vector_grid if s.orient == "VECTOR" else None
         key = ("VOLUME", vol.name_full, frame_path, _stamp(frame_path), packed, s.grid, vector,
                frame if vol.is_sequence else None, int(s.downsample))
