@@ -28,7 +28,18 @@ def _available():
     return ""
 
 
-REASON = _available()
+def _reason():
+    # they test the real binary, not this Python's bpy: run them once, from the newest wheel
+    try:
+        import bpy
+        if bpy.app.version < (5, 0, 0):
+            return "real-Blender tests run once, in the bpy 5.0 environment"
+    except ImportError:
+        return "needs a bpy wheel to write the test volumes"
+    return _available()
+
+
+REASON = _reason()
 pytestmark = pytest.mark.skipif(bool(REASON), reason=REASON or "available")
 
 
