@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import os
 import re
+import struct
 from typing import Optional, Sequence
 
 import numpy as np
@@ -59,6 +60,70 @@ def _image_path(image) -> str:
         return bpy.path.abspath(fp, library=image.library)
     except Exception:  # pragma: no cover - bpy always has path.abspath
         return fp
+
+
+# --------------------------------------------------------------------------------------------
+# Files Blender's own loader must not see (found by fuzzing, see docs/reliability.md)
+
+# bpy 5.0.1 aborts the process (std::bad_alloc) loading a BMP some million pixels wide: it
+# allocates ~800 bytes per pixel of width (8.4M wide failed under a 4 GiB limit, 16.7M under 12).
+_MAX_BMP_SIDE = 1 << 20
+
+
+def _check_header(head: bytes, size: int, where: str) -> None:
+    """Refuse a BMP whose header would crash Blender's loader: bpy 5.0.1 segfaults on a pixel
+    offset past the end of the file and aborts the process on a width of millions of pixels,
+    even a valid one (4.5 and 5.2 refuse both). So the offset must lie inside the file, the
+    sides must be at most 2^20 and, uncompressed, the rows must fit in the file. Other formats
+    go to Blender as they are (its PNG reader held up to the same fuzzing)."""
+    if not head.startswith(b"BM"):
+        return
+    bad = "not a readable BMP file: "
+    if len(head) < 26 or size < 26:
+        raise ReadError(bad + f"it is truncated ({size} bytes)", where)
+    off, dib = struct.unpack_from("<II", head, 10)
+    if dib < 12 or 14 + dib > size or (dib > 12 and len(head) < 34):
+        raise ReadError(bad + f"its header is truncated or corrupt (header size {dib})", where)
+    if not 14 + dib <= off < size:
+        raise ReadError(bad + f"its pixel data offset ({off}) lies outside the file ({size} "
+                        "bytes)", where)
+    if dib == 12:                                       # OS/2 core header: 16-bit sides
+        w, h, _, bpp = struct.unpack_from("<HHHH", head, 18)
+        comp = 0
+    else:
+        w, h, _, bpp, comp = struct.unpack_from("<iiHHI", head, 18)
+    if w <= 0 or h == 0 or w > _MAX_BMP_SIDE or abs(h) > _MAX_BMP_SIDE:
+        raise ReadError(bad + f"its declared size {w} x {h} is implausible (corrupt?)", where)
+    if comp in (0, 3, 6) and bpp in (1, 2, 4, 8, 16, 24, 32):   # uncompressed rows
+        row = (w * bpp + 31) // 32 * 4
+        need = off + row * (abs(h) - 1) + (w * bpp + 7) // 8    # the last row unpadded
+        if need > size:
+            raise ReadError(bad + f"{w} x {abs(h)} pixels of {bpp} bits need {need} bytes but "
+                            f"the file has {size} (truncated or corrupt)", where)
+
+
+def _check_file(path: str) -> None:
+    try:
+        with open(path, "rb") as f:
+            head = f.read(64)
+        size = os.path.getsize(path)
+    except OSError as exc:
+        raise ReadError(f"cannot read the image file: {exc}", path) from None
+    _check_header(head, size, path)
+
+
+def _check_datablock_file(image) -> None:
+    """Before Blender first loads a file (or packed) image datablock's pixels, check the file."""
+    if getattr(image, "source", "") != "FILE" or getattr(image, "has_data", True):
+        return
+    packed = getattr(image, "packed_file", None)
+    if packed is not None:
+        data = bytes(packed.data)
+        _check_header(data[:64], len(data), image.name)
+        return
+    path = _image_path(image)
+    if path and os.path.isfile(path):
+        _check_file(path)
 
 
 def _check_channel(channel: str, image_name: str = "", path: str = "") -> str:
@@ -95,6 +160,7 @@ def _pixel_buffer(image) -> np.ndarray:
     """The image's pixels as float32 (height, width, channels), row 0 = bottom."""
     name = image.name
     path = _image_path(image)
+    _check_datablock_file(image)
     # A datablock from a .blend (or one whose file changed) has no buffer until asked; reading
     # ``size`` makes Blender try to load it, after which has_data tells us whether that worked.
     w, h = (int(s) for s in image.size)
@@ -121,8 +187,26 @@ def image_values(image, channel: str = "LUMINANCE", *, use_alpha: bool = True,
     ``use_alpha``: multiply by alpha afterwards, so transparent areas get no importance; for
     channel 'A' the result is the alpha itself either way (inverted if asked).
     Raises ``ReadError`` for an image without pixels, non-finite float pixels or an unknown
-    channel.
+    channel, and when there is not enough memory for the full-resolution pixels (a huge image).
     """
+    try:
+        return _image_values(image, channel, use_alpha, invert)
+    except MemoryError:
+        raise _no_memory(image) from None
+
+
+def _no_memory(image) -> ReadError:
+    # Found by fuzzing: a valid 20000 x 20000 PNG of zeros is 50 KB on disk; Blender decodes it,
+    # and then the float pixel buffer (16 bytes a pixel) may not fit.
+    w, h = (int(s) for s in image.size)
+    c = int(image.channels)
+    return ReadError(f"not enough memory to read image {image.name!r}: Blender hands its {w}x{h} "
+                     f"pixels over only at full resolution, {c} float channels "
+                     f"({w * h * c * 4 / 2**20:.0f} MiB); scale the image down first",
+                     _image_path(image))
+
+
+def _image_values(image, channel, use_alpha, invert) -> np.ndarray:
     path = _image_path(image)
     ch = _check_channel(channel, image.name, path)
     px = _pixel_buffer(image)
@@ -260,6 +344,7 @@ def read_image(image, channel: str = "LUMINANCE", *, use_alpha: bool = True,
     path = _image_path(image)
     ch = _check_channel(channel, image.name, path)
     k = max(int(downsample), 1)
+    _check_datablock_file(image)          # before image.size makes Blender load it
     w, h = (int(s) for s in image.size)
     if w and h:
         check_budget((-(-w // k), -(-h // k)), 4, budget, path or image.name, ch)
@@ -270,7 +355,10 @@ def read_image(image, channel: str = "LUMINANCE", *, use_alpha: bool = True,
         w, h = values.shape
         m = _placement(image, w, h, plane, obj)
     if k > 1:
-        values = _downsample(values, k)
+        try:
+            values = _downsample(values, k)
+        except MemoryError:
+            raise _no_memory(image) from None
         m = m @ np.diag([float(k), float(k), 1.0, 1.0])
     return Grid(values=values, index_to_world=m, source=image.name, name=ch,
                 meta={"path": path, "size": (w, h), "downsample": k, "plane": str(plane).upper(),
@@ -293,6 +381,7 @@ class _LoadedImage:
         if not os.path.isfile(self.path):
             raise ReadError("image file not found" if not os.path.exists(self.path)
                             else "not a file", self.path)
+        _check_file(self.path)
         before = {im.as_pointer() for im in bpy.data.images} if self.check_existing else None
         try:
             self.image = bpy.data.images.load(self.path, check_existing=self.check_existing)

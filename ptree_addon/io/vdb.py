@@ -156,9 +156,12 @@ def _text(b: bytes) -> str:
     # Strict: the bindings abort the whole process (SIGABRT, seen with openvdb 12) when they hand
     # Python a metadata string that is not UTF-8, so such a file must never reach them.
     try:
-        return b.decode("utf-8")
+        t = b.decode("utf-8")
     except UnicodeDecodeError:
         raise _Bad("it holds a name or text that is not valid UTF-8 (corrupt)") from None
+    if "\0" in t:   # C strings end there: Blender's grid list returned garbage (fuzzing)
+        raise _Bad("it holds a name or text with a NUL byte in it (corrupt)")
+    return t
 
 
 # Byte sizes of the fixed-size metadata types (a different size means a corrupt entry, after
@@ -237,8 +240,73 @@ def _skip_metamap(r: _Reader, end: int) -> None:
         value = r.bytes(size, end)
         if type_name == "string":
             _text(value)
+        elif type_name == "__delayedload":
+            _check_delayed_load(value)
         elif _META_SIZES.get(type_name, size) != size:
             raise _Bad(f"a {type_name} metadata value has {size} bytes (corrupt)")
+
+
+def _check_delayed_load(v: bytes) -> None:
+    """openvdb's per-grid "file_delayed_load" entry (a leaf count, an int8 mask of that many
+    leaves and an int64 array, each blosc-compressed or raw) is decoded even by readGridMetadata,
+    which sizes its arrays by the count and the blosc headers without looking at the entry's
+    size: a flipped bit in the count had it allocate and clear gigabytes (fuzzing). So each part
+    must fit in the entry, a blosc part's header must give its own length, the mask's must give
+    the count, and neither may claim more than LZ4's ~255:1 ratio allows."""
+    if not v:
+        return
+    bad = _Bad("its delayed-load metadata is corrupt")
+    if len(v) < 8:
+        raise bad
+    count = struct.unpack_from("<I", v)[0]
+    pos = 4
+    for item in (1, 8):                                # the mask, then the compressed sizes
+        if pos + 4 > len(v):
+            raise bad
+        n = struct.unpack_from("<I", v, pos)[0]
+        pos += 4
+        if item == 8 and n == 0xFFFFFFFF:              # no compressed sizes stored
+            break
+        if n:                                          # blosc: nbytes, cbytes in its header
+            if n < 16 or pos + n > len(v):
+                raise bad
+            nbytes, cbytes = struct.unpack_from("<I4xI", v, pos + 4)
+            if cbytes != n or nbytes > 256 * n or (item == 1 and nbytes != count):
+                raise bad
+            pos += n
+        else:
+            if pos + count * item > len(v):
+                raise bad
+            pos += count * item
+
+
+# Bytes of each linear map's data after its type name (Maps.h, read()). A grid with another map
+# (a frustum) is refused before its tree is read, so its root node need not be found.
+_MAP_BYTES = {"AffineMap": 128, "UnitaryMap": 128, "ScaleMap": 120, "UniformScaleMap": 120,
+              "TranslationMap": 24, "ScaleTranslateMap": 144, "UniformScaleTranslateMap": 144}
+# sizeof(ValueType) per tree value type: the root node stores its values at full size.
+_VALUE_BYTES = {"float": 4, "double": 8, "half": 2, "int32": 4, "int64": 8, "bool": 1,
+                "vec3s": 12, "vec3d": 24, "vec3i": 12, "ptdataidx32": 4, "ptdataidx64": 8,
+                "ptidx32": 4, "ptidx64": 8}
+
+
+def _check_root(r: _Reader, map_type: str, d: "_Descriptor", end: int) -> None:
+    """The counts in a tree's root node must fit before the grid's buffers start: openvdb loops
+    once per count, so a corrupt tile count kept it busy for minutes (fuzzing), and each child
+    count allocates an internal node. A tile takes 13 + sizeof(value) bytes; a child at least its
+    origin, two node masks and a flag byte. Unknown maps or value types are not walked."""
+    skip, vsize = _MAP_BYTES.get(map_type), _VALUE_BYTES.get(d.value_type)
+    if skip is None or vsize is None:
+        return
+    r.bytes(skip, end)            # the map's data
+    r.bytes(4 + vsize, end)       # the buffer count, the background value
+    tiles, children = r.u32(end), r.u32(end)
+    dims = d.type_name.split("_")[2:]
+    mask = (1 << (3 * int(dims[0]))) // 8 if dims and all(x.isdigit() for x in dims) \
+        and int(dims[0]) <= 10 else 0
+    if tiles * (13 + vsize) + children * (13 + 2 * mask) > end - r.pos:
+        raise _Bad(f"grid {d.name!r} has a corrupt root node ({tiles} tiles and {children} "
+                   "children do not fit in the file)")
 
 
 def _value_type(type_name: str) -> str:
@@ -310,7 +378,9 @@ def _inspect(path, grid: str = "") -> _FileInfo:
                 if version >= 222:
                     r.u32(bpos)
                 _skip_metamap(r, bpos)
-                r.string(bpos, limit=256)
+                map_type = r.string(bpos, limit=256)
+                if not parent:           # an instance has no tree of its own
+                    _check_root(r, map_type, grids[-1], bpos)
                 r.seek(epos)
             return _FileInfo(version, has_offsets, grids)
     except _Bad as e:
@@ -390,7 +460,22 @@ def _matrix(transform, path, grid) -> np.ndarray:
         e = [0.0, 0.0, 0.0]
         e[i] = 1.0
         m[:3, i] = np.array(transform.indexToWorld(tuple(e)), dtype=np.float64) - o
+    if not np.all(np.isfinite(m)) or np.linalg.det(m[:3, :3]) == 0:
+        raise ReadError("the grid's transform is degenerate or not finite (corrupt?)", path,
+                        grid)
     return m
+
+
+def _finite(a: np.ndarray, what: str, path, grid) -> None:
+    """Refuse NaN/inf voxel values (damaged data decodes to them); min/max find them without a
+    grid-sized temporary, and NaN propagates through both."""
+    if not a.size or (np.isfinite(a.min()) and np.isfinite(a.max())):
+        return
+    flat = a.reshape(-1)             # counted in pieces: no grid-sized temporary either
+    bad = sum(int(np.count_nonzero(~np.isfinite(flat[i:i + (1 << 22)])))
+              for i in range(0, flat.size, 1 << 22))
+    raise ReadError(f"the {what} hold {bad} non-finite (NaN/inf) values (a corrupt file?)",
+                    path, grid)
 
 
 def _find(info: _FileInfo, name: str, kind: str, path: str):
@@ -553,9 +638,16 @@ def read_vdb(path, grid: str = "density", vector_grid: Optional[str] = None, *,
     lo, hi = _active_box(vdb, g, path, grid)
     if np.any(hi < lo):
         raise ReadError("the grid is empty (it has no active voxels)", path, grid)
+    if np.any(lo < -(1 << 30)) or np.any(hi >= 1 << 30):
+        # openvdb's dense copy splits the box at (min + max) >> 1 in int32: beyond 2^30 that
+        # overflows and the copy never returns (found by fuzzing a corrupt node origin).
+        raise ReadError(f"its active voxels reach index {tuple(int(x) for x in lo)} .. "
+                        f"{tuple(int(x) for x in hi)}, beyond the +-2^30 openvdb can copy "
+                        "(a corrupt node origin?)", path, grid)
     shape = hi - lo + 1
     _budget(shape, factor, channels, budget, path, grid)
     values = _call(vdb, "copy the voxels", path, grid, _dense, g, lo, shape, factor, 1)
+    _finite(values, "voxels", path, grid)
     gmeta = _meta(g)
     background = _get_quiet(g, "background")
     value_type = desc.value_type if desc else getattr(g, "valueTypeName", "")
@@ -571,6 +663,7 @@ def read_vdb(path, grid: str = "density", vector_grid: Optional[str] = None, *,
                             "do not share voxels; resample one onto the other", path, vector_grid)
         vectors = _call(vdb, "copy the vectors", path, vector_grid, _dense, vg, lo, shape,
                         factor, 3)
+        _finite(vectors, "vectors", path, vector_grid)
         vmeta = _meta(vg)
         vtype = str(vmeta.get("vector_type") or _get_quiet(vg, "vectorType") or "invariant")
         if bool(vmeta.get("is_local_space", False)):
