@@ -464,6 +464,30 @@ def sample_at(field, x_index) -> np.ndarray:
     return _looked_up(f[idx], "sample_at")
 
 
+def _corners(shape, x: np.ndarray):
+    """The 2^k voxel-centre corners around each (N, k) point and their multilinear weights:
+    a list of ((N, k) voxel indices, (N,) weights). Beyond the outermost centres the point is
+    clamped, so weights stay in [0, 1] and sum to 1."""
+    k = x.shape[1]
+    lo, t = [], []
+    for a in range(k):
+        n = shape[a]
+        u = np.clip(x[:, a] - 0.5, 0.0, n - 1)
+        i0 = np.minimum(np.floor(u), max(n - 2, 0)).astype(np.intp)
+        lo.append(i0)
+        t.append(u - i0)
+    out = []
+    for corner in range(1 << k):                         # 2^k corners, vectorised over points
+        idx = np.empty((x.shape[0], k), dtype=np.intp)
+        w = np.ones(x.shape[0])
+        for a in range(k):
+            up = (corner >> a) & 1
+            idx[:, a] = np.minimum(lo[a] + up, shape[a] - 1)
+            w *= t[a] if up else 1.0 - t[a]
+        out.append((idx, w))
+    return out
+
+
 def trilinear_at(field, x_index) -> np.ndarray:
     """Multilinear interpolation of ``field`` at (N, k) index-space points, float32.
 
@@ -472,27 +496,14 @@ def trilinear_at(field, x_index) -> np.ndarray:
     fields (components last) (N, c); k = 1 (linear), 2 (bilinear) or 3 (trilinear).
     """
     f, x, k = _field_and_points(field, x_index)
-    lo, t = [], []
-    for a in range(k):
-        n = f.shape[a]
-        u = np.clip(x[:, a] - 0.5, 0.0, n - 1)
-        i0 = np.minimum(np.floor(u), max(n - 2, 0)).astype(np.intp)
-        lo.append(i0)
-        t.append(u - i0)
     tail = f.shape[k:]
     # one flat gather per corner (cheaper than a k-array fancy index); float64 weights and
     # sum, so constant fields stay exact and results stay within the field's range
-    strides = np.cumprod((1,) + f.shape[:k][::-1])[:k][::-1]
+    strides = np.cumprod((1,) + f.shape[:k][::-1])[:k][::-1].astype(np.intp)
     flat = f.reshape((-1,) + tail)
     acc = np.zeros((x.shape[0],) + tail, dtype=np.float64)
-    for corner in range(1 << k):                         # 2^k corners, vectorised over points
-        index = np.zeros(x.shape[0], dtype=np.intp)
-        w = np.ones(x.shape[0])
-        for a in range(k):
-            up = (corner >> a) & 1
-            index += np.minimum(lo[a] + up, f.shape[a] - 1) * int(strides[a])
-            w *= t[a] if up else 1.0 - t[a]
-        acc += flat[index] * w.reshape((-1,) + (1,) * len(tail))
+    for idx, w in _corners(f.shape, x):
+        acc += flat[idx @ strides] * w.reshape((-1,) + (1,) * len(tail))
     # a NaN or inf read anywhere (even at weight 0) leaves a non-finite sum
     return _looked_up(acc, "trilinear_at").astype(np.float32)
 
@@ -549,24 +560,9 @@ def gradient_at(values, x_index, spacing=None) -> np.ndarray:
     sp = np.array(_spacing(spacing, k), dtype=np.float64)
     if x.shape[0] * (1 << k) * 200 > f.size:      # cheaper as a whole field (see pipeline)
         return trilinear_at(zucker_hummel_gradient(f, spacing), x)
-    lo, t = [], []
-    for a in range(k):
-        nn = f.shape[a]
-        u = np.clip(x[:, a] - 0.5, 0.0, nn - 1)
-        i0 = np.minimum(np.floor(u), max(nn - 2, 0)).astype(np.intp)
-        lo.append(i0)
-        t.append(u - i0)
-    corners = []
-    weights = []
-    for corner in range(1 << k):
-        idx = np.empty((x.shape[0], k), dtype=np.intp)
-        w = np.ones(x.shape[0])
-        for a in range(k):
-            up = (corner >> a) & 1
-            idx[:, a] = np.minimum(lo[a] + up, f.shape[a] - 1)
-            w = w * (t[a] if up else 1.0 - t[a])
-        corners.append(idx)
-        weights.append(w)
+    pairs = _corners(f.shape, x)
+    corners = [idx for idx, _ in pairs]
+    weights = [w for _, w in pairs]
     allidx = np.concatenate(corners)
     flat = np.ravel_multi_index(tuple(allidx.T), f.shape)
     uniq, inverse = np.unique(flat, return_inverse=True)
