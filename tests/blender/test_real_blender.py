@@ -43,6 +43,26 @@ REASON = _reason()
 pytestmark = pytest.mark.skipif(bool(REASON), reason=REASON or "available")
 
 
+def gui_run(script, args, out, flags=(), wait=90):
+    """Run ``script`` in a real Blender window (Xvfb) with ``args`` after "--"; it writes JSON to
+    ``out`` and quits. Returns the parsed JSON."""
+    import json
+    import time
+    path = os.path.join(ROOT, "tests", "blender", script)
+    # no pipes: the GUI outlives this call
+    subprocess.run([TOOL, "gui-start", *flags, "-P", path, "--", *map(str, args), str(out)],
+                   cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=180)
+    try:
+        for _ in range(wait):
+            if out.exists():
+                break
+            time.sleep(1)
+    finally:
+        subprocess.run([TOOL, "gui-stop"], cwd=ROOT, capture_output=True, timeout=60)
+        subprocess.run(["pkill", "-f", "Xvfb :99"], capture_output=True)
+    return json.loads(out.read_text())
+
+
 def blender(args, timeout=600):
     return subprocess.run([TOOL, "blender"] + args, cwd=ROOT, capture_output=True, text=True,
                           timeout=timeout)
@@ -93,23 +113,8 @@ def test_batch_in_real_blender(work):
 def test_undo_in_a_real_window(work):
     """Undo needs a window (the bpy wheel has none): scatter in Blender's GUI under Xvfb, undo
     must remove exactly what the scatter added, redo must bring it back."""
-    import json
-    import time
     d, _ = work
-    out = d / "undo.json"
-    script = os.path.join(ROOT, "tests", "blender", "realblender_undo_check.py")
-    subprocess.run([TOOL, "gui-start", "-P", script, "--",
-                    str(d / "plume.vdb"), str(out)], cwd=ROOT, stdout=subprocess.DEVNULL,
-                   stderr=subprocess.DEVNULL, timeout=180)   # no pipes: the GUI outlives it
-    try:
-        for _ in range(60):
-            if out.exists():
-                break
-            time.sleep(1)
-    finally:
-        subprocess.run([TOOL, "gui-stop"], cwd=ROOT, capture_output=True, timeout=60)
-        subprocess.run(["pkill", "-f", "Xvfb :99"], capture_output=True)
-    r = json.loads(out.read_text())
+    r = gui_run("realblender_undo_check.py", [d / "plume.vdb"], d / "undo.json")
     assert "error" not in r, r.get("error")
     assert r["scatter"] == ["FINISHED"]
     assert "plume Glyphs" in r["after"] and "plume Glyphs" not in r["before"]
@@ -120,32 +125,18 @@ def test_undo_in_a_real_window(work):
 def test_escape_cancels_a_build_and_leaves_nothing(work):
     """A panel click builds in a worker thread; Esc during it must cancel with the scene as it
     was, and a second click must then run to the end (real window, simulated Esc)."""
-    import json
-    import time
     d, _ = work
     import numpy as np
     from ptree_addon.io import vdb
     big = d / "big.vdb"
     if not big.exists():
-        n = 192            # a build of about half a second here, long enough to press Esc
+        n = 192            # dense: a build of a few seconds, long enough to press Esc
         i = (np.arange(n) + 0.5) / n
         x, y, z = np.meshgrid(i, i, i, indexing="ij")
         v = np.exp(-((x - 0.5) ** 2 + (y - 0.5) ** 2 + (z - 0.5) ** 2) / 0.05)
         vdb.write_vdb(str(big), {"density": v.astype(np.float32)}, voxel_size=1.0 / n)
-    out = d / "cancel.json"
-    script = os.path.join(ROOT, "tests", "blender", "realblender_cancel_check.py")
-    subprocess.run([TOOL, "gui-start", "--enable-event-simulate", "-P", script, "--",
-                    str(big), str(out)], cwd=ROOT, stdout=subprocess.DEVNULL,
-                   stderr=subprocess.DEVNULL, timeout=180)
-    try:
-        for _ in range(90):
-            if out.exists():
-                break
-            time.sleep(1)
-    finally:
-        subprocess.run([TOOL, "gui-stop"], cwd=ROOT, capture_output=True, timeout=60)
-        subprocess.run(["pkill", "-f", "Xvfb :99"], capture_output=True)
-    r = json.loads(out.read_text())
+    r = gui_run("realblender_cancel_check.py", [big], d / "cancel.json",
+                flags=("--enable-event-simulate",))
     assert "error" not in r, r.get("error")
     assert r["invoke"] == ["RUNNING_MODAL"], r
     assert r["after_cancel"] == r["before"], r
