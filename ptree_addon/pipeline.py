@@ -178,8 +178,8 @@ def build(grid: Grid, settings: BuildSettings, progress: Optional[Callable] = No
     if not isinstance(values, np.ndarray) or values.ndim not in (1, 2, 3) or values.size == 0:
         raise SettingsError(f"the grid must be a non-empty 1D-3D array, got shape "
                             f"{getattr(values, 'shape', None)}")
-    # the build peaks at a few grid-sized float64 arrays: refuse before trying
-    check_budget(values.shape, itemsize=4, copies=8, path=grid.source, grid=grid.name)
+    # the build peaked at 17.8x the float32 grid on 512^3 (bench_large.py): refuse before trying
+    check_budget(values.shape, itemsize=4, copies=18, path=grid.source, grid=grid.name)
     t0 = time.perf_counter()
     spacing = _spacing(grid)
     imp = fields.importance(values, settings.importance, iso_value=settings.iso_value,

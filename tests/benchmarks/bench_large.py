@@ -1,6 +1,6 @@
 """Large volumes: what reading, building and sampling cost, in time and memory. Prints numbers.
 
-    .venv-bpy50/bin/python tests/benchmarks/bench_large.py            # everything (~6 GB peak)
+    .venv-bpy50/bin/python tests/benchmarks/bench_large.py            # everything (~4 GB peak, 30 s)
     .venv-bpy50/bin/python tests/benchmarks/bench_large.py --n 256    # a smaller dense volume
     .venv-bpy50/bin/python tests/benchmarks/bench_large.py --skip-dense   # the sparse part only
 
