@@ -140,6 +140,8 @@ class Built:
     build_seconds: float
     spacing: np.ndarray = field(default=None)
     gradient: Optional[np.ndarray] = None   # the Zucker-Hummel field, made on first big need
+    bin_masses: Optional[np.ndarray] = None  # 8^k bin masses for the expected-error figure
+    fresh: bool = False       # built by the click that is about to use it (not a cache hit)
 
     @property
     def k(self) -> int:

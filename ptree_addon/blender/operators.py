@@ -82,7 +82,7 @@ def get_built(context, src, bset):
     """The cached tree of (source, build settings), built on a miss; and whether it was hit."""
     key = pipeline.TreeCache.key(src.key, bset)
     built = pipeline.CACHE.get(key)
-    cached = built is not None and not getattr(built, "fresh", False)
+    cached = built is not None and not built.fresh
     if built is not None:
         built.fresh = False
     if built is None:
@@ -141,9 +141,9 @@ def _estimated_error(built, samp):
     if samp.slice_axis is not None or samp.order != 0:
         return None
     from .. import convergence
-    masses = getattr(built, "bin_masses", None)
-    if masses is None:
-        masses = built.bin_masses = convergence.bin_masses(built.importance, 8)
+    if built.bin_masses is None:
+        built.bin_masses = convergence.bin_masses(built.importance, 8)
+    masses = built.bin_masses
     try:
         return convergence.estimated_tv(samp.count, samp.pattern, k=built.k, bins=8,
                                         masses=masses)

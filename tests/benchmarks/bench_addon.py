@@ -22,6 +22,7 @@ import numpy as np  # noqa: E402
 
 from ptree_addon import pipeline  # noqa: E402
 from ptree_addon.io import vdb  # noqa: E402
+from tests.benchmarks.native import native_group  # noqa: E402
 from tests.benchmarks.volumes import blobs  # noqa: E402
 
 
@@ -39,22 +40,7 @@ def native_points(obj, count):
     expected points; returns the evaluated point count."""
     group = bpy.data.node_groups.get("bench native")
     if group is None:
-        group = bpy.data.node_groups.new("bench native", "GeometryNodeTree")
-        group.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
-        group.interface.new_socket("Geometry", in_out="OUTPUT",
-                                   socket_type="NodeSocketGeometry")
-        gi = group.nodes.new("NodeGroupInput")
-        go = group.nodes.new("NodeGroupOutput")
-        dist = group.nodes.new("GeometryNodeDistributePointsInVolume")
-        if hasattr(dist, "mode"):                 # 4.5: a node property
-            dist.mode = 'DENSITY_RANDOM'
-        else:                                     # 5.0+: a menu socket
-            dist.inputs["Mode"].default_value = "Random"
-        for sock in dist.inputs:       # 4.5 hides Threshold in Random mode: find it by name
-            if sock.name == "Threshold":
-                sock.default_value = 0.0    # every non-zero voxel, like the tree
-        group.links.new(gi.outputs[0], dist.inputs["Volume"])
-        group.links.new(dist.outputs[0], go.inputs[0])
+        group, _ = native_group("bench native")
     dist = [n for n in group.nodes if n.bl_idname == "GeometryNodeDistributePointsInVolume"][0]
     mod = obj.modifiers.get("bench") or obj.modifiers.new("bench", 'NODES')
     mod.node_group = group

@@ -48,6 +48,7 @@ from ptree_addon import convergence  # noqa: E402
 from ptree_addon.core import ProbabilityTree  # noqa: E402
 from ptree_addon.io import image as image_io  # noqa: E402
 from ptree_addon.io import vdb  # noqa: E402
+from tests.benchmarks.native import native_group  # noqa: E402
 from tests.benchmarks.volumes import blobs, stiff  # noqa: E402
 
 PATTERNS = ("sobol", "jitter", "random")
@@ -192,22 +193,7 @@ class Native:
         v.filepath = vol.path
         self.obj = bpy.data.objects.new(name, v)
         bpy.context.scene.collection.objects.link(self.obj)
-        group = bpy.data.node_groups.new(f"{name} native", "GeometryNodeTree")
-        group.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
-        group.interface.new_socket("Geometry", in_out="OUTPUT",
-                                   socket_type="NodeSocketGeometry")
-        gi = group.nodes.new("NodeGroupInput")
-        go = group.nodes.new("NodeGroupOutput")
-        dist = group.nodes.new("GeometryNodeDistributePointsInVolume")
-        if hasattr(dist, "mode"):                  # 4.5: a node property
-            dist.mode = 'DENSITY_RANDOM'
-        else:                                      # 5.0+: a menu socket
-            dist.inputs["Mode"].default_value = "Random"
-        for sock in dist.inputs:                   # Random mode ignores it; 4.5 hides it there
-            if sock.name == "Threshold":
-                sock.default_value = 0.0
-        group.links.new(gi.outputs[0], dist.inputs["Volume"])
-        group.links.new(dist.outputs[0], go.inputs[0])
+        group, dist = native_group(f"{name} native")
         self.group, self.dist = group, dist
         self.mod = self.obj.modifiers.new("native", 'NODES')
         self.mod.node_group = group
