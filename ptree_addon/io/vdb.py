@@ -251,8 +251,9 @@ def _check_delayed_load(v: bytes) -> None:
     leaves and an int64 array, each blosc-compressed or raw) is decoded even by readGridMetadata,
     which sizes its arrays by the count and the blosc headers without looking at the entry's
     size: a flipped bit in the count had it allocate and clear gigabytes (fuzzing). So each part
-    must fit in the entry, a blosc part's header must give its own length, the mask's must give
-    the count, and neither may claim more than LZ4's ~255:1 ratio allows."""
+    must fit in the entry, a blosc part's header must give its own length, the mask's must hold
+    the count's elements (1 to 8 bytes each), and neither may claim more than LZ4's ~255:1
+    ratio allows."""
     if not v:
         return
     bad = _Bad("its delayed-load metadata is corrupt")
@@ -271,7 +272,10 @@ def _check_delayed_load(v: bytes) -> None:
             if n < 16 or pos + n > len(v):
                 raise bad
             nbytes, cbytes = struct.unpack_from("<I4xI", v, pos + 4)
-            if cbytes != n or nbytes > 256 * n or (item == 1 and nbytes != count):
+            # the mask holds one element per leaf, but its element width varies (openvdb wrote
+            # 2 bytes per leaf for a 32^3 grid): a corrupt, inflated count exceeds nbytes
+            if cbytes != n or nbytes > 256 * n or (item == 1 and not count <= nbytes
+                                                   <= 8 * count):
                 raise bad
             pos += n
         else:

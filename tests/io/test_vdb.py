@@ -622,3 +622,16 @@ def test_volume_without_file(clean_scene):
     obj = bpy.data.objects.new("NoFile", vol)
     with pytest.raises(ReadError, match="no file path"):
         vdb.read_volume_object(obj)
+
+
+def test_valid_files_pass_the_delayed_load_check(openvdb, tmp_path):
+    # a guard against corrupt delayed-load metadata once refused this valid file: openvdb
+    # stored its per-leaf mask at 2 bytes per leaf (the stiff fog of the benchmarks)
+    import sys
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+    from tests.benchmarks.volumes import stiff
+    v = stiff(32)
+    path = tmp_path / "stiff32.vdb"
+    vdb.write_vdb(str(path), {"density": v})
+    g = vdb.read_vdb(str(path))
+    assert np.isfinite(g.values).all() and g.values.sum() > 0
