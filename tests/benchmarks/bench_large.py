@@ -187,7 +187,7 @@ def main():
     from ptree_addon.io import vdb
     from ptree_addon.io.grid import default_budget
     ov = vdb.import_openvdb()
-    print(f"bpy {bpy.app.version_string}, {vdb._version(ov)}, numpy {np.__version__}, "
+    print(f"bpy {bpy.app.version_string}, {vdb.openvdb_version(ov)}, numpy {np.__version__}, "
           f"Python {sys.version.split()[0]}, {os.cpu_count()} cores, default budget "
           f"{default_budget() / MiB:,.0f} MiB, peak RSS per step "
           f"{'exact (VmHWM reset)' if _reset_peak() else 'as the process high-water mark'}")

@@ -46,7 +46,7 @@ import numpy as np  # noqa: E402
 
 from ptree_addon import convergence  # noqa: E402
 from ptree_addon.core import ProbabilityTree  # noqa: E402
-from ptree_addon.io import image as image_io  # noqa: E402
+from ptree_addon.blender import image_read  # noqa: E402
 from ptree_addon.io import vdb  # noqa: E402
 from tests.benchmarks.native import native_group  # noqa: E402
 from tests.benchmarks.volumes import blobs, stiff  # noqa: E402
@@ -173,7 +173,7 @@ def make_volumes(cfg, tmp):
     g = vdb.read_vdb(path)
     vols.append(Volume("plume", "plume.vdb", g.values, path, g.index_to_world,
                        "the bundled plume, grid 'density'"))
-    ct = image_io.read_image_file(os.path.join(ROOT, "blend_examples", "cthead-8bit", "050.bmp"))
+    ct = image_read.read_image_file(os.path.join(ROOT, "blend_examples", "cthead-8bit", "050.bmp"))
     vols.append(Volume("ct050", "CT slice 050 (2D)", ct.values,
                        note="cthead-8bit/050.bmp, luminance; tree and flat only"))
     n = cfg["profile"]

@@ -812,12 +812,12 @@ def _vdb_steps(path):
 
 def _blender_names(path):
     import bpy
-    from ptree_addon.io import vdb
+    from ptree_addon.blender import volume_read
     vol = bpy.data.volumes.new("fuzz")
     obj = bpy.data.objects.new("fuzz", vol)
     try:
         vol.filepath = path
-        return vdb.volume_grid_names(obj)
+        return volume_read.volume_grid_names(obj)
     finally:
         bpy.data.objects.remove(obj)
         bpy.data.volumes.remove(vol)
@@ -832,8 +832,8 @@ def run_case(case: dict) -> dict:
     elif case["kind"] == "vdb":
         steps = _vdb_steps(path)
     else:
-        from ptree_addon.io import image
-        steps = [("read_image_file", lambda: image.read_image_file(path))]
+        from ptree_addon.blender import image_read
+        steps = [("read_image_file", lambda: image_read.read_image_file(path))]
     results = []
     for name, fn in steps:
         _say("STEP", json.dumps(name))
@@ -991,7 +991,7 @@ def environment() -> dict:
     import numpy as np
     from ptree_addon.io import vdb
     try:
-        ov = vdb._version(vdb.import_openvdb())
+        ov = vdb.openvdb_version(vdb.import_openvdb())
     except Exception:   # noqa: BLE001
         ov = "no openvdb"
     wheel = not bpy.app.binary_path

@@ -18,6 +18,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspa
 import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
+from ptree_addon.blender import volume_read  # noqa: E402
 from ptree_addon.io import vdb  # noqa: E402
 from ptree_addon.io.errors import BudgetError, ReadError  # noqa: E402
 
@@ -152,8 +153,8 @@ def volume_object_box(tmp):
     obj = volume(p)
     obj.location, obj.rotation_euler, obj.scale = (0.4, -1, 2), (0.3, -0.2, 0.9), (1.5, .75, 2)
     bpy.context.view_layer.update()
-    g = vdb.read_volume_object(obj)
-    assert vdb.volume_grid_names(obj) == [("density", "FLOAT")]
+    g = volume_read.read_volume_object(obj)
+    assert volume_read.volume_grid_names(obj) == [("density", "FLOAT")]
     inset = 0.0 if bpy.app.version >= (5, 0, 0) else 0.5
     ours = g.index_to_world_points(inset + corners(np.array(g.shape) - 2 * inset))
     ev = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
@@ -173,14 +174,14 @@ def volume_object_sequence_and_relative(tmp):
     obj.data.frame_start, obj.data.frame_duration = 10, 3
     for frame, value in ((10, 1), (11, 2), (12, 3)):
         bpy.context.scene.frame_current = frame
-        g = vdb.read_volume_object(obj)
+        g = volume_read.read_volume_object(obj)
         assert g.values[0, 0, 0] == value and g.frame == frame, (frame, g.values[0, 0, 0])
 
 
 def main() -> int:
     ovdb = vdb.import_openvdb()
     print(f"Blender {bpy.app.version_string}, Python {sys.version.split()[0]}, numpy "
-          f"{np.__version__}, {vdb._version(ovdb)} from {ovdb.__file__}")
+          f"{np.__version__}, {vdb.openvdb_version(ovdb)} from {ovdb.__file__}")
     failed = 0
     for fn in CHECKS:
         tmp = tempfile.mkdtemp(prefix="ptree_vdb_check_")

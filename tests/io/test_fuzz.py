@@ -28,7 +28,7 @@ import pytest
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import fuzz_child as fz  # noqa: E402
 
-from ptree_addon.io import image, vdb  # noqa: E402
+from ptree_addon.io import image, vdb, vdb_native  # noqa: E402
 from ptree_addon.io.errors import ReadError  # noqa: E402
 
 CASES_DIR = Path(__file__).resolve().parent / "fuzz_cases"
@@ -124,7 +124,7 @@ def test_regression_index_lists_every_file():
 def test_regression_refused_before_native_code(case, tmp_path, monkeypatch):
     """The guard for these is a Python check of the file: neither openvdb nor Blender's image
     loading sees them (runs in every environment, openvdb and bpy or not)."""
-    monkeypatch.setattr(vdb, "import_openvdb",
+    monkeypatch.setattr(vdb_native, "import_openvdb",
                         lambda: pytest.fail("openvdb was reached with " + case["file"]))
     p = tmp_path / case["file"].replace(".gz", "")
     p.write_bytes(fz.read_regression_file(str(CASES_DIR / case["file"])))
@@ -132,7 +132,7 @@ def test_regression_refused_before_native_code(case, tmp_path, monkeypatch):
         if ".vdb" in p.name:
             vdb.read_vdb(p, case.get("grid", "density"))
         else:                     # what read_image_file / read_stack do before bpy loads it
-            image._check_file(str(p))
+            image.check_file(str(p))
 
 
 @needs_bpy

@@ -1,5 +1,7 @@
-"""Image and image-stack readers: pixel values, orientation, channels, alpha, placement, stacks,
-and that every datablock a reader loads leaves the scene again."""
+"""Image and image-stack readers (``ptree_addon.blender.image_read`` on the pure parts in
+``ptree_addon.io.image``): pixel values, orientation, channels, alpha, placement, stacks, and that
+every datablock a reader loads leaves the scene again."""
+import importlib.util
 import os
 import subprocess
 import sys
@@ -9,8 +11,11 @@ import numpy as np
 import pytest
 
 from ptree_addon.io import BudgetError, ReadError
-from ptree_addon.io.image import (CHANNELS, image_values, read_image, read_image_file,
-                                  read_stack)
+from ptree_addon.io.image import CHANNELS
+
+if importlib.util.find_spec("bpy") is not None:   # the datablock tests skip without it
+    from ptree_addon.blender.image_read import (image_values, read_image, read_image_file,
+                                                read_stack)
 
 CTHEAD = os.environ.get("PTREE_CTHEAD", "/work/shared/data/cthead-8bit")   # override: other mounts
 REC709 = np.array([0.2126, 0.7152, 0.0722])
@@ -461,7 +466,7 @@ def test_stack_budget(bpy, clean_scene, tmp_path):
 
 
 def test_stack_top_down_reverses_the_slices(clean_scene, tmp_path):
-    from ptree_addon.io import image as image_io
+    from ptree_addon.blender import image_read
     bpy = pytest.importorskip("bpy")
     paths = []
     for i in range(3):
@@ -475,7 +480,7 @@ def test_stack_top_down_reverses_the_slices(clean_scene, tmp_path):
         img.save()
         bpy.data.images.remove(img)
         paths.append(p)
-    up = image_io.read_stack(str(tmp_path))
-    down = image_io.read_stack(str(tmp_path), top_down=True)
+    up = image_read.read_stack(str(tmp_path))
+    down = image_read.read_stack(str(tmp_path), top_down=True)
     np.testing.assert_allclose(up.values[0, 0], [0, 0.5, 1], atol=1 / 255)
     np.testing.assert_allclose(down.values[..., ::-1], up.values)

@@ -1,9 +1,11 @@
-"""VDB reader/writer and Blender volume objects (``ptree_addon.io.vdb``).
+"""VDB reader/writer (``ptree_addon.io.vdb``) and Blender volume objects
+(``ptree_addon.blender.volume_read``).
 
 The bad-file tests that the pure-Python file check must catch run anywhere (openvdb is stubbed
 out to prove native code never sees those files); the rest need Blender's bundled openvdb and
 skip without a bpy wheel.
 """
+import importlib.util
 import os
 import struct
 import subprocess
@@ -14,9 +16,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ptree_addon.io import vdb
+from ptree_addon.io import vdb, vdb_native
 from ptree_addon.io.errors import BudgetError, ReadError
 from ptree_addon.io.grid import downsample as block_average
+
+if importlib.util.find_spec("bpy") is not None:   # the volume-object tests skip without it
+    from ptree_addon.blender import volume_read
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -26,7 +31,7 @@ def no_native(monkeypatch):
     """Fail the test if the reader gets as far as importing openvdb."""
     def refuse():
         pytest.fail("openvdb was reached with a file the Python check should have refused")
-    monkeypatch.setattr(vdb, "import_openvdb", refuse)
+    monkeypatch.setattr(vdb_native, "import_openvdb", refuse)
 
 
 def boxed(shape, lo, hi, seed=0):
@@ -323,7 +328,7 @@ def good_vdb(openvdb, tmp_path):
 
 def test_truncated_files(good_vdb, tmp_path, monkeypatch):
     p, data = good_vdb
-    monkeypatch.setattr(vdb, "import_openvdb", lambda: pytest.fail("openvdb was reached"))
+    monkeypatch.setattr(vdb_native, "import_openvdb", lambda: pytest.fail("openvdb was reached"))
     for cut in (3, 8, 30, 60, 100, 200, 400, len(data) // 3, len(data) // 2, len(data) - 1):
         q = tmp_path / f"cut{cut}.vdb"
         q.write_bytes(data[:cut])
@@ -334,7 +339,7 @@ def test_truncated_files(good_vdb, tmp_path, monkeypatch):
 
 def test_corrupt_headers_never_reach_openvdb(good_vdb, tmp_path, monkeypatch):
     p, data = good_vdb
-    monkeypatch.setattr(vdb, "import_openvdb", lambda: pytest.fail("openvdb was reached"))
+    monkeypatch.setattr(vdb_native, "import_openvdb", lambda: pytest.fail("openvdb was reached"))
     cases = {
         "version": (8, b"\xff\xff\xff\x7f"),
         "uuid": (30, b"\x00\x01\x02\x03"),
@@ -435,7 +440,7 @@ def test_volume_object_absolute_path(openvdb, clean_scene, tmp_path):
     vdb.write_vdb(p, {"density": a}, voxel_size=0.5, origin=(1, 2, 3))
     obj = _volume(bpy, p)
     _placed(bpy, obj)
-    g = vdb.read_volume_object(obj)
+    g = volume_read.read_volume_object(obj)
     np.testing.assert_array_equal(g.values, a[sl])
     mw = np.array(obj.matrix_world)
     np.testing.assert_allclose(g.index_to_world, mw @ vdb.read_vdb(p).index_to_world)
@@ -449,7 +454,7 @@ def test_volume_object_relative_path(openvdb, clean_scene, tmp_path):
     bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "scene.blend"))
     obj = _volume(bpy, "//rel.vdb")
     assert obj.data.filepath == "//rel.vdb"
-    g = vdb.read_volume_object(obj)
+    g = volume_read.read_volume_object(obj)
     np.testing.assert_array_equal(g.values, a[sl])
     assert Path(g.source) == tmp_path / "rel.vdb"
 
@@ -458,7 +463,7 @@ def test_relative_path_in_an_unsaved_blend(clean_scene):
     import bpy
     obj = _volume(bpy, "//rel.vdb")
     with pytest.raises(ReadError, match="not saved"):
-        vdb.read_volume_object(obj)
+        volume_read.read_volume_object(obj)
 
 
 def test_volume_object_packed(openvdb, clean_scene, tmp_path):
@@ -472,7 +477,7 @@ def test_volume_object_packed(openvdb, clean_scene, tmp_path):
     assert obj.data.packed_file is not None
     p.unlink()                        # only the packed copy is left
     before = set(os.listdir(tempfile.gettempdir()))
-    g = vdb.read_volume_object(obj)
+    g = volume_read.read_volume_object(obj)
     np.testing.assert_array_equal(g.values, a[sl])
     assert "packed" in g.source
     leftovers = {f for f in set(os.listdir(tempfile.gettempdir())) - before
@@ -480,7 +485,7 @@ def test_volume_object_packed(openvdb, clean_scene, tmp_path):
     assert not leftovers
     # A failure names the datablock, not the temporary file, and still cleans up.
     with pytest.raises(ReadError, match="packed") as e:
-        vdb.read_volume_object(obj, grid="nope")
+        volume_read.read_volume_object(obj, grid="nope")
     assert "ptree_packed_" not in str(e.value)
     assert not {f for f in os.listdir(tempfile.gettempdir()) if f.startswith("ptree_packed_")}
 
@@ -505,13 +510,13 @@ def test_volume_sequence_reads_the_scene_frame(sequence):
     scene = bpy.context.scene
     for frame, value in ((10, 1), (11, 2), (12, 3)):
         scene.frame_current = frame
-        g = vdb.read_volume_object(obj)
+        g = volume_read.read_volume_object(obj)
         assert g.frame == frame and g.meta["file_frame"] == value
         assert Path(g.source).name == f"name_{value:04d}.vdb"
         np.testing.assert_array_equal(g.values, np.full((2, 2, 2), float(value)))
-    assert vdb.read_volume_object(obj, frame=11).values[0, 0, 0] == 2.0
+    assert volume_read.read_volume_object(obj, frame=11).values[0, 0, 0] == 2.0
     with pytest.raises(ReadError, match="outside the volume sequence"):
-        vdb.read_volume_object(obj, frame=13)          # Clip: no volume after the last frame
+        volume_read.read_volume_object(obj, frame=13)   # Clip: no volume after the last frame
 
 
 @pytest.mark.parametrize("offset", [0, 1])
@@ -529,7 +534,7 @@ def test_volume_sequence_files_match_blender(sequence, mode, offset):
         obj.data.grids.load()
         want = os.path.basename(obj.data.grids.frame_filepath)
         try:
-            path = vdb._volume_file(obj, frame)[0]
+            path = volume_read.volume_file(obj, frame)[0]
             got = os.path.basename(path) if os.path.exists(path) else ""
         except ReadError:
             got = ""
@@ -555,7 +560,7 @@ def test_world_box_matches_blender_bound_box(openvdb, clean_scene, tmp_path):
     vdb.write_vdb(p, {"density": a}, voxel_size=0.25, origin=(0.3, -1.2, 2.0))
     obj = _volume(bpy, p)
     _placed(bpy, obj)
-    g = vdb.read_volume_object(obj)
+    g = volume_read.read_volume_object(obj)
     n = np.array(g.shape)
     inset = 0.0 if bpy.app.version >= (5, 0, 0) else 0.5
     ours = g.index_to_world_points(inset + corners(n - 2 * inset))
@@ -570,7 +575,7 @@ def test_world_box_lies_inside_blender_bound_box(openvdb, clean_scene, tmp_path)
     p = tmp_path / "unaligned.vdb"
     vdb.write_vdb(p, {"density": a}, voxel_size=0.5, origin=(-1, 0, 1))
     obj = _volume(bpy, p)
-    g = vdb.read_volume_object(obj)                  # identity matrix_world: object space
+    g = volume_read.read_volume_object(obj)      # identity matrix_world: object space
     ours = g.index_to_world_points(corners(np.array(g.shape)))
     bb, _ = _bound_box_world(obj)
     # Blender 4.5 draws its box through voxel centres: allow that half voxel.
@@ -587,7 +592,7 @@ def test_volume_object_vectors_turn_with_the_object(openvdb, clean_scene, tmp_pa
     obj.rotation_euler = (0.0, 0.0, np.pi / 2)
     obj.scale = (2.0, 2.0, 2.0)
     bpy.context.view_layer.update()
-    g = vdb.read_volume_object(obj, vector_grid="vel")
+    g = volume_read.read_volume_object(obj, vector_grid="vel")
     np.testing.assert_allclose(g.vectors[0, 0, 0], [0, 2, 0], atol=1e-6)
 
 
@@ -596,7 +601,7 @@ def test_volume_grid_names(openvdb, clean_scene, tmp_path):
     p = tmp_path / "names.vdb"
     vdb.write_vdb(p, {"density": np.ones((2, 2, 2)), "vel": np.ones((2, 2, 2, 3))})
     obj = _volume(bpy, p)
-    assert vdb.volume_grid_names(obj) == [("density", "FLOAT"), ("vel", "VECTOR")]
+    assert volume_read.volume_grid_names(obj) == [("density", "FLOAT"), ("vel", "VECTOR")]
 
 
 def test_volume_grid_names_refuses_a_bad_file_before_blender_reads_it(clean_scene, tmp_path):
@@ -605,15 +610,15 @@ def test_volume_grid_names_refuses_a_bad_file_before_blender_reads_it(clean_scen
     p.write_text("not a volume")
     obj = _volume(bpy, p)
     with pytest.raises(ReadError, match="not a readable VDB"):
-        vdb.volume_grid_names(obj)
+        volume_read.volume_grid_names(obj)
 
 
 def test_not_a_volume_object(clean_scene):
     import bpy
     obj = bpy.data.objects.new("Empty", None)
     with pytest.raises(ReadError, match="not a volume object"):
-        vdb.read_volume_object(obj)
-    assert vdb.volume_grid_names(obj) == []
+        volume_read.read_volume_object(obj)
+    assert volume_read.volume_grid_names(obj) == []
 
 
 def test_volume_without_file(clean_scene):
@@ -621,7 +626,7 @@ def test_volume_without_file(clean_scene):
     vol = bpy.data.volumes.new("NoFile")
     obj = bpy.data.objects.new("NoFile", vol)
     with pytest.raises(ReadError, match="no file path"):
-        vdb.read_volume_object(obj)
+        volume_read.read_volume_object(obj)
 
 
 def test_valid_files_pass_the_delayed_load_check(openvdb, tmp_path):
