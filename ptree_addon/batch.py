@@ -10,8 +10,22 @@ of the opened scene), ``--image FILE`` (a 2D importance on the image plane), ``-
 message on stderr).
 """
 import argparse
+import math
 import os
 import sys
+
+
+def _import_addon():
+    try:
+        import ptree_addon
+    except ImportError:      # run as a script (blender -P ptree_addon/batch.py)
+        sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+        import ptree_addon
+    return ptree_addon
+
+
+_import_addon()
+from ptree_addon import settings as table  # noqa: E402
 
 EXIT_OK, EXIT_DATA, EXIT_ARGS = 0, 1, 2
 
@@ -38,14 +52,71 @@ def _slice_arg(text):
     return axis, p
 
 
-def _positive_int(text):
+def _number(text: str, integer: bool):
+    """A number as people write one: 100000, 1e5, 100_000, 100k, 2M (integers must be whole)."""
+    t = text.strip().replace("_", "")
+    scale = 1
+    if integer and t[-1:].lower() in _SUFFIXES:
+        scale, t = _SUFFIXES[t[-1].lower()], t[:-1]
     try:
-        v = int(text)
+        v = float(t) * scale
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a number >= 1, got {v}")
+        raise argparse.ArgumentTypeError(
+            f"expected {'a whole number' if integer else 'a number'}, got {text!r}") from None
+    if integer:
+        if not math.isfinite(v) or v != int(v):
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}")
+        return int(v)
     return v
+
+
+_SUFFIXES = {"k": 10**3, "m": 10**6}
+
+
+def _typed(row):
+    """argparse type for a table row: parse, then the row's own check (its limits, never
+    clamped), so a bad value exits 2 with the limit in the message."""
+    def parse(text):
+        if row.kind in ("int", "float") or (row.kind == "vector"):
+            v = _number(text, row.kind == "int" or row.cast is int)
+        elif row.kind == "enum":
+            v = text if row.name == "pattern" else text.upper()
+            if row.cast is not None:
+                try:
+                    v = row.cast(v)
+                except ValueError:
+                    raise argparse.ArgumentTypeError(
+                        f"{row.options[0]} must be one of {row.choices}, got {text!r}") from None
+        else:
+            v = text
+        if row.kind != "vector":
+            try:
+                v = row.check(v)
+            except table.SettingsError as e:
+                raise argparse.ArgumentTypeError(str(e)) from None
+        return v
+    parse.__name__ = row.kind
+    return parse
+
+
+def _add_row(group, row):
+    opts = row.options
+    default = row.default if not isinstance(row.default, tuple) else " ".join(map(str, row.default))
+    help_ = f"{row.description} (default: {default})" if row.description else None
+    if row.kind == "bool":
+        # a True default is switched off by its option (--no-alpha), a False one on (--invert)
+        action = "store_false" if row.default else "store_true"
+        group.add_argument(*opts, dest=row.name, action=action, default=None, help=help_)
+        return
+    kw = {}
+    if row.kind == "enum":
+        kw["choices"] = row.choices
+        kw["metavar"] = "{" + ",".join(map(str, row.choices)) + "}"
+    if row.kind == "vector":
+        kw["nargs"] = row.size
+    if row.kind == "datablock":
+        kw["metavar"] = "NAME"
+    group.add_argument(*opts, dest=row.name, type=_typed(row), default=None, help=help_, **kw)
 
 
 def parser():
@@ -55,49 +126,36 @@ def parser():
     src.add_argument("--object", metavar="NAME", help="a volume object in the opened scene")
     src.add_argument("--image", metavar="FILE", help="an image file: 2D importance")
     src.add_argument("--stack", metavar="FOLDER", help="a folder of image slices: 3D volume")
-    p.add_argument("--grid", default="density", help="float grid (default: density)")
-    p.add_argument("--vector-grid", default="velocity", help="vec3 grid for --orient VECTOR")
-    p.add_argument("--count", type=_positive_int, default=5000)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--pattern", choices=("sobol", "jitter", "random"), default="sobol")
-    p.add_argument("--order", type=int, choices=(0, 1, 2), default=0,
-                   help="smoothing: 0 voxels, 1 linear, 2 quadratic B-spline")
-    p.add_argument("--importance", choices=("VALUE", "ISOSURFACE", "GRADIENT"),
-                   type=str.upper, default="VALUE")
-    p.add_argument("--iso-value", type=float, default=0.5)
-    p.add_argument("--iso-width", type=float, default=0.1)
-    p.add_argument("--gamma", type=float, default=1.0)
-    p.add_argument("--negatives", choices=("CLIP", "ABS", "ERROR"), type=str.upper,
-                   default="CLIP")
-    p.add_argument("--tolerance", type=float, default=0.0)
-    p.add_argument("--downsample", type=_positive_int, default=1)
-    p.add_argument("--orient", choices=("GRADIENT", "VECTOR", "NONE"), type=str.upper,
-                   default="GRADIENT")
-    p.add_argument("--scale-by", choices=("VALUE", "IMPORTANCE", "MAGNITUDE"), type=str.upper,
-                   default="VALUE")
-    p.add_argument("--glyph", choices=("ARROW", "CONE", "ELLIPSOID", "CUBE"), type=str.upper,
-                   default="ARROW")
-    p.add_argument("--size", type=float, default=None, help="glyph size in world units "
-                   "(default: 1/60 of the source's largest extent)")
-    p.add_argument("--scale-by-value", type=float, default=1.0)
-    p.add_argument("--channel", choices=("LUMINANCE", "R", "G", "B", "A"), type=str.upper,
-                   default="LUMINANCE")
-    p.add_argument("--invert", action="store_true", help="image: glyphs where it is dark")
-    p.add_argument("--voxel-size", type=float, nargs=3, default=(1.0, 1.0, 1.0),
-                   metavar=("X", "Y", "Z"), help="slice stack voxel size")
-    p.add_argument("--top-down", action="store_true",
-                   help="slice stack: the first slice is the top of the volume")
-    p.add_argument("--slice", type=_slice_arg, metavar="AXIS=POS",
-                   help="a glyph slice by unification instead of the whole volume")
-    p.add_argument("--slab", type=float, default=0.0, help="slice thickness (fraction)")
-    p.add_argument("--out", metavar="OUT.blend", help="save the scene here")
-    p.add_argument("--render", metavar="OUT.png", help="render a Workbench picture here")
-    p.add_argument("--engine", choices=("WORKBENCH", "CYCLES"), type=str.upper,
-                   default="WORKBENCH", help="Cycles colours glyphs by value")
-    p.add_argument("--view", choices=("ISO", "FRONT", "BACK", "SIDE", "LEFT", "TOP"),
-                   type=str.upper, default="ISO", help="camera direction for --render")
-    p.add_argument("--resolution", type=int, nargs=2, default=(960, 720), metavar=("W", "H"))
+    # every other option is a row of the settings table (ptree_addon/settings.py)
+    for name in table.GROUPS:
+        rows = [r for r in table.group(name) if r.options]
+        if not rows:
+            continue
+        group = p.add_argument_group(f"{name} settings")
+        for row in rows:
+            _add_row(group, row)
+        if name == "importance":
+            group.add_argument("--clamp", type=float, nargs=2, metavar=("LOW", "HIGH"),
+                               help="map [LOW, HIGH] to [0, 1] before the gamma")
+        if name == "slice":
+            group.add_argument("--slice", type=_slice_arg, metavar="AXIS=POS",
+                               help="a glyph slice by unification instead of the whole volume "
+                               "(the volume's own axis, position as a fraction)")
     return p
+
+
+def cli_values(args) -> dict:
+    """The table settings the command line gave (others keep the table's defaults)."""
+    v = table.defaults()
+    for row in table.SETTINGS:
+        given = getattr(args, row.name, None) if row.options else None
+        if given is not None:
+            v[row.name] = tuple(row.check(given)) if row.kind == "vector" else given
+    if args.clamp is not None:
+        v.update(use_clamp=True, clamp_low=args.clamp[0], clamp_high=args.clamp[1])
+    if args.slice:
+        v["slice_axis"], v["slice_position"] = args.slice
+    return v
 
 
 def _argv(argv):
@@ -109,17 +167,13 @@ def _argv(argv):
     return sys.argv[1:]
 
 
-def _import_addon():
-    try:
-        import ptree_addon
-    except ImportError:
-        sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-        import ptree_addon
-    return ptree_addon
-
-
 def main(argv=None) -> int:
-    args = parser().parse_args(_argv(argv))
+    p = parser()
+    args = p.parse_args(_argv(argv))
+    try:
+        values = cli_values(args)
+    except table.SettingsError as e:
+        p.error(str(e))
     for path, what in ((args.volume, "volume"), (args.image, "image"), (args.stack, "stack")):
         if path is not None and not os.path.exists(path):
             print(f"ptree batch: error: {what} {path!r} does not exist", file=sys.stderr)
@@ -132,53 +186,35 @@ def main(argv=None) -> int:
     from ptree_addon.core.errors import PTreeError
     if not hasattr(bpy.types.Scene, "ptree"):
         addon.register()
-    from ptree_addon.blender import operators, render
+    from ptree_addon.blender import nodes, render, scatter
     scene = bpy.context.scene
-    p = scene.ptree
+    role = "SLICE" if args.slice else "SCATTER"
     try:
-        extent = _set_source(bpy, scene, args)
-        for name, value in (("grid", args.grid), ("vector_grid", args.vector_grid),
-                            ("count", args.count), ("seed", args.seed),
-                            ("pattern", args.pattern), ("importance", args.importance),
-                            ("iso_value", args.iso_value), ("iso_width", args.iso_width),
-                            ("gamma", args.gamma), ("negatives", args.negatives),
-                            ("tolerance", args.tolerance), ("downsample", args.downsample),
-                            ("orient", args.orient), ("scale_by", args.scale_by),
-                            ("glyph", args.glyph), ("scale_by_value", args.scale_by_value),
-                            ("order", str(args.order))):
-            setattr(p, name, value)
-        if args.size is not None:
-            p.glyph_size = args.size
-        if args.slice:
-            p.slice_live = False
-            p.slice_axis, p.slice_position = args.slice
-            p.slab = args.slab
-            obj, f = operators.run(bpy.context, p, "SLICE", slice_settings=dict(
-                slice_axis=args.slice[0], slice_position=args.slice[1], slab=args.slab))
-        else:
-            obj, f = operators.run(bpy.context, p, "SCATTER")
+        extent = _set_source(bpy, scene, args, values)
+        for row in table.SETTINGS:            # --glyph-object NAME and the like
+            if row.kind == "datablock" and isinstance(values[row.name], str):
+                values[row.name] = scatter.datablock(row, values[row.name])
+        obj, f = scatter.scatter(bpy.context, values, role)
     except PTreeError as e:
         print(f"ptree batch: error: {e}", file=sys.stderr)
         return EXIT_DATA
-    except (TypeError, ValueError) as e:    # a setting Blender itself refused
-        print(f"ptree batch: error: {e}", file=sys.stderr)
-        return EXIT_ARGS
-    if args.size is None:
-        from ptree_addon.blender import nodes
-        p.glyph_size = _auto_size(obj, extent)
-        nodes.attach_modifier(obj, size=p.glyph_size)
-    print(f"ptree batch: {obj.name}: {operators.summary(f)}")
-    if args.render:
+    if args.glyph_size is None:
+        values["glyph_size"] = _auto_size(obj, extent)
+        nodes.attach_modifier(obj, size=values["glyph_size"])
+    scatter.store_values(scene, values)       # the saved scene's panel shows what was done
+    print(f"ptree batch: {obj.name}: {scatter.summary(f)}")
+    if values["render"]:
         try:
-            path = render.workbench(bpy.context, obj, os.path.abspath(args.render),
-                                    resolution=tuple(args.resolution), engine=args.engine,
-                                    view=args.view)
+            path = render.workbench(bpy.context, obj, os.path.abspath(values["render"]),
+                                    resolution=tuple(values["resolution"]),
+                                    engine=values["engine"], view=values["view"])
         except PTreeError as e:
             print(f"ptree batch: error: {e}", file=sys.stderr)
             return EXIT_DATA
         print(f"ptree batch: rendered {path}")
-    if args.out:
-        out = os.path.abspath(args.out)
+    if values["out"]:
+        out = os.path.abspath(values["out"])
+        p = scene.ptree
         if p.source == "STACK":      # keep the scene portable, like Blender's own paths
             try:
                 p.stack_folder = bpy.path.relpath(p.stack_folder, start=os.path.dirname(out))
@@ -203,13 +239,13 @@ def _auto_size(obj, extent) -> float:
     return float(1.5 * (np.prod(span) / n) ** (1.0 / span.size))
 
 
-def _set_source(bpy, scene, args) -> float:
-    """Point the scene settings at the requested source; returns its largest world extent."""
+def _set_source(bpy, scene, args, v) -> float:
+    """Point the settings ``v`` at the requested source (adding a volume object for a file);
+    returns its largest world extent."""
     from ptree_addon.blender.sources import SourceError
     import numpy as np
-    p = scene.ptree
     if args.volume or args.object:
-        p.source = "VOLUME"
+        v["source"] = "VOLUME"
         if args.volume:
             path = os.path.abspath(args.volume)
             name = os.path.splitext(os.path.basename(path))[0]
@@ -232,22 +268,17 @@ def _set_source(bpy, scene, args) -> float:
                             for c in obj.bound_box])
         return float(np.ptp(corners, axis=0).max()) or 1.0
     if args.image:
-        p.source = "IMAGE"
+        v["source"] = "IMAGE"
         try:
             img = bpy.data.images.load(os.path.abspath(args.image), check_existing=True)
         except RuntimeError as e:
             raise SourceError(f"cannot read image {args.image!r}: {e}") from None
-        p.image = img
-        p.channel = args.channel
-        p.invert = args.invert
+        v["image"] = img
         w, h = img.size
         return 2.0 * max(w / max(h, 1), 1.0)
-    p.source = "STACK"
-    p.stack_folder = os.path.abspath(args.stack)
-    p.channel = args.channel
-    p.voxel_size = args.voxel_size
-    p.top_down = args.top_down
-    return 256.0 * max(args.voxel_size)
+    v["source"] = "STACK"
+    v["stack_folder"] = os.path.abspath(args.stack)
+    return 256.0 * max(v["voxel_size"])
 
 
 if __name__ == "__main__":

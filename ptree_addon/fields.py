@@ -540,6 +540,13 @@ def _zh_at_voxels(f: np.ndarray, idx: np.ndarray) -> np.ndarray:
     return out
 
 
+def whole_gradient_pays(n_points: int, shape) -> bool:
+    """Whether the whole gradient field is cheaper than ``n_points`` point-wise gradients: once
+    the points' 2^k corner voxels would be more than 1/200 of the grid (point-wise costs ~1.5 us
+    per voxel touched, the whole field ~10 ns per voxel)."""
+    return n_points * (1 << len(shape)) * 200 > int(np.prod(shape))
+
+
 def gradient_at(values, x_index, spacing=None) -> np.ndarray:
     """The Zucker-Hummel gradient at (N, k) index-space points, interpolated multilinearly
     between voxel centres (as :func:`trilinear_at` of :func:`zucker_hummel_gradient`), float32
@@ -558,7 +565,7 @@ def gradient_at(values, x_index, spacing=None) -> np.ndarray:
     x = x.astype(np.float64)
     _check_finite(x, "x_index")
     sp = np.array(_spacing(spacing, k), dtype=np.float64)
-    if x.shape[0] * (1 << k) * 200 > f.size:      # cheaper as a whole field (see pipeline)
+    if whole_gradient_pays(x.shape[0], f.shape):
         return trilinear_at(zucker_hummel_gradient(f, spacing), x)
     pairs = _corners(f.shape, x)
     corners = [idx for idx, _ in pairs]

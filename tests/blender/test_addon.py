@@ -270,7 +270,7 @@ def test_wrong_grid_name_lists_the_grids(scene, tmp_path):
 
 
 def test_failure_while_writing_leaves_the_scene_as_it_was(scene, tmp_path, monkeypatch):
-    from ptree_addon.blender import operators
+    from ptree_addon.blender import scatter
     volume_object(tmp_path, two_blobs(16))
     bpy.ops.ptree.scatter_glyphs(count=50)
     obj = outputs()[0]
@@ -278,8 +278,8 @@ def test_failure_while_writing_leaves_the_scene_as_it_was(scene, tmp_path, monke
     counts = (len(bpy.data.objects), len(bpy.data.meshes))
 
     def boom(*a, **k):
-        raise operators.PTreeError("injected failure between steps")
-    monkeypatch.setattr(operators, "_apply_glyph_inputs", boom)
+        raise scatter.PTreeError("injected failure between steps")
+    monkeypatch.setattr(scatter, "_apply_glyph_inputs", boom)
     with pytest.raises(RuntimeError, match="injected"):
         bpy.ops.ptree.scatter_glyphs(count=80, glyph_size=0.5)
     assert (len(bpy.data.objects), len(bpy.data.meshes)) == counts

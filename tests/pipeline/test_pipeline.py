@@ -169,7 +169,7 @@ def test_image_grid_on_a_plane():
 @pytest.mark.parametrize("bad, match", [
     (dict(importance="FOO"), "importance"), (dict(iso_width=0.0), "iso_width"),
     (dict(gamma=-1.0), "gamma"), (dict(tolerance=float("nan")), "tolerance"),
-    (dict(clamp=(1.0, 0.0)), "clamp"), (dict(orient="UP"), "orient"),
+    (dict(use_clamp=True, clamp_low=1.0, clamp_high=0.0), "clamp"), (dict(orient="UP"), "orient"),
     (dict(negatives="keep"), "negatives"),
 ])
 def test_bad_build_settings(bad, match):

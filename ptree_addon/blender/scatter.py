@@ -1,0 +1,242 @@
+"""The scatter service: a source and settings in, the scene's glyph output out. Operators, the
+live slice slider and the batch CLI all call ``scatter``.
+
+Rules kept here, once: everything is read, built and sampled before the scene is touched; the
+scene is written in one last step (``output.write``, which rolls back on failure); the tree is
+taken from the cache when the build-relevant settings and the data are unchanged.
+
+Settings travel as one dict (name -> pipeline value, datablocks resolved), made from the
+scene's panel (``scene_values``) or an operator's properties over it (``operator_values``).
+"""
+import time
+from dataclasses import asdict, dataclass
+
+import bpy
+
+from .. import pipeline, settings as table
+from ..core.errors import PTreeError
+from . import glyphs, material, nodes, output, sources
+
+
+# ----------------------------------------------------------------------- settings in and out
+_COLLECTIONS = {"IMAGE": "images", "OBJECT": "objects"}
+
+
+def datablock(s, name: str):
+    """The datablock a name in a setting ``s`` of kind datablock means."""
+    if not name:
+        return None
+    found = getattr(bpy.data, _COLLECTIONS[s.datablock]).get(name)
+    if found is None:
+        raise table.SettingsError(f"{s.name}: no {s.datablock.lower()} named {name!r} in this "
+                                  "file")
+    return found
+
+
+def scene_values(scene) -> dict:
+    """Every table setting as the panel holds it, as pipeline values."""
+    p = scene.ptree
+    return {s.name: s.to_value(getattr(p, s.name)) for s in table.SETTINGS if s.panel}
+
+
+def operator_values(op, context) -> dict:
+    """The operator's properties that were given (script keywords, the redo panel), over the
+    panel's settings for the rest; datablock names resolved."""
+    v = scene_values(context.scene)
+    for name in op.__annotations__:
+        s = table.BY_NAME.get(name)
+        if s is None or not op.properties.is_property_set(name):
+            continue
+        raw = getattr(op, name)
+        v[name] = datablock(s, raw) if s.kind == "datablock" else s.to_value(raw)
+    return v
+
+
+def store_values(scene, v: dict, names=None) -> None:
+    """Write settings back to the panel (only what differs, so no update fires needlessly)."""
+    p = scene.ptree
+    live, p.slice_live = p.slice_live, False      # storing must not re-trigger the slice
+    try:
+        for name in names if names is not None else v:
+            s = table.BY_NAME[name]
+            if not s.panel or name == "slice_live":
+                continue
+            stored = s.to_stored(v[name])
+            current = getattr(p, name)
+            if s.kind == "vector":
+                current = tuple(current)
+            if current != stored:
+                setattr(p, name, stored)
+    finally:
+        p.slice_live = live
+
+
+def checked(v: dict) -> dict:
+    """``v`` validated against the table (refused with the limit, never clamped)."""
+    plain = {k: x for k, x in v.items() if table.BY_NAME[k].kind != "datablock"}
+    return dict(v, **table.check(plain))
+
+
+def build_settings(v: dict) -> "pipeline.BuildSettings":
+    return pipeline.BuildSettings(**{f: v[f] for f in pipeline.BuildSettings.__dataclass_fields__})
+
+
+def sample_settings(v: dict, role: str) -> "pipeline.SampleSettings":
+    fields = pipeline.SampleSettings.__dataclass_fields__
+    s = {f: v[f] for f in fields}
+    if role == "SCATTER":
+        s["slice_axis"] = None
+    return pipeline.SampleSettings(**s)
+
+
+# ------------------------------------------------------------------------------- the plan
+@dataclass(frozen=True)
+class Plan:
+    """What a scatter will do, decided before anything is read."""
+    values: dict
+    role: str
+    source: sources.Source
+    build: "pipeline.BuildSettings"
+    sample: "pipeline.SampleSettings"
+
+    @property
+    def key(self) -> tuple:
+        # the source's identity + every build setting of the table (settings.cache_key)
+        return self.source.key
+
+
+def plan(context, v: dict, role: str = "SCATTER") -> Plan:
+    v = checked(v)
+    bset = build_settings(v).validate()
+    samp = sample_settings(v, role)
+    return Plan(v, role, sources.resolve(context, v), bset, samp)
+
+
+class _Progress:
+    """window_manager.progress_* where there is a window manager (not in every batch)."""
+
+    def __init__(self, context):
+        self.wm = getattr(context, "window_manager", None)
+
+    def __enter__(self):
+        if self.wm is not None:
+            self.wm.progress_begin(0, 100)
+        return self
+
+    def __call__(self, fraction):
+        if self.wm is not None:
+            self.wm.progress_update(int(100 * fraction))
+
+    def __exit__(self, *exc):
+        if self.wm is not None:
+            self.wm.progress_end()
+        return False
+
+
+def grid_tree(context, pl: Plan):
+    """The cached tree of the plan, built on a miss; and whether it was a cache hit."""
+    built, cached = pipeline.CACHE.take(pl.key)
+    if built is None:
+        with _Progress(context) as progress:
+            built = pipeline.CACHE.get_or_build(pl.key, pl.source.read, pl.build, progress)
+    return built, cached
+
+
+def _placement(pl: Plan, built):
+    if pl.source.placement is not None and "index_to_object" in built.grid.meta:
+        return pl.source.placement() @ built.grid.meta["index_to_object"]
+    return built.grid.index_to_world
+
+
+# ------------------------------------------------------------------------------ the service
+def scatter(context, v: dict, role: str = "SCATTER"):
+    """Read, build (or reuse), sample and write one output. Returns (object, figures).
+    On any error nothing in the scene has changed."""
+    pl = plan(context, v, role)
+    built, cached = grid_tree(context, pl)
+    sc = pipeline.scatter(built, pl.sample, index_to_world=_placement(pl, built))
+    glyph_obj = _glyph(pl.values)
+    mat = material.ensure_material()
+    t0 = time.perf_counter()
+    obj = output.write(context, pl.source, role, sc,
+                       configure=lambda o: _apply_glyph_inputs(o, pl.values, glyph_obj, mat),
+                       settings={"build": asdict(pl.build), "sample": asdict(pl.sample),
+                                 "grid": pl.values["grid"]})
+    figures = dict(built.stats(), sample_ms=1000.0 * sc.sample_seconds, count=int(pl.sample.count),
+                   cached=cached, write_ms=1000.0 * (time.perf_counter() - t0),
+                   source=pl.source.ident, est_tv=_estimated_error(built, pl.sample))
+    store_figures(context.scene.ptree, figures)
+    return obj, figures
+
+
+def live_slice(context):
+    """Redraw an existing slice from the panel's sliders (no operator, so no undo step per
+    slider tick); errors go to the console, the slice stays as it was."""
+    try:
+        v = scene_values(context.scene)
+        src = sources.resolve(context, checked(v))
+        if not output.find_outputs(src.ident, "SLICE"):
+            return
+        scatter(context, v, "SLICE")
+    except PTreeError as e:
+        print(f"ptree: slice not updated: {e}")
+
+
+def _glyph(v):
+    if v["glyph"] == "OBJECT":
+        if v["glyph_object"] is None:
+            raise glyphs.GlyphError("choose a glyph object in the panel, or one of the "
+                                    "built-in glyphs")
+        return glyphs.glyph_object(v["glyph_object"])
+    return glyphs.ensure_glyph(v["glyph"])
+
+
+def _apply_glyph_inputs(obj, v, glyph_obj, mat):
+    """Set modifier inputs the panel changed since they were last applied, so tweaks made on
+    the modifier itself survive a re-scatter."""
+    now = {"glyph": v["glyph"], "size": round(float(v["glyph_size"]), 7),
+           "scale_by_value": round(float(v["scale_by_value"]), 7), "align_axis": v["align_axis"]}
+    last = obj.get("ptree_glyph_inputs")
+    last = dict(last) if last is not None else {}
+    changed = {k for k in now if last.get(k) != now[k]}
+    nodes.attach_modifier(
+        obj, glyph=glyph_obj if "glyph" in changed or not last else None,
+        material=mat if not last else None,
+        size=v["glyph_size"] if "size" in changed else None,
+        scale_by_value=v["scale_by_value"] if "scale_by_value" in changed else None,
+        align_axis=v["align_axis"] if "align_axis" in changed else None)
+    obj["ptree_glyph_inputs"] = now
+
+
+def _estimated_error(built, samp):
+    """Distribution error (TV at 8^k bins) a scatter of this size and pattern is expected to
+    have, from the convergence measured in docs/error_vs_time.md and this volume's own bin
+    masses (memoised with the tree). None where the fit does not apply (slices, smoothing
+    orders above 0)."""
+    if samp.slice_axis is not None or samp.order != 0:
+        return None
+    from .. import convergence
+    try:
+        return convergence.estimated_tv(samp.count, samp.pattern, k=built.k, bins=8,
+                                        masses=built.bin_masses)
+    except PTreeError:
+        return None
+
+
+def store_figures(p, f):
+    p.stat_leaves = f["leaves"]
+    p.stat_kib = f["bytes"] / 1024.0
+    p.stat_error = f["error"]
+    p.stat_build_ms = f["build_ms"]
+    p.stat_sample_ms = f["sample_ms"]
+    p.stat_count = f["count"]
+    p.stat_cached = f["cached"]
+    p.stat_source = f["source"]
+    p.stat_est_tv = -1.0 if f.get("est_tv") is None else f["est_tv"]
+
+
+def summary(f) -> str:
+    how = "cached tree" if f["cached"] else f"built in {f['build_ms']:.0f} ms"
+    est = "" if f.get("est_tv") is None else f"; expected distribution error {f['est_tv']:.2g}"
+    return (f"{f['count']} glyphs in {f['sample_ms']:.0f} ms ({how}; {f['leaves']} leaves, "
+            f"{f['bytes'] / 2**20:.1f} MiB, tree error {f['error']:.2g}{est})")

@@ -1,0 +1,391 @@
+"""Every scatter setting, once: the table the panel, the operators, the batch CLI, the pipeline's
+settings records and the tree-cache key are all generated from.
+
+Pure Python (no bpy, no numpy at import): ``blender/props.py`` turns rows into bpy properties,
+``batch.py`` into argparse options, ``pipeline`` into frozen records with validation, and
+``cache_key`` keeps every build-relevant setting in the key by construction. Adding a setting is
+one row here plus the code that uses it.
+
+A row's ``kind`` says how it is stored: ``int``, ``float``, ``bool``, ``str``, ``path`` (a file or
+folder), ``vector`` (``size`` floats), ``enum`` (``items`` of (identifier, label, description);
+``cast=int`` stores identifiers like "0" in Blender and gives ints to the pipeline) and
+``datablock`` (a pointer in the panel, a datablock *name* for operators and the CLI).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields as dc_fields, make_dataclass
+from typing import Any, Callable, Optional
+
+from .core.errors import PTreeError
+from .core.patterns import PATTERNS
+
+GROUPS = ("source", "importance", "sampling", "glyph", "slice", "animation", "output")
+SOURCES = ("VOLUME", "IMAGE", "STACK")
+ALL_SOURCES = SOURCES
+MAX_COUNT = 50_000_000
+
+
+class SettingsError(PTreeError):
+    """A scatter setting is out of range or of the wrong kind."""
+
+
+@dataclass(frozen=True)
+class Setting:
+    name: str
+    group: str
+    kind: str
+    default: Any
+    label: str
+    description: str = ""
+    items: tuple = ()
+    cast: Optional[Callable] = None        # enum identifiers -> pipeline values (e.g. int)
+    min: Optional[float] = None            # hard limits: refused beyond (and bpy's min/max)
+    max: Optional[float] = None
+    min_exclusive: bool = False            # "> min" rather than ">= min"
+    soft_min: Optional[float] = None       # the slider's range in the panel
+    soft_max: Optional[float] = None
+    size: int = 0                          # vector length
+    subtype: str = ""                      # bpy subtype: FACTOR, DISTANCE, DIR_PATH ...
+    precision: Optional[int] = None
+    datablock: str = ""                    # IMAGE / OBJECT for kind "datablock"
+    build: bool = False                    # the tree depends on it: part of the cache key
+    sources: tuple = ALL_SOURCES           # the source kinds it applies to
+    applies: Optional[Callable[[Any], bool]] = None   # only matters when this holds (for the key)
+    cli: Optional[tuple] = ()              # option strings; () = derived, None = not in the CLI
+    panel: bool = True                     # a property of the scene's PropertyGroup
+    operator: bool = True                  # a property of the operators (scripts, redo panel)
+    nullable: bool = False                 # the pipeline record accepts None ("not set")
+
+    @property
+    def identifiers(self) -> tuple:
+        return tuple(i[0] for i in self.items)
+
+    @property
+    def choices(self) -> tuple:
+        """The values the pipeline sees (identifiers, cast)."""
+        c = self.cast or (lambda v: v)
+        return tuple(c(i) for i in self.identifiers)
+
+    @property
+    def options(self) -> tuple:
+        if self.cli is None:
+            return ()
+        return self.cli or ("--" + self.name.replace("_", "-"),)
+
+    def to_value(self, raw):
+        """A value as Blender stores it -> as the pipeline takes it."""
+        if self.kind == "enum" and self.cast is not None:
+            return self.cast(raw)
+        if self.kind == "vector":
+            return tuple((self.cast or float)(v) for v in raw)
+        return raw
+
+    def to_stored(self, value):
+        """A pipeline value -> as Blender stores it (enum identifiers are strings)."""
+        if self.kind == "enum" and self.cast is not None:
+            return str(value)
+        return value
+
+    def check(self, value):
+        """``value`` validated (and made the canonical type); a SettingsError naming the
+        setting, its limits and the fix otherwise. Never clamps."""
+        if value is None and self.nullable:
+            return None
+        return _CHECKS[self.kind](self, value)
+
+
+def _range_text(s: Setting) -> str:
+    lo = "" if s.min is None else (f"> {s.min:g}" if s.min_exclusive else f">= {s.min:g}")
+    hi = "" if s.max is None else f"<= {s.max:g}"
+    return " and ".join(t for t in (lo, hi) if t)
+
+
+def _check_range(s: Setting, v: float):
+    bad_lo = s.min is not None and (v <= s.min if s.min_exclusive else v < s.min)
+    bad_hi = s.max is not None and v > s.max
+    if bad_lo or bad_hi:
+        raise SettingsError(f"{s.name} must be {_range_text(s)}, got {v!r}")
+
+
+def _check_int(s: Setting, v):
+    if isinstance(v, bool) or not hasattr(v, "__index__"):
+        raise SettingsError(f"{s.name} must be an integer, got {v!r}")
+    v = int(v)
+    _check_range(s, v)
+    return v
+
+
+def _check_float(s: Setting, v):
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        raise SettingsError(f"{s.name} must be a number, got {v!r}") from None
+    if isinstance(v, bool) or not math.isfinite(f):
+        raise SettingsError(f"{s.name} must be a finite number, got {v!r}")
+    _check_range(s, f)
+    return f
+
+
+def _check_bool(s: Setting, v):
+    if not isinstance(v, bool) and v not in (0, 1):
+        raise SettingsError(f"{s.name} must be true or false, got {v!r}")
+    return bool(v)
+
+
+def _check_str(s: Setting, v):
+    if not isinstance(v, str):
+        raise SettingsError(f"{s.name} must be text, got {v!r}")
+    return v
+
+
+def _check_enum(s: Setting, v):
+    # 2.0 == 2 and True == 1 in Python: the type must match the choices' too
+    ok_type = hasattr(v, "__index__") if s.cast is int else isinstance(v, str)
+    if isinstance(v, bool) or not ok_type or v not in s.choices:
+        raise SettingsError(f"{s.name} must be one of {s.choices}, got {v!r}")
+    return int(v) if s.cast is int else v
+
+
+def _check_vector(s: Setting, v):
+    try:
+        t = tuple(v)
+    except TypeError:
+        raise SettingsError(f"{s.name} must be {s.size} numbers, got {v!r}") from None
+    if len(t) != s.size:
+        raise SettingsError(f"{s.name} must be {s.size} numbers, got {v!r}")
+    one = _check_int if s.cast is int else _check_float
+    return tuple(one(s, c) for c in t)
+
+
+_CHECKS = {"int": _check_int, "float": _check_float, "bool": _check_bool, "str": _check_str,
+           "path": _check_str, "datablock": lambda s, v: v, "enum": _check_enum,
+           "vector": _check_vector}
+
+
+# ------------------------------------------------------------------------------------ the table
+def _items(*rows):
+    return tuple(rows)
+
+
+AXIS_ITEMS = (("X", "X", "The volume's own X axis"), ("Y", "Y", "The volume's own Y axis"),
+              ("Z", "Z", "The volume's own Z axis"))
+CHANNELS = ("LUMINANCE", "R", "G", "B", "A")
+
+SETTINGS: tuple = (
+    # -- source: what is read (the tree depends on all of it)
+    Setting("source", "source", "enum", "VOLUME", "Source", "Where the glyphs are scattered",
+            items=_items(("VOLUME", "Volume", "The active volume object (an OpenVDB grid)"),
+                         ("IMAGE", "Image", "An image as a 2D importance on a plane"),
+                         ("STACK", "Slice stack", "A folder of image slices as a 3D volume "
+                          "(CT, microscopy)")),
+            build=True, cli=None),      # the CLI chooses by --volume / --object / --image / --stack
+    Setting("grid", "source", "str", "density", "Grid", "The float grid to scatter from",
+            build=True, sources=("VOLUME",)),
+    Setting("vector_grid", "source", "str", "velocity", "Vector grid",
+            "The vec3 grid glyphs follow (orientation Vector grid)", build=True,
+            sources=("VOLUME",), applies=lambda v: v["orient"] == "VECTOR"),
+    Setting("image", "source", "datablock", None, "Image", "The image glyphs are scattered on",
+            datablock="IMAGE", build=True, sources=("IMAGE",), cli=None),   # CLI: --image FILE
+    Setting("channel", "source", "enum", "LUMINANCE", "Channel",
+            "Which channel of the image gives the importance",
+            items=tuple((c, c.title() if len(c) > 1 else c, "") for c in CHANNELS),
+            build=True, sources=("IMAGE", "STACK")),
+    Setting("use_alpha", "source", "bool", True, "Alpha", "Transparent pixels get no glyphs",
+            build=True, sources=("IMAGE",), cli=("--no-alpha",)),
+    Setting("invert", "source", "bool", False, "Invert",
+            "Glyphs where the image is dark (stippling)", build=True, sources=("IMAGE",)),
+    Setting("image_plane", "source", "enum", "IMAGE", "Place on", "Where the image's glyphs lie",
+            items=_items(("IMAGE", "Image plane", "The XY plane at the origin, 2 units high, "
+                          "in the image's aspect"),
+                         ("UV", "Object UVs", "Where the image is textured on a mesh object "
+                          "(its UV rectangle)")),
+            build=True, sources=("IMAGE",)),
+    Setting("image_object", "source", "datablock", None, "Object",
+            "The mesh object the image is textured on (Place on: Object UVs)",
+            datablock="OBJECT", build=True, sources=("IMAGE",),
+            applies=lambda v: v["image_plane"] == "UV"),
+    Setting("stack_folder", "source", "path", "", "Folder",
+            "A folder of equally sized image slices", subtype="DIR_PATH", build=True,
+            sources=("STACK",), cli=None),                                   # CLI: --stack FOLDER
+    Setting("voxel_size", "source", "vector", (1.0, 1.0, 1.0), "Voxel size",
+            "Slice stack voxel size (x, y, slice spacing)", size=3, min=0.0, min_exclusive=True,
+            build=True, sources=("STACK",)),
+    Setting("top_down", "source", "bool", False, "First slice on top",
+            "The first slice is the top of the volume (scanners often run head to foot)",
+            build=True, sources=("STACK",)),
+    Setting("downsample", "source", "int", 1, "Downsample",
+            "Average blocks of this many voxels per axis (for grids over the memory budget)",
+            min=1, max=64, build=True),
+    # -- importance: the density the tree is built over
+    Setting("importance", "importance", "enum", "VALUE", "Importance",
+            "What the glyph density follows",
+            items=_items(("VALUE", "Value", "Glyph density follows the grid value"),
+                         ("ISOSURFACE", "Isosurface", "A Gaussian band about an iso value "
+                          "(paper's Figure 10)"),
+                         ("GRADIENT", "Gradient magnitude", "Glyph density follows |grad f| "
+                          "(edges and surfaces)")), build=True),
+    Setting("iso_value", "importance", "float", 0.5, "Iso value",
+            "The value whose isosurface the glyphs show", precision=4, build=True,
+            applies=lambda v: v["importance"] == "ISOSURFACE"),
+    Setting("iso_width", "importance", "float", 0.1, "Band width",
+            "Standard deviation of the Gaussian band about the iso value", min=0.0,
+            min_exclusive=True, soft_min=1e-4, precision=4, build=True,
+            applies=lambda v: v["importance"] == "ISOSURFACE"),
+    Setting("use_clamp", "importance", "bool", False, "Clamp",
+            "Map [low, high] to [0, 1] before the gamma", build=True, cli=None),  # CLI: --clamp
+    Setting("clamp_low", "importance", "float", 0.0, "Low", "Values at or below get importance 0",
+            build=True, applies=lambda v: v["use_clamp"], cli=None),
+    Setting("clamp_high", "importance", "float", 1.0, "High",
+            "Values at or above get importance 1", build=True, applies=lambda v: v["use_clamp"],
+            cli=None),
+    Setting("gamma", "importance", "float", 1.0, "Gamma", "Importance = value ^ gamma",
+            min=0.0, min_exclusive=True, soft_min=1e-3, soft_max=8.0, build=True),
+    Setting("negatives", "importance", "enum", "CLIP", "Negatives",
+            "What negative values mean",
+            items=_items(("CLIP", "Clip", "Negative values have no importance"),
+                         ("ABS", "Absolute", "Importance is |value| (e.g. signed fields)"),
+                         ("ERROR", "Error", "Refuse grids with negative values")), build=True),
+    Setting("tolerance", "importance", "float", 0.0, "Tolerance",
+            "Relative L1 error the tree may make to save leaves (0 = exact)", min=0.0,
+            soft_max=0.5, precision=3, build=True),
+    # -- sampling: what is drawn from a built tree
+    Setting("count", "sampling", "int", 5000, "Count", "Exact number of glyphs", min=1,
+            max=MAX_COUNT, soft_max=1_000_000),
+    Setting("seed", "sampling", "int", 0, "Seed", "Seed of the point pattern", min=0),
+    Setting("pattern", "sampling", "enum", "sobol", "Pattern", "The uniform point pattern warped "
+            "onto the density",
+            items=_items(("sobol", "Sobol'", "Scrambled Sobol' points: stratified, fewest clumps"),
+                         ("jitter", "Jittered", "One random point per equal-volume stratum"),
+                         ("random", "Random", "Independent uniform points"))),
+    Setting("order", "sampling", "enum", 0, "Smoothing", "Reconstruction the glyph density "
+            "follows",
+            items=_items(("0", "Voxels", "Constant per voxel: exact to the grid (glyphs show "
+                          "the voxel blocks)"),
+                         ("1", "Linear", "Tent (linear B-spline) through the voxel centres: "
+                          "no voxel steps"),
+                         ("2", "Quadratic", "Quadratic B-spline: smoother still")), cast=int),
+    Setting("orient", "sampling", "enum", "GRADIENT", "Orientation", "What glyphs point along",
+            items=_items(("GRADIENT", "Gradient", "Glyphs point along the grid's gradient "
+                          "(Zucker-Hummel)"),
+                         ("VECTOR", "Vector grid", "Glyphs point along a vec3 grid "
+                          "(e.g. velocity)"),
+                         ("NONE", "None", "Glyphs keep their own orientation")),
+            build=True),        # VECTOR reads the vector grid with the values
+    Setting("scale_by", "sampling", "enum", "VALUE", "Scale by", "What the glyph size follows",
+            items=_items(("VALUE", "Value", "Glyph size follows the grid value"),
+                         ("IMPORTANCE", "Importance", "Glyph size follows the importance"),
+                         ("MAGNITUDE", "Magnitude", "Glyph size follows the gradient or "
+                          "vector magnitude"))),
+    # -- glyph: the modifier's inputs (no re-sampling needed)
+    Setting("glyph", "glyph", "enum", "ARROW", "Glyph", "The mesh instanced at every point",
+            items=_items(("ARROW", "Arrow", ""), ("CONE", "Cone", ""),
+                         ("ELLIPSOID", "Ellipsoid", ""), ("CUBE", "Cube", ""),
+                         ("OBJECT", "Object", "A mesh object of your own"))),
+    Setting("glyph_object", "glyph", "datablock", None, "Glyph object",
+            "Your own mesh object as the glyph (Glyph: Object)", datablock="OBJECT",
+            applies=lambda v: v["glyph"] == "OBJECT"),
+    Setting("glyph_size", "glyph", "float", 0.05, "Size", "Glyph size in world units", min=0.0,
+            soft_max=1.0, subtype="DISTANCE", precision=4, cli=("--size", "--glyph-size")),
+    Setting("scale_by_value", "glyph", "float", 1.0, "Scale by value",
+            "How much the size follows the Scale by attribute (0 = all glyphs the same size)",
+            min=0.0, max=1.0, subtype="FACTOR"),
+    Setting("align_axis", "glyph", "enum", "Z", "Align axis",
+            "The glyph's own axis that points along the orientation", items=AXIS_ITEMS),
+    # -- slice: glyphs on a plane or slab by unification
+    Setting("slice_axis", "slice", "enum", "Z", "Axis",
+            "The volume's own axis the plane is normal to", items=AXIS_ITEMS, nullable=True,
+            cli=None),                              # CLI: --slice AXIS=POSITION
+    Setting("slice_position", "slice", "float", 0.5, "Position",
+            "Where the plane lies, as a fraction of the volume's extent", min=0.0, max=1.0,
+            subtype="FACTOR", cli=None),
+    Setting("slab", "slice", "float", 0.0, "Slab", "Thickness about the plane, as a fraction of "
+            "the extent (0 = glyphs exactly on the plane)", min=0.0, max=1.0, subtype="FACTOR"),
+    Setting("slice_live", "slice", "bool", True, "Live",
+            "Redraw the slice while the sliders move", operator=False, cli=None),
+    # -- output: what the batch CLI writes (not scene settings)
+    Setting("out", "output", "path", "", "Save as", "Save the scene to this .blend",
+            panel=False, operator=False, cli=("--out",)),
+    Setting("render", "output", "path", "", "Render", "Render a picture (PNG) here",
+            panel=False, operator=False),
+    Setting("engine", "output", "enum", "WORKBENCH", "Engine", "Cycles colours glyphs by value",
+            items=_items(("WORKBENCH", "Workbench", ""), ("CYCLES", "Cycles", "")),
+            panel=False, operator=False),
+    Setting("view", "output", "enum", "ISO", "View", "Camera direction for the render",
+            items=tuple((v, v.title(), "") for v in ("ISO", "FRONT", "BACK", "SIDE", "LEFT",
+                                                     "TOP")),
+            panel=False, operator=False),
+    Setting("resolution", "output", "vector", (960, 720), "Resolution",
+            "Render width and height in pixels", size=2, cast=int, min=1, max=16384,
+            panel=False, operator=False),
+)
+
+BY_NAME = {s.name: s for s in SETTINGS}
+assert len(BY_NAME) == len(SETTINGS), "duplicate setting names"
+assert all(s.group in GROUPS for s in SETTINGS)
+assert set(BY_NAME["pattern"].choices) == set(PATTERNS)
+
+
+def group(*names: str) -> tuple:
+    """The rows of the given groups, in table order."""
+    return tuple(s for s in SETTINGS if s.group in names)
+
+
+def defaults(rows=SETTINGS) -> dict:
+    return {s.name: s.default for s in rows}
+
+
+def check(values: dict, rows=None) -> dict:
+    """``values`` (name -> pipeline value) validated row by row, plus the checks that need two
+    settings; returns the canonical values. Unknown names are refused."""
+    unknown = set(values) - set(BY_NAME)
+    if unknown:
+        raise SettingsError(f"unknown setting(s) {sorted(unknown)}; known: {sorted(BY_NAME)}")
+    out = {name: BY_NAME[name].check(v) for name, v in values.items()}
+    if out.get("use_clamp") and not out.get("clamp_low", 0.0) < out.get("clamp_high", 1.0):
+        raise SettingsError(f"clamp must have low < high, got low {out['clamp_low']!r}, "
+                            f"high {out['clamp_high']!r}")
+    return out
+
+
+def build_rows(kind: str) -> tuple:
+    """The settings a tree of this source kind depends on."""
+    return tuple(s for s in SETTINGS if s.build and kind in s.sources)
+
+
+def cache_key(kind: str, values: dict) -> tuple:
+    """The build-relevant part of ``values`` for a source of ``kind``: every build setting that
+    applies to the kind, by construction, as (name, value) pairs. A setting whose ``applies``
+    does not hold enters as None, so e.g. changing the iso value of a VALUE tree reuses it.
+    Datablock values enter by their identity (``name_full`` where they have one)."""
+    if kind not in SOURCES:
+        raise SettingsError(f"source must be one of {SOURCES}, got {kind!r}")
+    full = dict(defaults(), **values)
+    key = []
+    for s in build_rows(kind):
+        v = full[s.name]
+        if s.applies is not None and not s.applies(full):
+            v = None
+        elif s.kind == "datablock" and v is not None:
+            v = getattr(v, "name_full", v)
+        elif s.kind == "vector":
+            v = tuple(float(c) for c in v)
+        key.append((s.name, v))
+    return (kind,) + tuple(key)
+
+
+# ------------------------------------------------------------------------ pipeline records
+def record(name: str, rows, doc: str, extra: Optional[dict] = None):
+    """A frozen dataclass with one field per row (defaults from the table) and ``validate()``
+    checking every field against its row. ``extra`` adds methods/properties."""
+    spec = []
+    for s in rows:
+        default = None if s.nullable else s.default
+        spec.append((s.name, Any, field(default=default)))
+
+    def validate(self, k: int = 3):
+        check({f.name: getattr(self, f.name) for f in dc_fields(self)})
+        return self
+
+    ns = {"validate": validate, "__doc__": doc, **(extra or {})}
+    return make_dataclass(name, spec, frozen=True, namespace=ns)
