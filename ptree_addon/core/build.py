@@ -35,6 +35,7 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import PTreeError
+from .levels import Levels
 
 
 def split_schedule(shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
@@ -106,32 +107,13 @@ def _full_mask(res: tuple[int, ...], size: np.ndarray, shape: tuple[int, ...]) -
     return mask
 
 
-class BuiltTree:
-    """Flat arrays and level bookkeeping of a built tree (see the module docstring)."""
-
-    __slots__ = ("threshold", "child", "value", "offsets", "axes", "sizes", "error")
-
-    def __init__(self, threshold, child, value, offsets, axes, sizes, error):
-        self.threshold = threshold
-        self.child = child
-        self.value = value
-        self.offsets = offsets
-        self.axes = axes
-        self.sizes = sizes
-        self.error = error
-
-
-def build(grid: np.ndarray, voxel_volume: float, tolerance: float) -> BuiltTree:
+def build(grid: np.ndarray, voxel_volume: float, tolerance: float) -> tuple[Levels, float]:
     """Build the tree for a validated, non-negative, finite grid with positive total mass.
 
     ``voxel_volume`` is the world volume of one voxel, so leaf values are densities that integrate
-    to one over the box.
+    to one over the box. Returns the tree's ``Levels`` and its exact relative L1 error.
     """
-    shape = grid.shape
-    k = grid.ndim
-    axes, sizes = split_schedule(shape)
-    depth = len(axes)
-
+    axes, sizes = split_schedule(grid.shape)
     # Exact power-of-two rescale into the middle of the float64 range, so sums neither overflow
     # (1e308 + 1e308) nor lose bits among denormals. Multiplying by 2**e is exact.
     peak = float(grid.max())
@@ -139,16 +121,31 @@ def build(grid: np.ndarray, voxel_volume: float, tolerance: float) -> BuiltTree:
     work = grid
     if e > 500 or e < -500:
         work = np.ldexp(grid.astype(np.float64), e)      # exact, no overflowing 2**e
+    levels, collapse = _bottom_up(work, axes, sizes, tolerance)
+    total = float(levels[0].reshape(-1)[0])
+    if not total > 0:
+        raise PTreeError("the grid has no positive mass after scaling (all values underflow)")
+    del work
+    arrays, offsets, error_sum = _top_down(levels, collapse, axes, sizes, voxel_volume, total,
+                                           tolerance)
+    threshold, child, value = arrays
+    return Levels(threshold=threshold, child=child, value=value,
+                  offsets=np.array(offsets, dtype=np.int64), axes=axes, sizes=sizes), \
+        error_sum / total
 
+
+def _bottom_up(work: np.ndarray, axes, sizes, tolerance: float):
+    """Masses per level (levels[L] at resolution ceil(n / sizes[L]); levels[depth] is the grid)
+    and the "collapsible" flags per level: only the boolean is kept, the float bound B (or, with
+    eps = 0, "all voxels below are equal") lives for one level."""
+    shape = work.shape
+    depth = len(axes)
     total_mass = float(np.sum(work, dtype=np.float64))
-    n_voxels = float(grid.size)
-    # Bottom-up masses: levels[L] at resolution ceil(n / sizes[L]); levels[depth] is the grid.
+    n_voxels = float(work.size)
     levels: list[np.ndarray] = [None] * (depth + 1)
     levels[depth] = work
-    # "collapsible" flags, only the boolean kept per level (the float bound B lives for one level).
     collapse: list[np.ndarray | None] = [None] * (depth + 1)
-    bound_next = None                      # B at level L + 1 (None: all zero, the voxel level)
-    exact_next = None                      # with eps = 0: "all voxels below are equal"
+    below = None                           # at level L + 1 (None: the voxel level)
     for level in range(depth - 1, -1, -1):
         a = int(axes[level])
         child_level = levels[level + 1]
@@ -156,52 +153,64 @@ def build(grid: np.ndarray, voxel_volume: float, tolerance: float) -> BuiltTree:
         res = levels[level].shape
         full = _full_mask(res, sizes[level], shape)
         m0, m1 = _pair_views(child_level, a)
-        n_pairs = m1.shape[a]
         # Even and odd views hold n // 2 pairs; a last cell whose odd child is padding is never
         # full, so only the first n // 2 cells of the level get a bound.
-        sl = [slice(None)] * k
-        sl[a] = slice(0, n_pairs)
+        sl = [slice(None)] * work.ndim
+        sl[a] = slice(0, m1.shape[a])
         sl = tuple(sl)
         if tolerance > 0:
-            bound = np.full(res, np.inf)
-            diff = np.abs(np.subtract(m0, m1, dtype=np.float64))
-            if bound_next is not None:
-                b0, b1 = _pair_views(bound_next, a)
-                diff += b0
-                diff += b1
-            bound[sl] = diff
-            if full is not None:
-                bound[~full] = np.inf
+            below = _error_bound(m0, m1, below, a, res, sl, full)
             share = total_mass * (float(np.prod(sizes[level])) / n_voxels)
-            collapse[level] = bound <= (0.5 * tolerance) * (levels[level] + share)
-            bound_next = bound
+            collapse[level] = below <= (0.5 * tolerance) * (levels[level] + share)
         else:
-            exact = np.zeros(res, dtype=bool)
-            same = m0 == m1
-            if exact_next is not None:
-                e0, e1 = _pair_views(exact_next, a)
-                same &= e0
-                same &= e1
-            exact[sl] = same
-            if full is not None:
-                exact &= full
-            collapse[level] = exact
-            exact_next = exact
-    del bound_next, exact_next
+            below = _all_equal(m0, m1, below, a, res, sl, full)
+            collapse[level] = below
+    return levels, collapse
 
-    total = float(levels[0].reshape(-1)[0])
-    if not total > 0:
-        raise PTreeError("the grid has no positive mass after scaling (all values underflow)")
 
-    # Top-down: emit the nodes of each level breadth first. ``cells`` are flat indices into the
-    # level's grid; ``lo_u``/``hi_u`` the interval of each axis's original uniform reaching them.
+def _error_bound(m0, m1, bound_next, a: int, res, sl, full) -> np.ndarray:
+    """B = B0 + B1 + |M0 - M1| per cell of the level (inf where the cell is not full)."""
+    bound = np.full(res, np.inf)
+    diff = np.abs(np.subtract(m0, m1, dtype=np.float64))
+    if bound_next is not None:
+        b0, b1 = _pair_views(bound_next, a)
+        diff += b0
+        diff += b1
+    bound[sl] = diff
+    if full is not None:
+        bound[~full] = np.inf
+    return bound
+
+
+def _all_equal(m0, m1, exact_next, a: int, res, sl, full) -> np.ndarray:
+    """Per full cell of the level: are all the voxels below it equal."""
+    exact = np.zeros(res, dtype=bool)
+    same = m0 == m1
+    if exact_next is not None:
+        e0, e1 = _pair_views(exact_next, a)
+        same &= e0
+        same &= e1
+    exact[sl] = same
+    if full is not None:
+        exact &= full
+    return exact
+
+
+def _top_down(levels, collapse, axes, sizes, voxel_volume: float, total: float,
+              tolerance: float):
+    """Emit the nodes of each level breadth first; returns the (threshold, child, value) arrays,
+    the level offsets and the adaptive leaves' L1 error (scaled units). ``cells`` are flat indices
+    into the level's grid; ``lo_u``/``hi_u`` the interval of each axis's original uniform reaching
+    them, for the internal nodes of the level only, in order. Frees ``levels`` as it goes."""
+    depth = len(axes)
+    grid = levels[depth]
+    k = grid.ndim
     thresholds, childs, values = [], [], []
     offsets = [0]
     cells = np.zeros(1, dtype=np.int64)
     valid = np.ones(1, dtype=bool)          # False for cells that lie wholly in the padding
     # Every internal node has positive mass, so there are at most 2 * (2 n_voxels) + 1 nodes.
     index_dtype = np.int32 if 4 * grid.size + 1 < 2**31 else np.int64
-    # Intervals of each axis's uniform, for the internal nodes of the level only, in order.
     lo_u = np.zeros((k, 1))
     hi_u = np.ones((k, 1))
     n_before = 0
@@ -220,87 +229,81 @@ def build(grid: np.ndarray, voxel_volume: float, tolerance: float) -> BuiltTree:
         n = cells.size
         thr = np.full(n, np.nan)
         chi = np.arange(n_before, n_before + n, dtype=index_dtype)
-        val = mass / (total * cell_volume)
-        n_internal = int(internal.sum())
-        if level < depth and n_internal:
-            a = int(axes[level])
-            child_res = levels[level + 1].shape
-            icells = cells[internal]
-            multi = np.array(np.unravel_index(icells, res))
-            multi[a] *= 2
-            c0 = np.ravel_multi_index(tuple(multi), child_res)
-            has_c1 = multi[a] + 1 < child_res[a]
-            stride = int(np.prod(child_res[a + 1:], dtype=np.int64))
-            c1 = np.where(has_c1, c0 + stride, 0)
-            child_flat = levels[level + 1].reshape(-1)
-            mm0 = child_flat[c0].astype(np.float64)
-            mm1 = np.where(has_c1, child_flat[c1], 0.0).astype(np.float64)
-            lo = lo_u[a]
-            hi = hi_u[a]
-            t = split_thresholds(lo, hi, mm0, mm1)
+        if level < depth and internal.any():
+            t, first_child, below = _split_level(levels, collapse, level, int(axes[level]),
+                                                 cells[internal], lo_u, hi_u, n_before + n)
             thr[internal] = t
-            first_child = n_before + n + 2 * np.arange(n_internal, dtype=np.int64)
             chi[internal] = first_child
-            # Children, interleaved (lower, upper) per parent.
-            new_cells = np.empty(2 * n_internal, dtype=np.int64)
-            new_cells[0::2] = c0
-            new_cells[1::2] = c1
-            new_valid = np.ones(2 * n_internal, dtype=bool)
-            new_valid[1::2] = has_c1
-            # Uniform intervals only for children that will be internal themselves: the deepest
-            # (and largest) levels are mostly leaves, which need none.
-            if level + 1 < depth:
-                coll1 = collapse[level + 1].reshape(-1)
-                child_mass = np.empty(2 * n_internal)
-                child_mass[0::2] = mm0
-                child_mass[1::2] = mm1
-                grows = new_valid & (child_mass > 0)
-                grows[grows] = ~coll1[new_cells[grows]]
-                pick = np.flatnonzero(grows)
-                parent = pick >> 1
-                upper = (pick & 1).astype(bool)
-                new_lo = lo_u[:, parent]
-                new_hi = hi_u[:, parent]
-                new_hi[a, ~upper] = t[parent[~upper]]
-                new_lo[a, upper] = t[parent[upper]]
-            else:
-                new_lo = np.zeros((k, 0))
-                new_hi = np.zeros((k, 0))
         else:
-            new_cells = np.zeros(0, dtype=np.int64)
-            new_valid = np.zeros(0, dtype=bool)
-            new_lo = np.zeros((k, 0))
-            new_hi = np.zeros((k, 0))
+            below = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool), np.zeros((k, 0)),
+                     np.zeros((k, 0)))
         if tolerance > 0 and level < depth:
             # Exact L1 error of the adaptive leaves (collapsed cells with mass).
             adaptive = valid & (mass > 0) & ~internal
             if adaptive.any():
-                error_sum += _leaf_l1_error(levels[depth], cells[adaptive], res,
-                                            sizes[level], mass[adaptive])
+                error_sum += _leaf_l1_error(grid, cells[adaptive], res, sizes[level],
+                                            mass[adaptive])
         thresholds.append(thr)
         childs.append(chi)
-        values.append(val)
+        values.append(mass / (total * cell_volume))
         n_before += n
         offsets.append(n_before)
         levels[level] = None                 # no longer needed: free it as we go
-        cells, valid, lo_u, hi_u = new_cells, new_valid, new_lo, new_hi
-
+        cells, valid, lo_u, hi_u = below
+    del grid
     # One array at a time, dropping its per-level pieces, so the copy never doubles the tree.
-    threshold = np.concatenate(thresholds)
-    thresholds.clear()
-    child = np.concatenate(childs)
-    childs.clear()
-    value = np.concatenate(values)
-    values.clear()
-    return BuiltTree(
-        threshold=threshold,
-        child=child,
-        value=value,
-        offsets=np.array(offsets, dtype=np.int64),
-        axes=axes,
-        sizes=sizes,
-        error=error_sum / total,
-    )
+    arrays = []
+    for pieces in (thresholds, childs, values):
+        arrays.append(np.concatenate(pieces))
+        pieces.clear()
+    return arrays, offsets, error_sum
+
+
+def _split_level(levels, collapse, level: int, a: int, icells, lo_u, hi_u, first: int):
+    """The internal cells ``icells`` of a level, split on axis a: their thresholds, their first
+    children's node indices (from ``first``) and the next level's (cells, valid, lo_u, hi_u)."""
+    depth = len(levels) - 1
+    k = lo_u.shape[0]
+    res = levels[level].shape
+    child_res = levels[level + 1].shape
+    n_internal = icells.size
+    multi = np.array(np.unravel_index(icells, res))
+    multi[a] *= 2
+    c0 = np.ravel_multi_index(tuple(multi), child_res)
+    has_c1 = multi[a] + 1 < child_res[a]
+    stride = int(np.prod(child_res[a + 1:], dtype=np.int64))
+    c1 = np.where(has_c1, c0 + stride, 0)
+    child_flat = levels[level + 1].reshape(-1)
+    mm0 = child_flat[c0].astype(np.float64)
+    mm1 = np.where(has_c1, child_flat[c1], 0.0).astype(np.float64)
+    t = split_thresholds(lo_u[a], hi_u[a], mm0, mm1)
+    first_child = first + 2 * np.arange(n_internal, dtype=np.int64)
+    # Children, interleaved (lower, upper) per parent.
+    new_cells = np.empty(2 * n_internal, dtype=np.int64)
+    new_cells[0::2] = c0
+    new_cells[1::2] = c1
+    new_valid = np.ones(2 * n_internal, dtype=bool)
+    new_valid[1::2] = has_c1
+    # Uniform intervals only for children that will be internal themselves: the deepest
+    # (and largest) levels are mostly leaves, which need none.
+    if level + 1 < depth:
+        coll1 = collapse[level + 1].reshape(-1)
+        child_mass = np.empty(2 * n_internal)
+        child_mass[0::2] = mm0
+        child_mass[1::2] = mm1
+        grows = new_valid & (child_mass > 0)
+        grows[grows] = ~coll1[new_cells[grows]]
+        pick = np.flatnonzero(grows)
+        parent = pick >> 1
+        upper = (pick & 1).astype(bool)
+        new_lo = lo_u[:, parent]
+        new_hi = hi_u[:, parent]
+        new_hi[a, ~upper] = t[parent[~upper]]
+        new_lo[a, upper] = t[parent[upper]]
+    else:
+        new_lo = np.zeros((k, 0))
+        new_hi = np.zeros((k, 0))
+    return t, first_child, (new_cells, new_valid, new_lo, new_hi)
 
 
 def _leaf_l1_error(grid, cells, res, size, masses, chunk_voxels=1 << 22) -> float:

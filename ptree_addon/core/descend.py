@@ -1,4 +1,4 @@
-"""The vectorised descent shared by ``generate``, both ``unify`` variants and ``density``.
+"""The vectorised descents: by uniforms (``generate``, ``unify``, ``density``) and by position.
 
 A descent walks all N samples down one level at a time. At a level splitting axis ``a`` with
 half-size ``h`` voxels, each sample compares its original uniform ``u[a]`` with the node's stored
@@ -6,41 +6,18 @@ threshold (renormalisation is folded into the thresholds, see ``build``), narrow
 [lo_u, hi_u) of that uniform, and moves its cell corner by ``h`` if it went up. A leaf's threshold
 is NaN, so both comparisons are false there and a finished sample stays put: no compaction and
 no branch per sample. Forced axes (fixed coordinates, or a lookup by position) compare +-inf
-instead of a uniform, which picks a child by position.
+instead of a uniform, which picks a child by position. ``lookup`` is the position-only walk of
+the smoothed density's taps: it follows the voxel index's bits and needs no uniforms at all.
+Both take a ``Levels`` record, the whole tree's or a plane's.
 """
 from __future__ import annotations
 
 import numpy as np
 
+from .levels import Levels
 from .patterns import ONE_MINUS_EPSILON
 
 _CHUNK = 1 << 16          # samples per pass: keeps the per-sample arrays in cache
-
-
-class Levels:
-    """What a descent needs of a tree: flat node arrays and the per-level schedule.
-
-    ``axes[L]`` and ``half[L]`` are the axis split at level L and half the cell size there (voxels);
-    ``sizes[L]`` the (k,) cell size at level L; ``offsets[L]`` the first node of level L.
-    """
-
-    __slots__ = ("threshold", "child", "value", "offsets", "axes", "half", "sizes")
-
-    def __init__(self, threshold, child, value, offsets, axes, sizes, half=None):
-        self.threshold = threshold
-        self.child = child
-        self.value = value
-        self.offsets = offsets
-        self.axes = np.asarray(axes, dtype=np.intp)
-        self.sizes = sizes
-        if half is None:
-            half = sizes[np.arange(len(self.axes)) + 1, self.axes] if len(self.axes) else np.zeros(0)
-        self.half = np.asarray(half, dtype=np.int64)
-
-    @property
-    def nbytes(self) -> int:
-        return int(self.threshold.nbytes + self.child.nbytes + self.value.nbytes
-                   + self.offsets.nbytes + self.sizes.nbytes)
 
 
 def descend(lv: Levels, u: np.ndarray, forced: dict | None = None):
@@ -93,3 +70,25 @@ def _descend_chunk(lv: Levels, u: np.ndarray, forced):
     np.clip(y, 0.0, ONE_MINUS_EPSILON, out=y)
     y[~np.isfinite(y)] = 0.5            # forced axes (and unused rows): overwritten by callers
     return node, corner, y
+
+
+def lookup(lv: Levels, inner: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """Leaf densities at voxel indices ``idx`` (k, N), all inside the grid; ``inner`` per node:
+    is it internal.
+
+    A descent by position only: no uniforms, no intervals, just the index's bit at each level.
+    """
+    n = idx.shape[1]
+    out = np.empty(n)
+    child, value = lv.child, lv.value
+    schedule = list(zip(lv.axes.tolist(), lv.half.tolist()))
+    for s in range(0, n, _CHUNK):
+        e = min(n, s + _CHUNK)
+        sub = idx[:, s:e]
+        node = np.zeros(e - s, dtype=np.intp)
+        for a, h in schedule:
+            up = (sub[a] & h) != 0
+            up &= inner[node]                     # a leaf points to itself and stays put
+            node = child[node] + up
+        out[s:e] = value[node]
+    return out

@@ -46,9 +46,13 @@ import itertools
 
 import numpy as np
 
-from .descend import Levels, descend
-from .errors import PTreeError
+from . import checks
+from .bspline import kernel, kernel_cdf, kernel_inverse_cdf, taps  # noqa: F401 (smooth.kernel*)
+from .descend import lookup
+from .errors import EmptySlabError, PTreeError
+from .layers import draw, slab_arguments
 from .patterns import ONE_MINUS_EPSILON
+from .voxel_box import fold  # noqa: F401 (smooth.fold)
 
 ORDERS = (0, 1, 2)
 DENSE_MAX_BYTES = 256 << 20      # the largest per-voxel table ``voxel_densities`` builds
@@ -64,110 +68,10 @@ def check_order(order) -> int:
     return int(order)
 
 
-# --------------------------------------------------------------------------- the 1D kernel
-def kernel(t, order: int) -> np.ndarray:
-    """R_o(t): the unit-integral centred B-spline of degree ``order`` (box, tent, quadratic)."""
-    t = np.abs(np.asarray(t, dtype=np.float64))
-    if order == 0:
-        return np.where(t < 0.5, 1.0, 0.0)
-    if order == 1:
-        return np.maximum(1.0 - t, 0.0)
-    return np.where(t <= 0.5, 0.75 - t * t, np.where(t < 1.5, 0.5 * (1.5 - t) ** 2, 0.0))
-
-
-def kernel_cdf(t, order: int) -> np.ndarray:
-    """The integral of R_o from -inf to t."""
-    t = np.asarray(t, dtype=np.float64)
-    if order == 0:
-        return np.clip(t + 0.5, 0.0, 1.0)
-    a = np.abs(t)
-    if order == 1:
-        tail = 0.5 * np.maximum(1.0 - a, 0.0) ** 2                 # mass beyond |t|
-    else:
-        tail = np.where(a <= 0.5, 0.5 - 0.75 * a + a ** 3 / 3.0,
-                        np.maximum(1.5 - a, 0.0) ** 3 / 6.0)
-    return np.where(t < 0, tail, 1.0 - tail)
-
-
-def kernel_inverse_cdf(c, order: int) -> np.ndarray:
-    """t with kernel_cdf(t) = c, for c in [0, 1]: monotone, so it keeps stratification."""
-    c = np.clip(np.asarray(c, dtype=np.float64), 0.0, 1.0)
-    if order == 0:
-        return c - 0.5
-    low = c < 0.5
-    m = np.where(low, c, 1.0 - c)                 # the tail mass, in [0, 1/2]
-    if order == 1:
-        a = 1.0 - np.sqrt(2.0 * m)
-    else:
-        outer = 1.5 - np.cbrt(6.0 * m)            # tail (1.5 - a)^3 / 6 for |t| >= 1/2
-        # inner: 0.5 - 0.75 a + a^3 / 3 = m, the root in [0, 1/2] of a^3 - 9a/4 + 3(1/2 - m) = 0
-        # (trigonometric form), polished by one Newton step
-        q = 3.0 * (0.5 - m)
-        theta = np.arccos(np.clip(-4.0 * q / (3.0 * np.sqrt(3.0)), -1.0, 1.0))
-        inner = np.sqrt(3.0) * np.cos((theta - 2.0 * np.pi) / 3.0)
-        f = 0.5 - 0.75 * inner + inner ** 3 / 3.0 - m
-        slope = inner * inner - 0.75
-        with np.errstate(invalid="ignore", divide="ignore"):
-            inner = np.where(slope < 0, inner - f / slope, inner)
-        a = np.where(m >= 1.0 / 6.0, np.clip(inner, 0.0, 0.5), np.maximum(outer, 0.5))
-    return np.where(low, -a, a)
-
-
-def fold(j, n: int) -> np.ndarray:
-    """Voxel index j of the grid mirrored at both faces (period 2n) back to 0 .. n-1."""
-    m = np.mod(j, 2 * n)
-    return np.where(m < n, m, 2 * n - 1 - m)
-
-
-def taps(s, n: int, order: int):
-    """The voxels (folded) and weights of (1) on one axis, at voxel-centre coordinates ``s``
-    (s = j at the centre of voxel j): ``order + 1`` pairs (index array, weight array)."""
-    s = np.asarray(s, dtype=np.float64)
-    if order == 1:
-        j0 = np.floor(s)
-        t = s - j0
-        j0 = j0.astype(np.int64)
-        return [(fold(j0, n), 1.0 - t), (fold(j0 + 1, n), t)]
-    jc = np.floor(s + 0.5)
-    d = s - jc
-    jc = jc.astype(np.int64)
-    return [(fold(jc - 1, n), 0.5 * (0.5 - d) ** 2), (fold(jc, n), 0.75 - d * d),
-            (fold(jc + 1, n), 0.5 * (0.5 + d) ** 2)]
-
-
-def _centre_coordinate(tree, a: int, xa):
-    return (np.asarray(xa, dtype=np.float64) - tree.bounds[a, 0]) / tree._width[a] - 0.5
-
-
 # ------------------------------------------------------------------------------- densities
 def _inner(tree) -> np.ndarray:
-    """Per node: is it internal (cached on the tree, built on first use)."""
-    inner = tree._smooth_cache.get("inner")
-    if inner is None:
-        inner = ~np.isnan(tree._levels.threshold)
-        tree._smooth_cache["inner"] = inner
-    return inner
-
-
-def lookup(lv: Levels, inner: np.ndarray, idx: np.ndarray) -> np.ndarray:
-    """Leaf densities at voxel indices ``idx`` (k, N), all inside the grid.
-
-    A descent by position only: no uniforms, no intervals, just the index's bit at each level.
-    """
-    n = idx.shape[1]
-    out = np.empty(n)
-    child, value = lv.child, lv.value
-    schedule = list(zip(lv.axes.tolist(), lv.half.tolist()))
-    for s in range(0, n, _CHUNK):
-        e = min(n, s + _CHUNK)
-        sub = idx[:, s:e]
-        node = np.zeros(e - s, dtype=np.intp)
-        for a, h in schedule:
-            up = (sub[a] & h) != 0
-            up &= inner[node]                     # a leaf points to itself and stays put
-            node = child[node] + up
-        out[s:e] = value[node]
-    return out
+    """Per node: is it internal (kept on the tree, made on first use)."""
+    return tree.table("inner", lambda: ~np.isnan(tree.levels.threshold))
 
 
 def voxel_densities(tree):
@@ -180,20 +84,21 @@ def voxel_densities(tree):
     tree's own bytes and under DENSE_MAX_BYTES, so a compressed adaptive tree or a huge grid keeps
     the descent. Same leaf values either way: the result does not depend on the choice.
     """
-    if "dense" in tree._smooth_cache:
-        return tree._smooth_cache["dense"]
-    size = int(np.prod(tree._n))
-    dense = None
-    if 8 * size <= min(tree._levels.nbytes // 2, DENSE_MAX_BYTES):
-        inner = _inner(tree)
-        dense = np.empty(size)
-        step = 1 << 20
-        for s in range(0, size, step):
-            flat = np.arange(s, min(size, s + step), dtype=np.int64)
-            idx = np.array(np.unravel_index(flat, tree.shape), dtype=np.int64)
-            dense[s:s + flat.size] = lookup(tree._levels, inner, idx)
-        tree._smooth_cache.pop("inner")            # only the descent needs it
-    tree._smooth_cache["dense"] = dense
+    return tree.table("dense", lambda: _dense_table(tree))
+
+
+def _dense_table(tree):
+    size = tree.box.size
+    lv = tree.levels
+    if not 8 * size <= min(lv.nbytes // 2, DENSE_MAX_BYTES):
+        return None
+    inner = ~np.isnan(lv.threshold)                # only while the table is made
+    dense = np.empty(size)
+    step = 1 << 20
+    for s in range(0, size, step):
+        flat = np.arange(s, min(size, s + step), dtype=np.int64)
+        idx = np.array(np.unravel_index(flat, tree.shape), dtype=np.int64)
+        dense[s:s + flat.size] = lookup(lv, inner, idx)
     return dense
 
 
@@ -209,16 +114,17 @@ def density(tree, x: np.ndarray, order: int) -> np.ndarray:
 
 
 def _density_chunk(tree, x: np.ndarray, order: int) -> np.ndarray:
-    k = tree.k
+    box = tree.box
+    k = box.k
     n_pts = x.shape[0]
-    inside = np.all((x >= tree.bounds[:, 0]) & (x <= tree.bounds[:, 1]), axis=1)
-    xin = np.where(inside[:, None], x, tree.bounds[:, 0])        # any point: masked below
-    per_axis = [taps(_centre_coordinate(tree, a, xin[:, a]), int(tree._n[a]), order)
+    inside = box.inside(x)
+    xin = np.where(inside[:, None], x, box.bounds[:, 0])        # any point: masked below
+    per_axis = [taps(box.centre_coordinate(a, xin[:, a]), int(box.n[a]), order)
                 for a in range(k)]
     dense = voxel_densities(tree)
     total = np.zeros(n_pts)
     if dense is not None:
-        strides = np.cumprod((list(tree.shape[1:]) + [1])[::-1])[::-1]
+        strides = np.cumprod((list(box.shape[1:]) + [1])[::-1])[::-1]
         per_axis = [[(j * int(strides[a]), wgt) for j, wgt in taps_a]
                     for a, taps_a in enumerate(per_axis)]
         for combo in itertools.product(range(order + 1), repeat=k):
@@ -236,7 +142,7 @@ def _density_chunk(tree, x: np.ndarray, order: int) -> np.ndarray:
         for a, c in enumerate(combo):
             idx[a] = per_axis[a][c][0]
             weight *= per_axis[a][c][1]
-        total += weight * lookup(tree._levels, _inner(tree), idx)
+        total += weight * lookup(tree.levels, _inner(tree), idx)
     return np.where(inside, total, 0.0)
 
 
@@ -247,10 +153,11 @@ def layer_mixture(tree, coords: dict, order: int):
     weighted sum over the neighbouring layers (folded at the faces, duplicates merged) of each
     layer's free-axis density. Only positive weights are kept, in a fixed (sorted) order.
     """
+    box = tree.box
     per_axis = []
     for a, c in sorted(coords.items()):
         merged: dict = {}
-        for j, wgt in taps(_centre_coordinate(tree, a, c), int(tree._n[a]), order):
+        for j, wgt in taps(box.centre_coordinate(a, c), int(box.n[a]), order):
             if wgt > 0:
                 merged[int(j)] = merged.get(int(j), 0.0) + float(wgt)
         per_axis.append([(a, j, wgt) for j, wgt in sorted(merged.items())])
@@ -268,17 +175,14 @@ def offset(tree, x: np.ndarray, u: np.ndarray, axes, order: int) -> None:
     ``u`` holds ``order`` blocks of len(axes) columns: offset i of axes[m] is
     (u[:, i * len(axes) + m] - 1/2) * w.
     """
+    box = tree.box
     axes = list(axes)
     d = len(axes)
     for m, a in enumerate(axes):
         s = np.zeros(x.shape[0])
         for i in range(order):
             s += u[:, i * d + m] - 0.5
-        low, high = (float(b) for b in tree.bounds[a])
-        xa = x[:, a] + s * tree._width[a]
-        xa = np.where(xa < low, low + (low - xa), xa)
-        xa = np.where(xa > high, high - (xa - high), xa)
-        x[:, a] = np.clip(xa, low, np.nextafter(high, -np.inf))
+        x[:, a] = box.mirror(a, x[:, a] + s * box.width[a])
 
 
 def split_uniform(u0: np.ndarray, probs: np.ndarray):
@@ -297,6 +201,52 @@ def split_uniform(u0: np.ndarray, probs: np.ndarray):
     return pick, rest
 
 
+def unify(tree, u, fixed, exact: bool, order: int):
+    """``ProbabilityTree.unify`` for ``order`` 1 or 2 (the contract is documented there)."""
+    fixed_idx, f = checks.fixed(fixed, tree.box)
+    k = tree.k
+    free = [a for a in range(k) if a not in fixed_idx]
+    d = len(free)
+    if not exact:
+        raise PTreeError(f"order={order} needs exact=True: the smoothed conditional mixes "
+                         "the neighbouring layers by their plane masses, which only the "
+                         "restricted (exact) trees provide")
+    try:
+        arr = np.asarray(u, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise PTreeError(f"u must be an (N, {d * (1 + order)}) or (N, {k * (1 + order)}) "
+                         "array of numbers") from None
+    if arr.ndim == 2 and d < k and arr.shape[1] == k * (1 + order):
+        arr = arr[:, [blk * k + a for blk in range(1 + order) for a in free]]
+    if not free:                       # nothing to draw: N copies of the point
+        x = np.tile(f, (arr.shape[0] if arr.ndim else 0, 1))
+        return x, density(tree, x, order)
+    if arr.ndim == 2 and arr.shape[1] != d * (1 + order):
+        raise PTreeError(
+            f"u must have shape (N, {d * (1 + order)}) for order={order} with {d} free "
+            f"axes ({d} warp columns, then {order} x {d} offset columns), or "
+            f"(N, {k * (1 + order)}) laid out as for generate; got {arr.shape}")
+    uf = checks.uniforms(arr, d * (1 + order))
+    if not fixed_idx:
+        return tree.generate(uf, order=order)
+    layers = []
+    for idx, weight in layer_mixture(tree, {a: f[a] for a in fixed_idx}, order):
+        lv, marg = tree.plane(idx)
+        if weight * marg > 0:
+            layers.append((lv, weight * marg))
+    if not layers:
+        raise PTreeError(checks.zero_plane_message(f))
+    pick, rest = split_uniform(uf[:, 0], np.array([m for _, m in layers]))
+    x = np.empty((uf.shape[0], k))
+    warp = uf[:, :d].copy()
+    warp[:, 0] = rest                  # the first free uniform, rescaled within its layer
+    draw(tree.box, lambda i: layers[i][0], pick, warp, free, x)
+    for a in fixed_idx:
+        x[:, a] = f[a]
+    offset(tree, x, uf[:, d:], free, order)
+    return x, density(tree, x, order)
+
+
 def slab(tree, u, axis: int, lo: float, hi: float, order: int):
     """Sample the smoothed density (1) restricted to the slab lo <= x[axis] <= hi, exactly.
 
@@ -306,46 +256,34 @@ def slab(tree, u, axis: int, lo: float, hi: float, order: int):
     by the kernel's inverse CDF (both from ``u[:, 0]``, see ``split_uniform``), draw the free axes
     from L's plane tree (``u[:, 1:1 + d]``) and add their offsets (the remaining d * order
     columns). Returns x, the joint density (1) at x and the slab's mass (divide the first by the
-    second for the density of the restricted distribution).
+    second for the density of the restricted distribution). ``ProbabilityTree.slab`` is the
+    entry point for every order.
     """
     order = check_order(order)
-    k = tree.k
-    free = [b for b in range(k) if b != axis]
-    if not free:
-        raise PTreeError("a slab needs a grid of 2 or more dimensions")
+    box = tree.box
+    axis, free, u, lo, hi = slab_arguments(box, u, axis, lo, hi, order)
     d = len(free)
-    u = tree._check_u(u, 1 + d * (1 + order))
-    low, high = (float(b) for b in tree.bounds[axis])
-    lo, hi = max(float(lo), low), min(float(hi), high)
-    if not lo < hi:
-        raise PTreeError(f"the slab [{lo!r}, {hi!r}] on axis {axis} is empty")
-    w = float(tree._width[axis])
-    n = int(tree._n[axis])
+    low, high = (float(b) for b in box.bounds[axis])
+    w = float(box.width[axis])
+    n = int(box.n[axis])
     s_lo = (lo - low) / w - 0.5
     s_hi = (hi - low) / w - 0.5
     reach = 0.5 * (order + 1)
     layers = np.arange(int(np.floor(s_lo - reach)), int(np.ceil(s_hi + reach)) + 1)
     c_lo = kernel_cdf(s_lo - layers, order)
     c_hi = kernel_cdf(s_hi - layers, order)
-    marg = np.array([tree._plane({axis: int(j)})[1] for j in fold(layers, n)])
+    marg = np.array([tree.plane({axis: int(j)})[1] for j in fold(layers, n)])
     mass = marg * w * (c_hi - c_lo)
     keep = mass > 0
     layers, c_lo, c_hi, mass = layers[keep], c_lo[keep], c_hi[keep], mass[keep]
     total = float(mass.sum())
     if not total > 0:
-        raise PTreeError(f"the slab [{lo!r}, {hi!r}] on axis {axis} holds no mass: move or "
-                         "widen it to where the importance is positive")
+        raise EmptySlabError(axis, lo, hi)
     pick, rest = split_uniform(u[:, 0], mass)
     t = kernel_inverse_cdf(c_lo[pick] + rest * (c_hi[pick] - c_lo[pick]), order)
-    x = np.empty((u.shape[0], k))
-    x[:, axis] = np.clip(low + (layers[pick] + 0.5 + t) * w, lo,
-                         min(hi, float(np.nextafter(high, -np.inf))))
-    for i in np.unique(pick):
-        rows = np.flatnonzero(pick == i)
-        lv, _ = tree._plane({axis: int(fold(layers[i], n))})
-        urows = np.full((k, rows.size), 0.5)
-        urows[free] = u[rows, 1:1 + d].T
-        node, corner, y = descend(lv, urows)
-        x[rows[:, None], free] = tree._positions(lv, node, corner, y, free)[:, free]
+    x = np.empty((u.shape[0], box.k))
+    x[:, axis] = np.clip(low + (layers[pick] + 0.5 + t) * w, lo, min(hi, box.below_high(axis)))
+    draw(box, lambda i: tree.plane({axis: int(fold(layers[i], n))})[0], pick, u[:, 1:1 + d],
+         free, x)
     offset(tree, x, u[:, 1 + d:], free, order)
     return x, density(tree, x, order), total

@@ -1,0 +1,147 @@
+"""``VoxelBox``: the tree's world box cut into the grid's voxels, and every map in and out of it.
+
+On axis i, voxel j is the half-open interval [b_j, b_{j+1}) with b_j = low_i + j * w_i, w_i =
+(high_i - low_i) / n_i, and b_0 = low_i, b_n = high_i exactly. Every world coordinate is mapped to
+its voxel by those same boundaries (``axis_index``), so a sample drawn in voxel j is in voxel j when
+looked up again, to the last bit. A coordinate exactly on a voxel boundary (a split plane) belongs
+to the upper voxel; ``high`` itself belongs to the last voxel (the box is closed there).
+
+The smoothing code works in voxel-centre coordinates (``centre_coordinate``: s = j at the centre of
+voxel j) and mirrors at the faces: ``fold`` takes a voxel index of the grid mirrored at both faces
+back into it, ``mirror`` a world coordinate that left the box back inside.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import PTreeError
+
+
+def fold(j, n: int) -> np.ndarray:
+    """Voxel index j of the grid mirrored at both faces (period 2n) back to 0 .. n-1."""
+    m = np.mod(j, 2 * n)
+    return np.where(m < n, m, 2 * n - 1 - m)
+
+
+class VoxelBox:
+    """A (k, 2) world box over a grid of ``shape``: bounds, voxel widths, index <-> world.
+
+    Attributes: ``k``, ``shape``, ``n`` (the shape as an int64 array), ``bounds`` (k, 2,
+    read-only), ``width`` (k,) voxel widths. Build it with :meth:`from_bounds`, which checks.
+    """
+
+    __slots__ = ("k", "shape", "n", "bounds", "width")
+
+    def __init__(self, bounds: np.ndarray, shape):
+        self.shape = tuple(int(n) for n in shape)
+        self.k = len(self.shape)
+        self.n = np.array(self.shape, dtype=np.int64)
+        self.bounds = bounds
+        self.bounds.setflags(write=False)
+        self.width = (bounds[:, 1] - bounds[:, 0]) / self.n
+
+    @classmethod
+    def from_bounds(cls, bounds, shape) -> "VoxelBox":
+        """Check ``bounds`` ((k, 2) numbers, or None for the unit box) against ``shape``."""
+        k = len(shape)
+        if bounds is None:
+            b = np.zeros((k, 2))
+            b[:, 1] = 1.0
+            return cls(b, shape)
+        try:
+            b = np.array(bounds, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise PTreeError(f"bounds must be a (k, 2) array of numbers, got {bounds!r}") from None
+        if b.shape != (k, 2):
+            raise PTreeError(f"bounds must have shape ({k}, 2) for a {k}-D grid, got {b.shape}")
+        if not np.isfinite(b).all():
+            raise PTreeError(f"bounds must be finite, got {b.tolist()}")
+        bad = np.flatnonzero(b[:, 1] <= b[:, 0])
+        if bad.size:
+            a = int(bad[0])
+            raise PTreeError(f"bounds on axis {a} have high <= low "
+                             f"({float(b[a, 1])!r} <= {float(b[a, 0])!r})")
+        width = (b[:, 1] - b[:, 0]) / np.array(shape, dtype=np.float64)
+        ulp = np.spacing(np.maximum(np.abs(b[:, 0]), np.abs(b[:, 1])))
+        bad = np.flatnonzero(width < 8 * ulp)
+        if bad.size:
+            a = int(bad[0])
+            raise PTreeError(f"bounds on axis {a} are too narrow for {shape[a]} voxels: a voxel "
+                             f"would be {float(width[a])!r} wide, under 8 float64 ulps; widen "
+                             "the box")
+        return cls(b, shape)
+
+    @property
+    def voxel_volume(self) -> float:
+        return float(np.prod(self.width))
+
+    @property
+    def size(self) -> int:
+        """Number of voxels."""
+        return int(np.prod(self.n))
+
+    def below_high(self, a: int) -> float:
+        """The largest coordinate below ``high`` on axis a (the top of the last voxel's interior)."""
+        return float(np.nextafter(self.bounds[a, 1], -np.inf))
+
+    # ------------------------------------------------------------------- index <-> world
+    def boundary(self, a: int, j):
+        """World coordinate of the lower boundary of voxel j on axis a (b_0 = low, b_n = high)."""
+        low, high = self.bounds[a]
+        j = np.asarray(j)
+        b = low + j * self.width[a]
+        return np.where(j >= self.n[a], high, np.where(j <= 0, low, b))
+
+    def axis_index(self, a: int, xa):
+        """Voxel index on axis a of world coordinates ``xa``, clipped to the grid."""
+        n = int(self.n[a])
+        low = self.bounds[a, 0]
+        with np.errstate(invalid="ignore"):
+            j = np.floor((np.asarray(xa, dtype=np.float64) - low) / self.width[a])
+        j = np.clip(np.nan_to_num(j), 0, n - 1).astype(np.int64)
+        # The division may round across a boundary: correct against the boundaries themselves.
+        for _ in range(2):
+            j = np.where((xa < self.boundary(a, j)) & (j > 0), j - 1, j)
+            j = np.where((xa >= self.boundary(a, j + 1)) & (j < n - 1), j + 1, j)
+        return j
+
+    def voxel_index(self, x: np.ndarray) -> np.ndarray:
+        """(N, k) voxel indices of checked world points ``x`` (N, k), clipped to the grid."""
+        out = np.empty(x.shape, dtype=np.int64)
+        for a in range(self.k):
+            out[:, a] = self.axis_index(a, x[:, a])
+        return out
+
+    def inside(self, x: np.ndarray) -> np.ndarray:
+        """(N,) bool: is the point in the closed box."""
+        return np.all((x >= self.bounds[:, 0]) & (x <= self.bounds[:, 1]), axis=1)
+
+    def centre_coordinate(self, a: int, xa):
+        """Voxel-centre coordinate s on axis a of world coordinates ``xa`` (s = j at the centre of
+        voxel j, -1/2 at ``low``)."""
+        return (np.asarray(xa, dtype=np.float64) - self.bounds[a, 0]) / self.width[a] - 0.5
+
+    def mirror(self, a: int, xa: np.ndarray) -> np.ndarray:
+        """World coordinates that left the box on axis a by less than its width, mirrored back at
+        the face they crossed; one that rounds onto ``high`` goes one ulp below it."""
+        low, high = (float(b) for b in self.bounds[a])
+        xa = np.where(xa < low, low + (low - xa), xa)
+        xa = np.where(xa > high, high - (xa - high), xa)
+        return np.clip(xa, low, np.nextafter(high, -np.inf))
+
+    def positions(self, lv, node, corner, y, axes) -> np.ndarray:
+        """(N, k) world positions, on ``axes`` only, of a descent's result: leaf ``node``, cell
+        ``corner`` (k, N) in voxels and in-leaf coordinates ``y`` (k, N) in [0, 1). Each lands in
+        the leaf's voxel to the bit (clipped to its boundaries); the other columns are unset."""
+        level = lv.level_of(node)
+        x = np.empty((node.size, self.k))
+        for a in axes:
+            size = lv.sizes[level, a]
+            xi = corner[a] + y[a] * size
+            target = np.clip(np.floor(xi).astype(np.int64), corner[a], corner[a] + size - 1)
+            target = np.minimum(target, self.n[a] - 1)
+            xa = self.bounds[a, 0] + xi * self.width[a]
+            lo = self.boundary(a, target)
+            hi = np.nextafter(self.boundary(a, target + 1), -np.inf)
+            x[:, a] = np.clip(xa, lo, hi)
+        return x
