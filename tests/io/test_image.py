@@ -77,12 +77,62 @@ def write_png(path, rgba_xy, bits=8):
 
 
 # --------------------------------------------------------------------------------------------
-# image_values
+# the bpy-free parts (ptree_addon.io.image)
 
 def test_module_imports_without_bpy():
     code = "import sys; sys.modules['bpy'] = None; import ptree_addon.io, ptree_addon.io.image"
     subprocess.run([sys.executable, "-c", code], check=True,
                    cwd=os.path.dirname(os.path.dirname(os.path.dirname(__file__))))
+
+
+def test_channel_values_from_a_pixel_array():
+    from ptree_addon.io.image import channel_values
+    px = np.random.default_rng(0).uniform(0, 1, (2, 3, 4)).astype(np.float32)  # (h, w, rgba)
+    kw = dict(is_float=False, premultiplied=False, srgb=False, invert=False)
+    v = channel_values(px, "LUMINANCE", use_alpha=False, **kw)
+    assert v.shape == (3, 2) and v.dtype == np.float32 and v.flags.c_contiguous
+    np.testing.assert_allclose(v, (px[..., :3] @ REC709).T, rtol=1e-6)
+    np.testing.assert_allclose(channel_values(px, "G", use_alpha=True, **kw),
+                               (px[..., 1] * px[..., 3]).T, rtol=1e-6)
+    # premultiplied float RGB is divided back by alpha before the alpha product
+    pre = px.copy()
+    pre[..., :3] *= pre[..., 3:]
+    got = channel_values(pre, "R", use_alpha=False, is_float=True, premultiplied=True,
+                         srgb=False, invert=False)
+    np.testing.assert_allclose(got, px[..., 0].T, rtol=1e-5)
+    bad = px.copy()
+    bad[1, 2, 0] = np.nan
+    with pytest.raises(ReadError, match="non-finite"):
+        channel_values(bad, "R", use_alpha=False, is_float=True, premultiplied=False,
+                       srgb=False, invert=False)
+
+
+def test_stack_from_slices_downsamples_and_centres():
+    from ptree_addon.io.image import stack_from_slices
+    files = [f"{i}.png" for i in range(5)]
+    g = stack_from_slices(files, "s", lambda p: np.full((4, 2), float(p[0]), np.float32),
+                          "R", voxel_size=(1, 1, 2), downsample=2)
+    assert g.shape == (2, 1, 3) and g.meta["size"] == (4, 2, 5)
+    np.testing.assert_allclose(g.values[0, 0], [0.5, 2.5, 4.0])
+    np.testing.assert_allclose(g.index_to_world[:3, 3], [-2, -1, -5])
+    with pytest.raises(ReadError, match="slice 2 of 2"):
+        stack_from_slices(["a", "b"], "s", lambda p: np.zeros((2, 2) if p == "a" else (3, 2)),
+                          "R")
+
+
+def test_uv_affine_fit_of_a_plane():
+    from ptree_addon.io.image import uv_affine_fit
+    uv = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
+    p = np.c_[uv * [4.0, 2.0] + [1, 0], np.full(4, 3.0)]
+    m = uv_affine_fit(uv, p, "plane")
+    np.testing.assert_allclose(m @ [0.5, 0.5, 0, 1], [3, 1, 3, 1], atol=1e-12)
+    np.testing.assert_allclose(m[:3, 2], [0, 0, 1], atol=1e-12)
+    with pytest.raises(ReadError, match="degenerate"):
+        uv_affine_fit(np.array([[0, 0], [1, 1], [2, 2]], float), p[:3], "line")
+
+
+# --------------------------------------------------------------------------------------------
+# image_values
 
 
 @pytest.mark.parametrize("float_buffer", [False, True])
