@@ -28,7 +28,7 @@ from . import glyphs as _glyphs
 GROUP_NAME = "PTree Glyphs"
 MODIFIER_NAME = "PTree Glyphs"
 VERSION_PROP = "ptree_glyphs_version"
-NODES_VERSION = 2                      # bump whenever _build_nodes changes
+NODES_VERSION = 2                      # bump whenever the graph _build_nodes makes changes
 AXES = ("X", "Y", "Z")
 DEFAULT_AXIS = "Z"
 
@@ -112,96 +112,114 @@ def _set_menu_items(switch, names):
         items.remove(items[len(items) - 1])
 
 
-def _build_nodes(tree):
-    nodes, links = tree.nodes, tree.links
-    nodes.clear()
+class _Graph:
+    """The nodes and links of a group being built, and its interface socket identifiers."""
+    def __init__(self, tree):
+        self.nodes, self.links = tree.nodes, tree.links
+        self.ids = {s.name: s.identifier for s in _interface_sockets(tree, "INPUT")}
+        self.out_id = _interface_sockets(tree, "OUTPUT")[0].identifier
 
-    def add(idname, x, y, label="", **props):
-        node = nodes.new(idname)
+    def add(self, idname, x, y, label="", **props):
+        node = self.nodes.new(idname)
         node.location = (x, y)
         node.label = label
         for key, value in props.items():
             setattr(node, key, value)
         return node
 
-    def link(from_node, from_id, to_node, to_id):
-        links.new(_socket(from_node.outputs, from_id), _socket(to_node.inputs, to_id))
+    def link(self, from_node, from_id, to_node, to_id):
+        self.links.new(_socket(from_node.outputs, from_id), _socket(to_node.inputs, to_id))
 
-    ids = {s.name: s.identifier for s in _interface_sockets(tree, "INPUT")}
-    out_id = _interface_sockets(tree, "OUTPUT")[0].identifier
+    def named_attribute(self, name, x, y, data_type):
+        node = self.add("GeometryNodeInputNamedAttribute", x, y, label=name, data_type=data_type)
+        _socket(node.inputs, "Name").default_value = name
+        return node
 
-    group_in = add("NodeGroupInput", -1100, 0)
-    group_out = add("NodeGroupOutput", 800, 0)
 
-    # Glyph geometry: real geometry (As Instance off) in the glyph's own space, so Set Material
-    # applies (it does nothing to instances) and the library object's transform is ignored.
-    info = add("GeometryNodeObjectInfo", -750, 380, transform_space="ORIGINAL")
+def _build_nodes(tree):
+    """The whole graph: the node clusters below, in this order (it fixes the node names)."""
+    tree.nodes.clear()
+    g = _Graph(tree)
+    group_in = g.add("NodeGroupInput", -1100, 0)
+    group_out = g.add("NodeGroupOutput", 800, 0)
+    glyph = _glyph_geometry(g, group_in)
+    points = _store_value_norm(g, group_in)
+    scale = _glyph_scale(g, group_in)
+    rotation = _glyph_rotation(g, group_in)
+    instance = g.add("GeometryNodeInstanceOnPoints", 450, 0)
+    g.link(points, "Geometry", instance, "Points")
+    g.link(glyph, "Geometry", instance, "Instance")
+    g.link(rotation, "Output", instance, "Rotation")
+    g.link(scale, "Value", instance, "Scale")
+    g.link(instance, "Instances", group_out, g.out_id)
+
+
+def _glyph_geometry(g, group_in):
+    """-> Set Material. Glyph geometry: real geometry (As Instance off) in the glyph's own space,
+    so Set Material applies (it does nothing to instances) and the object's transform is ignored."""
+    info = g.add("GeometryNodeObjectInfo", -750, 380, transform_space="ORIGINAL")
     _socket(info.inputs, "As Instance").default_value = False
-    set_material = add("GeometryNodeSetMaterial", -450, 380)
-    link(group_in, ids["Glyph"], info, "Object")
-    link(info, "Geometry", set_material, "Geometry")
-    link(group_in, ids["Material"], set_material, "Material")
+    set_material = g.add("GeometryNodeSetMaterial", -450, 380)
+    g.link(group_in, g.ids["Glyph"], info, "Object")
+    g.link(info, "Geometry", set_material, "Geometry")
+    g.link(group_in, g.ids["Material"], set_material, "Material")
+    return set_material
 
-    # value_norm = value / max(value); Math divide returns 0 for a zero max (all-zero values).
-    value = add("GeometryNodeInputNamedAttribute", -1100, -300, label=VALUE_ATTR,
-                data_type="FLOAT")
-    _socket(value.inputs, "Name").default_value = VALUE_ATTR
-    stats = add("GeometryNodeAttributeStatistic", -750, -120, data_type="FLOAT", domain="POINT")
-    norm = add("ShaderNodeMath", -500, -300, label="Value / Max", operation="DIVIDE")
-    link(group_in, ids["Geometry"], stats, "Geometry")
-    link(value, "Attribute", stats, "Attribute")
-    link(value, "Attribute", norm, "Value")
-    link(stats, "Max", norm, "Value_001")
 
-    # Stored on the points; Instance on Points carries point attributes over to the instances.
-    store = add("GeometryNodeStoreNamedAttribute", -250, 120, label=VALUE_NORM_ATTR,
-                data_type="FLOAT", domain="POINT")
+def _store_value_norm(g, group_in):
+    """-> the points with value_norm = value / max(value) stored (Instance on Points carries point
+    attributes over to the instances). Math divide returns 0 for a zero max (all-zero values)."""
+    value = g.named_attribute(VALUE_ATTR, -1100, -300, "FLOAT")
+    stats = g.add("GeometryNodeAttributeStatistic", -750, -120, data_type="FLOAT", domain="POINT")
+    norm = g.add("ShaderNodeMath", -500, -300, label="Value / Max", operation="DIVIDE")
+    g.link(group_in, g.ids["Geometry"], stats, "Geometry")
+    g.link(value, "Attribute", stats, "Attribute")
+    g.link(value, "Attribute", norm, "Value")
+    g.link(stats, "Max", norm, "Value_001")
+    store = g.add("GeometryNodeStoreNamedAttribute", -250, 120, label=VALUE_NORM_ATTR,
+                  data_type="FLOAT", domain="POINT")
     _socket(store.inputs, "Name").default_value = VALUE_NORM_ATTR
-    link(group_in, ids["Geometry"], store, "Geometry")
-    link(norm, "Value", store, "Value")
+    g.link(group_in, g.ids["Geometry"], store, "Geometry")
+    g.link(norm, "Value", store, "Value")
+    return store
 
-    # scale = Size * mix(1, scale / max(scale), Scale by Value); ptree_scale is what the
-    # scatter chose to size glyphs by (value, importance or magnitude), colour stays the value
-    scale_attr = add("GeometryNodeInputNamedAttribute", -1100, -450, label=SCALE_ATTR,
-                     data_type="FLOAT")
-    _socket(scale_attr.inputs, "Name").default_value = SCALE_ATTR
-    scale_stats = add("GeometryNodeAttributeStatistic", -750, -420, data_type="FLOAT",
-                      domain="POINT")
-    scale_norm = add("ShaderNodeMath", -500, -420, label="Scale / Max", operation="DIVIDE")
-    link(group_in, ids["Geometry"], scale_stats, "Geometry")
-    link(scale_attr, "Attribute", scale_stats, "Attribute")
-    link(scale_attr, "Attribute", scale_norm, "Value")
-    link(scale_stats, "Max", scale_norm, "Value_001")
-    mix = add("ShaderNodeMix", -250, -300, label="Scale by Value", data_type="FLOAT",
-              clamp_factor=True)
+
+def _glyph_scale(g, group_in):
+    """-> scale = Size * mix(1, scale / max(scale), Scale by Value); ptree_scale is what the
+    scatter chose to size glyphs by (value, importance or magnitude), colour stays the value."""
+    scale_attr = g.named_attribute(SCALE_ATTR, -1100, -450, "FLOAT")
+    scale_stats = g.add("GeometryNodeAttributeStatistic", -750, -420, data_type="FLOAT",
+                        domain="POINT")
+    scale_norm = g.add("ShaderNodeMath", -500, -420, label="Scale / Max", operation="DIVIDE")
+    g.link(group_in, g.ids["Geometry"], scale_stats, "Geometry")
+    g.link(scale_attr, "Attribute", scale_stats, "Attribute")
+    g.link(scale_attr, "Attribute", scale_norm, "Value")
+    g.link(scale_stats, "Max", scale_norm, "Value_001")
+    mix = g.add("ShaderNodeMix", -250, -300, label="Scale by Value", data_type="FLOAT",
+                clamp_factor=True)
     _socket(mix.inputs, "A_Float").default_value = 1.0
-    size = add("ShaderNodeMath", 0, -300, label="* Size", operation="MULTIPLY")
-    link(group_in, ids["Scale by Value"], mix, "Factor_Float")
-    link(scale_norm, "Value", mix, "B_Float")
-    link(mix, "Result_Float", size, "Value")
-    link(group_in, ids["Size"], size, "Value_001")
+    size = g.add("ShaderNodeMath", 0, -300, label="* Size", operation="MULTIPLY")
+    g.link(group_in, g.ids["Scale by Value"], mix, "Factor_Float")
+    g.link(scale_norm, "Value", mix, "B_Float")
+    g.link(mix, "Result_Float", size, "Value")
+    g.link(group_in, g.ids["Size"], size, "Value_001")
+    return size
 
-    # Rotation: one Align node per axis (its axis is a node property, not a socket) picked by
-    # the menu. A zero vector leaves the input (identity) rotation, so undirected glyphs stay put.
-    direction = add("GeometryNodeInputNamedAttribute", -1100, -650, label=DIRECTION_ATTR,
-                    data_type="FLOAT_VECTOR")
-    _socket(direction.inputs, "Name").default_value = DIRECTION_ATTR
-    switch = add("GeometryNodeMenuSwitch", 0, -620, label="Align Axis", data_type="ROTATION")
+
+def _glyph_rotation(g, group_in):
+    """-> the rotation: one Align node per axis (its axis is a node property, not a socket) picked
+    by a Menu Switch. A zero vector leaves the identity rotation, so undirected glyphs stay put."""
+    direction = g.named_attribute(DIRECTION_ATTR, -1100, -650, "FLOAT_VECTOR")
+    switch = g.add("GeometryNodeMenuSwitch", 0, -620, label="Align Axis", data_type="ROTATION")
     _set_menu_items(switch, AXES)
     item_inputs = [s for s in switch.inputs if s.identifier.startswith("Item_")]
     for i, (axis, item_input) in enumerate(zip(AXES, item_inputs)):
-        align = add("FunctionNodeAlignRotationToVector", -500, -520 - 150 * i,
-                    label=f"Align {axis}", axis=axis, pivot_axis="AUTO")
-        link(direction, "Attribute", align, "Vector")
-        links.new(_socket(align.outputs, "Rotation"), item_input)
-    link(group_in, ids["Align Axis"], switch, "Menu")
-
-    instance = add("GeometryNodeInstanceOnPoints", 450, 0)
-    link(store, "Geometry", instance, "Points")
-    link(set_material, "Geometry", instance, "Instance")
-    link(switch, "Output", instance, "Rotation")
-    link(size, "Value", instance, "Scale")
-    link(instance, "Instances", group_out, out_id)
+        align = g.add("FunctionNodeAlignRotationToVector", -500, -520 - 150 * i,
+                      label=f"Align {axis}", axis=axis, pivot_axis="AUTO")
+        g.link(direction, "Attribute", align, "Vector")
+        g.links.new(_socket(align.outputs, "Rotation"), item_input)
+    g.link(group_in, g.ids["Align Axis"], switch, "Menu")
+    return switch
 
 
 def _set_menu_default(tree):
