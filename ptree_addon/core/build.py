@@ -196,6 +196,7 @@ def _all_equal(m0, m1, exact_next, a: int, res, sl, full) -> np.ndarray:
     return exact
 
 
+# ~60 lines: one loop whose state (cells, uniform intervals) passes from level to level
 def _top_down(levels, collapse, axes, sizes, voxel_volume: float, total: float,
               tolerance: float):
     """Emit the nodes of each level breadth first; returns the (threshold, child, value) arrays,

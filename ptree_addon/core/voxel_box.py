@@ -81,7 +81,7 @@ class VoxelBox:
         return int(np.prod(self.n))
 
     def below_high(self, a: int) -> float:
-        """The largest coordinate below ``high`` on axis a (the top of the last voxel's interior)."""
+        """The largest coordinate below ``high`` on axis a (the top of the last voxel)."""
         return float(np.nextafter(self.bounds[a, 1], -np.inf))
 
     # ------------------------------------------------------------------- index <-> world
