@@ -106,7 +106,8 @@ def _add_row(group, row):
     if row.kind == "bool":
         # a True default is switched off by its option (--no-alpha), a False one on (--invert)
         action = "store_false" if row.default else "store_true"
-        group.add_argument(*opts, dest=row.name, action=action, default=None, help=help_)
+        group.add_argument(*opts, dest=row.name, action=action, default=None,
+                           help=row.description or None)
         return
     kw = {}
     if row.kind == "enum":
@@ -114,6 +115,7 @@ def _add_row(group, row):
         kw["metavar"] = "{" + ",".join(map(str, row.choices)) + "}"
     if row.kind == "vector":
         kw["nargs"] = row.size
+        kw["metavar"] = ("X", "Y", "Z")[:row.size] if row.size == 3 else ("W", "H")[:row.size]
     if row.kind == "datablock":
         kw["metavar"] = "NAME"
     group.add_argument(*opts, dest=row.name, type=_typed(row), default=None, help=help_, **kw)
@@ -155,6 +157,8 @@ def cli_values(args) -> dict:
         v.update(use_clamp=True, clamp_low=args.clamp[0], clamp_high=args.clamp[1])
     if args.slice:
         v["slice_axis"], v["slice_position"] = args.slice
+    if args.glyph_size is not None:
+        v["glyph_size_auto"] = False          # --size is kept as given; otherwise auto
     return v
 
 
@@ -186,11 +190,11 @@ def main(argv=None) -> int:
     from ptree_addon.core.errors import PTreeError
     if not hasattr(bpy.types.Scene, "ptree"):
         addon.register()
-    from ptree_addon.blender import nodes, render, scatter
+    from ptree_addon.blender import render, scatter
     scene = bpy.context.scene
     role = "SLICE" if args.slice else "SCATTER"
     try:
-        extent = _set_source(bpy, scene, args, values)
+        _set_source(bpy, scene, args, values)
         for row in table.SETTINGS:            # --glyph-object NAME and the like
             if row.kind == "datablock" and isinstance(values[row.name], str):
                 values[row.name] = scatter.datablock(row, values[row.name])
@@ -198,10 +202,6 @@ def main(argv=None) -> int:
     except PTreeError as e:
         print(f"ptree batch: error: {e}", file=sys.stderr)
         return EXIT_DATA
-    if args.glyph_size is None:
-        values["glyph_size"] = _auto_size(obj, extent)
-        nodes.attach_modifier(obj, size=values["glyph_size"])
-    scatter.store_values(scene, values)       # the saved scene's panel shows what was done
     print(f"ptree batch: {obj.name}: {scatter.summary(f)}")
     if values["render"]:
         try:
@@ -225,25 +225,9 @@ def main(argv=None) -> int:
     return EXIT_OK
 
 
-def _auto_size(obj, extent) -> float:
-    """A glyph size that reads at any scale: about the mean spacing of the glyphs over the box
-    they fill (cube root of volume per glyph; square root of area on a plane)."""
-    import numpy as np
-    n = len(obj.data.vertices)
-    co = np.empty(3 * n, np.float32)
-    obj.data.vertices.foreach_get("co", co)
-    span = np.ptp(co.reshape(-1, 3), axis=0).astype(np.float64) if n else np.zeros(3)
-    span = span[span > 1e-6 * max(span.max(), 1e-30)]
-    if n < 2 or span.size == 0:
-        return max(extent / 60.0, 1e-6)
-    return float(1.5 * (np.prod(span) / n) ** (1.0 / span.size))
-
-
-def _set_source(bpy, scene, args, v) -> float:
-    """Point the settings ``v`` at the requested source (adding a volume object for a file);
-    returns its largest world extent."""
+def _set_source(bpy, scene, args, v) -> None:
+    """Point the settings ``v`` at the requested source (adding a volume object for a file)."""
     from ptree_addon.blender.sources import SourceError
-    import numpy as np
     if args.volume or args.object:
         v["source"] = "VOLUME"
         if args.volume:
@@ -264,9 +248,7 @@ def _set_source(bpy, scene, args, v) -> float:
         bpy.context.view_layer.objects.active = obj
         obj.select_set(True)
         bpy.context.view_layer.update()
-        corners = np.array([obj.matrix_world @ __import__("mathutils").Vector(c)
-                            for c in obj.bound_box])
-        return float(np.ptp(corners, axis=0).max()) or 1.0
+        return
     if args.image:
         v["source"] = "IMAGE"
         try:
@@ -274,11 +256,9 @@ def _set_source(bpy, scene, args, v) -> float:
         except RuntimeError as e:
             raise SourceError(f"cannot read image {args.image!r}: {e}") from None
         v["image"] = img
-        w, h = img.size
-        return 2.0 * max(w / max(h, 1), 1.0)
+        return
     v["source"] = "STACK"
     v["stack_folder"] = os.path.abspath(args.stack)
-    return 256.0 * max(v["voxel_size"])
 
 
 if __name__ == "__main__":

@@ -93,6 +93,11 @@ class GridTree:
         from . import convergence
         return convergence.bin_masses(self.importance, 8)
 
+    @cached_property
+    def support_voxels(self) -> int:
+        """How many voxels have importance: the volume glyphs fill."""
+        return int(np.count_nonzero(self.importance))
+
     @property
     def nbytes(self) -> int:
         extra = self.__dict__["gradient_field"].nbytes if "gradient_field" in self.__dict__ else 0
@@ -197,6 +202,39 @@ def scatter(built: GridTree, s: SampleSettings,
                    direction=direction, scale=np.asarray(scale, dtype=np.float32),
                    sample_seconds=time.perf_counter() - t0,
                    meta={"index_points": x})
+
+
+AUTO_SIZE = 1.0     # glyph size over glyph spacing: neighbouring arrows just meet end to end
+AUTO_RANGE = (1 / 200, 1 / 20)    # of the volume's largest extent: never specks, never blobs
+
+
+def glyph_spacing(built: GridTree, s: SampleSettings,
+                  index_to_world: Optional[np.ndarray] = None) -> float:
+    """Mean world distance between neighbouring glyphs of scatter ``s``: the measure they fill
+    (the voxels with importance, or on a slice that layer's) over the count, to the 1/d."""
+    M = built.grid.index_to_world if index_to_world is None else index_to_world
+    tree, n = built.tree, int(s.count)
+    if s.slice_axis is None:
+        d = tree.k
+        measure = built.support_voxels * _measure(M, range(d))
+    else:
+        a = AXES.index(s.slice_axis)
+        d = tree.k - 1
+        layer = min(int(float(s.slice_position) * tree.shape[a]), tree.shape[a] - 1)
+        cut = np.take(built.importance, layer, axis=a)
+        measure = int(np.count_nonzero(cut)) * _measure(M, [b for b in range(tree.k) if b != a])
+    return float((max(measure, 1e-300) / max(n, 1)) ** (1.0 / max(d, 1)))
+
+
+def auto_glyph_size(built: GridTree, s: SampleSettings,
+                    index_to_world: Optional[np.ndarray] = None) -> float:
+    """The glyph size a first scatter gets: ``AUTO_SIZE`` times the glyph spacing, kept within
+    ``AUTO_RANGE`` of the volume's largest world extent (a few glyphs in a big box would
+    otherwise each be as big as the box)."""
+    M = built.grid.index_to_world if index_to_world is None else index_to_world
+    extent = float((_spacing(M, built.k) * np.array(built.tree.shape)).max())
+    lo, hi = AUTO_RANGE[0] * extent, AUTO_RANGE[1] * extent
+    return float(np.clip(AUTO_SIZE * glyph_spacing(built, s, M), lo, hi))
 
 
 def _to_world(M: np.ndarray, x: np.ndarray) -> np.ndarray:

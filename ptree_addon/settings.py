@@ -285,8 +285,12 @@ SETTINGS: tuple = (
     Setting("glyph_object", "glyph", "datablock", None, "Glyph object",
             "Your own mesh object as the glyph (Glyph: Object)", datablock="OBJECT",
             applies=lambda v: v["glyph"] == "OBJECT"),
-    Setting("glyph_size", "glyph", "float", 0.05, "Size", "Glyph size in world units", min=0.0,
-            soft_max=1.0, subtype="DISTANCE", precision=4, cli=("--size", "--glyph-size")),
+    Setting("glyph_size_auto", "glyph", "bool", True, "Auto size",
+            "Size the glyphs from their spacing (the volume or plane they fill over the count), "
+            "so they read at any scale; off: the Size below", cli=None),  # CLI: auto unless --size
+    Setting("glyph_size", "glyph", "float", 0.05, "Size", "Glyph size in world units (setting "
+            "it turns Auto size off)", min=0.0, soft_max=1.0, subtype="DISTANCE", precision=4,
+            cli=("--size", "--glyph-size")),
     Setting("scale_by_value", "glyph", "float", 1.0, "Scale by value",
             "How much the size follows the Scale by attribute (0 = all glyphs the same size)",
             min=0.0, max=1.0, subtype="FACTOR"),

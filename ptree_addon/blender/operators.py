@@ -86,8 +86,7 @@ class _ScatterBase:
         except PTreeError as e:
             self.report({'ERROR'}, str(e))
             return {'CANCELLED'}
-        scatter.store_values(context.scene, v)
-        self.show(v)
+        self.show(f["values"])
         self.report({'INFO'}, self.describe(v, f))
         return {'FINISHED'}
 

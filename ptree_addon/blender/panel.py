@@ -131,7 +131,10 @@ class PTREE_PT_glyph(_Sidebar, bpy.types.Panel):
         col.prop(p, "glyph")
         if p.glyph == "OBJECT":
             col.prop(p, "glyph_object")
-        col.prop(p, "glyph_size")
+        col.prop(p, "glyph_size_auto")
+        sub = col.row()
+        sub.active = not p.glyph_size_auto     # still editable: a typed size turns Auto off
+        sub.prop(p, "glyph_size")
         col.prop(p, "orient")
         if p.orient == "VECTOR" and p.source != "VOLUME":
             col.label(text="Vector grids come with volumes", icon='ERROR')

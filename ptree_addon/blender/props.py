@@ -75,7 +75,6 @@ def bpy_property(s, *, hard: bool, update=None):
         if not hard:
             kw["description"] = f"Name of the {s.datablock.lower()}: {s.description}"
             return StringProperty(default="", **kw)
-        kw.pop("update", None)
         poll = _POLLS.get(s.name)
         return PointerProperty(type=getattr(bpy.types, _ID_TYPES[s.datablock]),
                                **({"poll": poll} if poll else {}), **kw)
@@ -99,13 +98,37 @@ def _live_slice(self, context):
         scatter.live_slice(context)
 
 
+def _live_look(self, context):
+    # glyph inputs are modifier inputs: the output changes at once, no re-sampling
+    from . import scatter
+    scatter.live_look(context)
+
+
+def _size_edited(self, context):
+    # a size typed or dragged in the panel is an explicit size: Auto size goes off
+    from . import scatter
+    if not scatter.STORING and self.glyph_size_auto:
+        scatter.STORING.append(True)
+        try:
+            self.glyph_size_auto = False
+        finally:
+            scatter.STORING.pop()
+    scatter.live_look(context)
+
+
+def _update(s):
+    if s.group == "slice" and s.name != "slice_live":
+        return _live_slice
+    if s.name == "glyph_size":
+        return _size_edited
+    if s.group == "glyph" and s.name != "glyph_size_auto":
+        return _live_look
+    return None
+
+
 def _panel_properties() -> dict:
-    out = {}
-    for s in table.SETTINGS:
-        if s.panel:
-            live = _live_slice if s.group == "slice" and s.name != "slice_live" else None
-            out[s.name] = bpy_property(s, hard=True, update=live)
-    return out
+    return {s.name: bpy_property(s, hard=True, update=_update(s))
+            for s in table.SETTINGS if s.panel}
 
 
 class PTreeSettings(bpy.types.PropertyGroup):

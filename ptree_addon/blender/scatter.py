@@ -49,12 +49,19 @@ def operator_values(op, context) -> dict:
             continue
         raw = getattr(op, name)
         v[name] = datablock(s, raw) if s.kind == "datablock" else s.to_value(raw)
+    if op.properties.is_property_set("glyph_size") \
+            and not op.properties.is_property_set("glyph_size_auto"):
+        v["glyph_size_auto"] = False            # an explicit size is kept as given
     return v
+
+
+STORING = []      # non-empty while the service writes the panel: update callbacks stand still
 
 
 def store_values(scene, v: dict, names=None) -> None:
     """Write settings back to the panel (only what differs, so no update fires needlessly)."""
     p = scene.ptree
+    STORING.append(True)
     live, p.slice_live = p.slice_live, False      # storing must not re-trigger the slice
     try:
         for name in names if names is not None else v:
@@ -69,6 +76,7 @@ def store_values(scene, v: dict, names=None) -> None:
                 setattr(p, name, stored)
     finally:
         p.slice_live = live
+        STORING.pop()
 
 
 def checked(v: dict) -> dict:
@@ -149,12 +157,16 @@ def _placement(pl: Plan, built):
 
 
 # ------------------------------------------------------------------------------ the service
-def scatter(context, v: dict, role: str = "SCATTER"):
-    """Read, build (or reuse), sample and write one output. Returns (object, figures).
-    On any error nothing in the scene has changed."""
+def scatter(context, v: dict, role: str = "SCATTER", store: bool = True):
+    """Read, build (or reuse), sample and write one output. Returns (object, figures);
+    ``figures["values"]`` are the settings used (with the auto glyph size), written back to the
+    panel when ``store``. On any error nothing in the scene has changed."""
     pl = plan(context, v, role)
     built, cached = grid_tree(context, pl)
-    sc = pipeline.scatter(built, pl.sample, index_to_world=_placement(pl, built))
+    M = _placement(pl, built)
+    sc = pipeline.scatter(built, pl.sample, index_to_world=M)
+    if pl.values["glyph_size_auto"]:
+        pl.values["glyph_size"] = float(pipeline.auto_glyph_size(built, pl.sample, M))
     glyph_obj = _glyph(pl.values)
     mat = material.ensure_material()
     t0 = time.perf_counter()
@@ -164,9 +176,30 @@ def scatter(context, v: dict, role: str = "SCATTER"):
                                  "grid": pl.values["grid"]})
     figures = dict(built.stats(), sample_ms=1000.0 * sc.sample_seconds, count=int(pl.sample.count),
                    cached=cached, write_ms=1000.0 * (time.perf_counter() - t0),
-                   source=pl.source.ident, est_tv=_estimated_error(built, pl.sample))
+                   source=pl.source.ident, est_tv=_estimated_error(built, pl.sample),
+                   values=pl.values)
     store_figures(context.scene.ptree, figures)
+    if store:
+        store_values(context.scene, pl.values)
     return obj, figures
+
+
+def live_look(context):
+    """Glyph settings (shape, size, align axis, scale by value) changed in the panel: set them
+    on the existing output's modifier at once, without re-sampling. Errors go to the console."""
+    if STORING:
+        return
+    try:
+        v = checked(scene_values(context.scene))
+        src = sources.resolve(context, v)
+        objs = output.find_outputs(src.ident)
+        if not objs:
+            return
+        glyph_obj = _glyph(v)
+        for obj in objs:
+            _apply_glyph_inputs(obj, v, glyph_obj, None)
+    except PTreeError as e:
+        print(f"ptree: glyphs not updated: {e}")
 
 
 def live_slice(context):
@@ -177,7 +210,7 @@ def live_slice(context):
         src = sources.resolve(context, checked(v))
         if not output.find_outputs(src.ident, "SLICE"):
             return
-        scatter(context, v, "SLICE")
+        scatter(context, v, "SLICE", store=False)
     except PTreeError as e:
         print(f"ptree: slice not updated: {e}")
 
@@ -194,7 +227,8 @@ def _glyph(v):
 def _apply_glyph_inputs(obj, v, glyph_obj, mat):
     """Set modifier inputs the panel changed since they were last applied, so tweaks made on
     the modifier itself survive a re-scatter."""
-    now = {"glyph": v["glyph"], "size": round(float(v["glyph_size"]), 7),
+    glyph = v["glyph"] if v["glyph"] != "OBJECT" else f"OBJECT:{glyph_obj.name_full}"
+    now = {"glyph": glyph, "size": round(float(v["glyph_size"]), 7),
            "scale_by_value": round(float(v["scale_by_value"]), 7), "align_axis": v["align_axis"]}
     last = obj.get("ptree_glyph_inputs")
     last = dict(last) if last is not None else {}

@@ -1,0 +1,69 @@
+"""What a user sees on the first click: glyphs sized for the volume at any scale (Auto size), and
+glyph settings that reach the existing output at once, without re-sampling."""
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+from ptree_addon import pipeline  # noqa: E402
+from tests.blender.test_addon import (addon, outputs, positions, two_blobs,  # noqa: E402,F401
+                                      volume_object)
+
+
+@pytest.fixture
+def scene():
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    pipeline.CACHE.clear()
+    yield bpy.context.scene
+
+
+def _size(obj):
+    from ptree_addon.blender import nodes
+    return nodes.modifier_inputs(obj.modifiers[nodes.MODIFIER_NAME])["Size"]
+
+
+@pytest.mark.parametrize("extent", [100.0, 0.1])
+def test_first_click_sizes_glyphs_for_the_volume(scene, tmp_path, extent):
+    n = 24
+    volume_object(tmp_path, two_blobs(n), voxel=extent / n)
+    assert bpy.ops.ptree.scatter_glyphs() == {'FINISHED'}        # the panel's defaults
+    size = _size(outputs()[0])
+    # the volume spans n voxels of extent/n: glyphs between 1/200 and 1/20 of it
+    assert extent / 200 <= size <= extent / 20, (size, extent)
+    assert bpy.context.scene.ptree.glyph_size == pytest.approx(size)   # the panel shows it
+
+
+def test_auto_size_follows_the_count(scene, tmp_path):
+    volume_object(tmp_path, two_blobs(32), voxel=1.0)
+    # counts where neither size meets the 1/200 .. 1/20 guard rails (32 and 0.16 here)
+    bpy.ops.ptree.scatter_glyphs(count=4000)
+    s1 = _size(outputs()[0])
+    bpy.ops.ptree.scatter_glyphs(count=32000)
+    s8 = _size(outputs()[0])
+    # spacing ~ (volume / N)^(1/3): eight times the glyphs, half the size
+    assert s8 == pytest.approx(s1 / 2, rel=1e-6)
+
+
+def test_panel_size_reaches_the_modifier_without_resampling(scene, tmp_path):
+    volume_object(tmp_path, two_blobs(), voxel=0.1)
+    bpy.ops.ptree.scatter_glyphs(count=300)
+    obj = outputs()[0]
+    p0 = positions(obj).copy()
+    mesh = obj.data.name
+    p = bpy.context.scene.ptree
+    p.glyph_size = 0.37                         # as a drag in the panel: an update callback
+    assert not p.glyph_size_auto                # an explicit size turns Auto off
+    assert _size(obj) == pytest.approx(0.37)
+    assert obj.data.name == mesh and np.array_equal(positions(obj), p0)   # not re-sampled
+    p.scale_by_value = 0.0
+    p.align_axis = "X"
+    from ptree_addon.blender import nodes
+    inputs = nodes.modifier_inputs(obj.modifiers[nodes.MODIFIER_NAME])
+    assert inputs["Scale by Value"] == pytest.approx(0.0)
+    assert nodes.get_modifier_input(obj.modifiers[nodes.MODIFIER_NAME], "Align Axis") in ("X", 0)
+    p.glyph = "CUBE"
+    glyph = nodes.get_modifier_input(obj.modifiers[nodes.MODIFIER_NAME], "Glyph")
+    assert glyph is not None and "Cube" in glyph.name
+    # and the explicit size holds on the next scatter with another count
+    bpy.ops.ptree.scatter_glyphs(count=900)
+    assert _size(outputs()[0]) == pytest.approx(0.37)
