@@ -11,6 +11,8 @@ from . import nodes
 
 COLLECTION = "PTree Glyphs"
 ROLES = ("SCATTER", "SLICE")
+ID_ATTR = "ptree_id"
+VELOCITY_ATTR = "velocity"
 
 
 def _collection(scene) -> bpy.types.Collection:
@@ -44,6 +46,13 @@ def build_mesh(name: str, scatter) -> bpy.types.Mesh:
             a = mesh.attributes.new(attr, kind, 'POINT')
             key = "vector" if kind == 'FLOAT_VECTOR' else "value"
             a.data.foreach_set(key, np.ascontiguousarray(data, np.float32).ravel())
+        # glyph i keeps its uniform point in every frame: its id is stable across an animation
+        ids = mesh.attributes.new(ID_ATTR, 'INT', 'POINT')
+        ids.data.foreach_set("value", np.arange(n, dtype=np.int32))
+        velocity = scatter.meta.get("velocity")
+        if velocity is not None:              # world units per second, as motion blur reads it
+            a = mesh.attributes.new(VELOCITY_ATTR, 'FLOAT_VECTOR', 'POINT')
+            a.data.foreach_set("vector", np.ascontiguousarray(velocity, np.float32).ravel())
         mesh.update()
     except Exception:
         bpy.data.meshes.remove(mesh)
