@@ -113,11 +113,11 @@ class Plan:
         return self.source.key
 
 
-def plan(context, v: dict, role: str = "SCATTER") -> Plan:
+def plan(context, v: dict, role: str = "SCATTER", volume_object=None) -> Plan:
     v = checked(v)
     bset = build_settings(v).validate()
     samp = sample_settings(v, role)
-    return Plan(v, role, sources.resolve(context, v), bset, samp)
+    return Plan(v, role, sources.resolve(context, v, volume_object), bset, samp)
 
 
 class _Progress:
@@ -157,31 +157,53 @@ def _placement(pl: Plan, built):
 
 
 # ------------------------------------------------------------------------------ the service
-def scatter(context, v: dict, role: str = "SCATTER", store: bool = True):
-    """Read, build (or reuse), sample and write one output. Returns (object, figures);
-    ``figures["values"]`` are the settings used (with the auto glyph size), written back to the
-    panel when ``store``. On any error nothing in the scene has changed."""
-    pl = plan(context, v, role)
+@dataclass
+class Sampled:
+    """One scatter drawn, not yet written: what ``write`` puts in the scene."""
+    plan: Plan
+    built: "pipeline.GridTree"
+    points: "pipeline.Scatter"
+    cached: bool
+
+
+def sample(context, v: dict, role: str = "SCATTER", volume_object=None) -> Sampled:
+    """Read, build (or reuse) and sample; the scene is not touched. ``volume_object``
+    overrides the active volume (an animated output knows its own)."""
+    pl = plan(context, v, role, volume_object)
     built, cached = grid_tree(context, pl)
     M = _placement(pl, built)
     sc = pipeline.scatter(built, pl.sample, index_to_world=M)
     if pl.values["glyph_size_auto"]:
         pl.values["glyph_size"] = float(pipeline.auto_glyph_size(built, pl.sample, M))
+    return Sampled(pl, built, sc, cached)
+
+
+def write(context, s: Sampled, store: bool = True):
+    """Put a sampled scatter in the scene in one step (rolled back on failure). Returns
+    (object, figures); ``figures["values"]`` are the settings used (with the auto glyph size),
+    written back to the panel when ``store``."""
+    pl, built, sc = s.plan, s.built, s.points
     glyph_obj = _glyph(pl.values)
     mat = material.ensure_material()
     t0 = time.perf_counter()
-    obj = output.write(context, pl.source, role, sc,
+    obj = output.write(context, pl.source, pl.role, sc,
                        configure=lambda o: _apply_glyph_inputs(o, pl.values, glyph_obj, mat),
                        settings={"build": asdict(pl.build), "sample": asdict(pl.sample),
                                  "grid": pl.values["grid"]})
     figures = dict(built.stats(), sample_ms=1000.0 * sc.sample_seconds, count=int(pl.sample.count),
-                   cached=cached, write_ms=1000.0 * (time.perf_counter() - t0),
+                   cached=s.cached, write_ms=1000.0 * (time.perf_counter() - t0),
                    source=pl.source.ident, est_tv=_estimated_error(built, pl.sample),
                    values=pl.values)
     store_figures(context.scene.ptree, figures)
     if store:
         store_values(context.scene, pl.values)
     return obj, figures
+
+
+def scatter(context, v: dict, role: str = "SCATTER", store: bool = True, volume_object=None):
+    """Read, build (or reuse), sample and write one output: ``write(sample(...))``. On any
+    error nothing in the scene has changed."""
+    return write(context, sample(context, v, role, volume_object), store)
 
 
 def live_look(context):

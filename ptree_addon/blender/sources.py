@@ -57,12 +57,13 @@ def source_object(context) -> Optional[bpy.types.Object]:
     return obj
 
 
-def resolve(context, v: dict) -> Source:
-    """The source chosen by settings ``v`` (name -> value, datablocks resolved)."""
+def resolve(context, v: dict, volume_object=None) -> Source:
+    """The source chosen by settings ``v`` (name -> value, datablocks resolved); a volume is
+    ``volume_object`` when given (an animated output knows its own), else the active one."""
     kind = v["source"]
     settings_key = table.cache_key(kind, v)
     if kind == "VOLUME":
-        return _volume(context, v, settings_key)
+        return _volume(context, v, settings_key, volume_object)
     if kind == "IMAGE":
         return _image(v, settings_key)
     if kind == "STACK":
@@ -70,8 +71,8 @@ def resolve(context, v: dict) -> Source:
     raise SourceError(f"unknown source kind {kind!r}")
 
 
-def _volume(context, v, settings_key) -> Source:
-    obj = source_object(context)
+def _volume(context, v, settings_key, obj=None) -> Source:
+    obj = obj if obj is not None else source_object(context)
     if obj is None or obj.type != 'VOLUME':
         raise SourceError("select a volume object (or set the source to Image or Slice "
                           "stack in the Scatter glyphs panel)")
