@@ -307,6 +307,15 @@ SETTINGS: tuple = (
             "the extent (0 = glyphs exactly on the plane)", min=0.0, max=1.0, subtype="FACTOR"),
     Setting("slice_live", "slice", "bool", True, "Live",
             "Redraw the slice while the sliders move", operator=False, cli=None),
+    # -- animation: glyphs that follow the timeline through a volume sequence
+    Setting("animate", "animation", "bool", False, "Follow the timeline",
+            "The output follows the scene frame through the volume's sequence (each glyph "
+            "keeps its own uniform point: it moves little between frames)", cli=None),
+    Setting("frames", "animation", "str", "", "Frames", "Frames A-B[:STEP] to scatter (and "
+            "render or bake), e.g. 1-48 or 1-48:2", panel=False, operator=False),
+    Setting("sequence", "animation", "bool", False, "Sequence", "--volume is one file of a "
+            "numbered sequence (fluid_data_0001.vdb): read the frame's file", panel=False,
+            operator=False),
     # -- output: what the batch CLI writes (not scene settings)
     Setting("out", "output", "path", "", "Save as", "Save the scene to this .blend",
             panel=False, operator=False, cli=("--out",)),

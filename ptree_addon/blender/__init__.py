@@ -1,8 +1,8 @@
 """The Blender layer: settings, operators, the Scatter glyphs panel, and the scene output
 (points mesh + shared glyph node group). Only this package and ``batch`` import bpy at the top."""
-from . import operators, panel, props
+from . import animation, operators, panel, props
 
-_modules = (props, operators, panel)
+_modules = (props, operators, panel, animation)
 
 
 def register():

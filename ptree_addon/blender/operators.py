@@ -230,7 +230,113 @@ class PTREE_OT_clear_glyphs(bpy.types.Operator):
         return {'FINISHED'}
 
 
-classes = (PTREE_OT_scatter_glyphs, PTREE_OT_glyph_slice, PTREE_OT_clear_glyphs)
+def _animated_target(context):
+    """The animated output a bake is for: the active object if it is one, else the first
+    animated output of the active volume."""
+    from . import animation
+    obj = context.active_object
+    if obj is not None and obj.get(scatter.ANIMATE_PROP):
+        return obj
+    src = sources.source_object(context)
+    for o in animation.animated_outputs(context.scene):
+        if src is not None and o.get("ptree_source_object") == src:
+            return o
+    return None
+
+
+class PTREE_OT_bake_glyph_animation(bpy.types.Operator):
+    """Store every frame's glyphs of the animated output in the .blend (scene frame range), so
+    the file renders the same anywhere without re-sampling; Esc cancels with nothing written"""
+    bl_idname = "ptree.bake_glyph_animation"
+    bl_label = "Bake glyph animation"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    frame_start: bpy.props.IntProperty(name="Start", description="First frame (default: the "
+                                       "scene's)", default=-(2**31) + 1)
+    frame_end: bpy.props.IntProperty(name="End", description="Last frame (default: the "
+                                     "scene's)", default=-(2**31) + 1)
+
+    @classmethod
+    def poll(cls, context):
+        if context.scene is None or _animated_target(context) is None:
+            cls.poll_message_set("Scatter with Follow the timeline first")
+            return False
+        return True
+
+    def _bake(self, context):
+        from . import animation
+        scene = context.scene
+        lo = scene.frame_start if self.frame_start == -(2**31) + 1 else self.frame_start
+        hi = scene.frame_end if self.frame_end == -(2**31) + 1 else self.frame_end
+        if hi < lo:
+            raise table.SettingsError(f"the frame range {lo}..{hi} is empty")
+        return animation.Bake(context, _animated_target(context), range(lo, hi + 1))
+
+    def _report_done(self, bake):
+        n, bad = len(bake.meshes), sorted(bake.failed)
+        msg = f"baked {n} frame(s) of {bake.obj.name}"
+        if bad:
+            self.report({'WARNING'}, msg + f"; no glyphs on frame(s) {bad}: "
+                        + bake.failed[bad[0]])
+        else:
+            self.report({'INFO'}, msg)
+
+    def execute(self, context):
+        try:
+            bake = self._bake(context).run()
+        except PTreeError as e:
+            self.report({'ERROR'}, str(e))
+            return {'CANCELLED'}
+        self._report_done(bake)
+        return {'FINISHED'}
+
+    def invoke(self, context, event):
+        if context.window is None:
+            return self.execute(context)
+        try:
+            self._job = self._bake(context)
+        except PTreeError as e:
+            self.report({'ERROR'}, str(e))
+            return {'CANCELLED'}
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(0.01, window=context.window)
+        wm.progress_begin(0, 100)
+        wm.modal_handler_add(self)
+        context.workspace.status_text_set("Baking glyph animation... (Esc to cancel)")
+        return {'RUNNING_MODAL'}
+
+    def _end(self, context):
+        wm = context.window_manager
+        wm.event_timer_remove(self._timer)
+        wm.progress_end()
+        context.workspace.status_text_set(None)
+
+    def modal(self, context, event):
+        bake = self._job
+        if event.type == 'ESC':
+            bake.cancel()
+            self._end(context)
+            self.report({'WARNING'}, "Bake cancelled: nothing was written")
+            return {'CANCELLED'}
+        if event.type != 'TIMER':
+            return {'PASS_THROUGH'}
+        try:
+            bake.step()                       # one frame per tick: Esc is read in between
+        except PTreeError as e:
+            self._end(context)
+            self.report({'ERROR'}, str(e))
+            return {'CANCELLED'}
+        context.window_manager.progress_update(int(100 * bake.fraction))
+        if not bake.done:
+            return {'RUNNING_MODAL'}
+        self._end(context)
+        bake.finish()
+        self._report_done(bake)
+        return {'FINISHED'}
+
+
+classes = (PTREE_OT_scatter_glyphs, PTREE_OT_glyph_slice, PTREE_OT_clear_glyphs,
+           PTREE_OT_bake_glyph_animation)
 
 
 def register():

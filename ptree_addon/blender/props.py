@@ -87,7 +87,7 @@ def operator_properties(*groups: str) -> dict:
             for s in table.group(*groups) if s.operator}
 
 
-SCATTER_GROUPS = ("source", "importance", "sampling", "glyph")
+SCATTER_GROUPS = ("source", "importance", "sampling", "glyph", "animation")
 SLICE_GROUPS = SCATTER_GROUPS + ("slice",)
 
 

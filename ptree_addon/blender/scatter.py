@@ -8,6 +8,7 @@ taken from the cache when the build-relevant settings and the data are unchanged
 Settings travel as one dict (name -> pipeline value, datablocks resolved), made from the
 scene's panel (``scene_values``) or an operator's properties over it (``operator_values``).
 """
+import json
 import time
 from dataclasses import asdict, dataclass
 
@@ -79,6 +80,36 @@ def store_values(scene, v: dict, names=None) -> None:
         STORING.pop()
 
 
+def values_json(v: dict) -> str:
+    """The settings as JSON (datablocks by name), stored on an output so a frame handler can
+    redo it; plain data only, never evaluated."""
+    out = {}
+    for name, x in v.items():
+        s = table.BY_NAME[name]
+        if s.kind == "datablock":
+            x = x.name if x is not None else ""
+        elif isinstance(x, tuple):
+            x = list(x)
+        out[name] = x
+    return json.dumps(out, sort_keys=True)
+
+
+def values_from_json(text: str) -> dict:
+    """``values_json`` read back: table defaults for rows it lacks, datablocks by name."""
+    stored = json.loads(text)
+    v = table.defaults()
+    for name, x in stored.items():
+        s = table.BY_NAME.get(name)
+        if s is None:
+            continue                      # a row of another version: ignored
+        if s.kind == "datablock":
+            x = datablock(s, x)
+        elif s.kind == "vector":
+            x = tuple(x)
+        v[name] = x
+    return v
+
+
 def checked(v: dict) -> dict:
     """``v`` validated against the table (refused with the limit, never clamped)."""
     plain = {k: x for k, x in v.items() if table.BY_NAME[k].kind != "datablock"}
@@ -113,11 +144,11 @@ class Plan:
         return self.source.key
 
 
-def plan(context, v: dict, role: str = "SCATTER", volume_object=None) -> Plan:
+def plan(context, v: dict, role: str = "SCATTER", volume_object=None, frame=None) -> Plan:
     v = checked(v)
     bset = build_settings(v).validate()
     samp = sample_settings(v, role)
-    return Plan(v, role, sources.resolve(context, v, volume_object), bset, samp)
+    return Plan(v, role, sources.resolve(context, v, volume_object, frame), bset, samp)
 
 
 class _Progress:
@@ -166,10 +197,12 @@ class Sampled:
     cached: bool
 
 
-def sample(context, v: dict, role: str = "SCATTER", volume_object=None) -> Sampled:
+def sample(context, v: dict, role: str = "SCATTER", volume_object=None,
+           frame=None) -> Sampled:
     """Read, build (or reuse) and sample; the scene is not touched. ``volume_object``
-    overrides the active volume (an animated output knows its own)."""
-    pl = plan(context, v, role, volume_object)
+    overrides the active volume (an animated output knows its own), ``frame`` the scene's
+    current frame (a sequence's neighbouring frames, for velocities)."""
+    pl = plan(context, v, role, volume_object, frame)
     built, cached = grid_tree(context, pl)
     M = _placement(pl, built)
     sc = pipeline.scatter(built, pl.sample, index_to_world=M)
@@ -194,10 +227,25 @@ def write(context, s: Sampled, store: bool = True):
                    cached=s.cached, write_ms=1000.0 * (time.perf_counter() - t0),
                    source=pl.source.ident, est_tv=_estimated_error(built, pl.sample),
                    values=pl.values)
+    _remember(obj, pl)
     store_figures(context.scene.ptree, figures)
     if store:
         store_values(context.scene, pl.values)
     return obj, figures
+
+
+ANIMATE_PROP = "ptree_animate"
+VALUES_PROP = "ptree_values"
+
+
+def _remember(obj, pl: Plan):
+    """An animated output keeps what it was made with, so the frame handler can redo it."""
+    if pl.values.get("animate"):
+        obj[ANIMATE_PROP] = True
+        obj[VALUES_PROP] = values_json({k: x for k, x in pl.values.items()
+                                        if table.BY_NAME[k].panel})
+    elif obj.get(ANIMATE_PROP):
+        del obj[ANIMATE_PROP]
 
 
 def scatter(context, v: dict, role: str = "SCATTER", store: bool = True, volume_object=None):

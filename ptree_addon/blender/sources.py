@@ -57,13 +57,14 @@ def source_object(context) -> Optional[bpy.types.Object]:
     return obj
 
 
-def resolve(context, v: dict, volume_object=None) -> Source:
+def resolve(context, v: dict, volume_object=None, frame=None) -> Source:
     """The source chosen by settings ``v`` (name -> value, datablocks resolved); a volume is
-    ``volume_object`` when given (an animated output knows its own), else the active one."""
+    ``volume_object`` when given (an animated output knows its own), else the active one, read
+    at ``frame`` (default: the scene's current frame)."""
     kind = v["source"]
     settings_key = table.cache_key(kind, v)
     if kind == "VOLUME":
-        return _volume(context, v, settings_key, volume_object)
+        return _volume(context, v, settings_key, volume_object, frame)
     if kind == "IMAGE":
         return _image(v, settings_key)
     if kind == "STACK":
@@ -71,13 +72,13 @@ def resolve(context, v: dict, volume_object=None) -> Source:
     raise SourceError(f"unknown source kind {kind!r}")
 
 
-def _volume(context, v, settings_key, obj=None) -> Source:
+def _volume(context, v, settings_key, obj=None, frame=None) -> Source:
     obj = obj if obj is not None else source_object(context)
     if obj is None or obj.type != 'VOLUME':
         raise SourceError("select a volume object (or set the source to Image or Slice "
                           "stack in the Scatter glyphs panel)")
     vol = obj.data
-    frame = context.scene.frame_current
+    frame = context.scene.frame_current if frame is None else int(frame)
     packed = vol.packed_file.size if vol.packed_file else None
     # the file the frame reads, by Blender's sequence rules but computed in Python: asking
     # Blender (grids.load) would hand an unchecked file to native code

@@ -112,7 +112,7 @@ def test_every_cli_row_is_an_option_of_the_batch_parser():
     # the rows kept out of the CLI are exactly these, each with its own CLI form
     assert {s.name for s in table.SETTINGS if not s.options} == {
         "source", "image", "stack_folder", "use_clamp", "clamp_low", "clamp_high",
-        "slice_axis", "slice_position", "slice_live", "glyph_size_auto"}
+        "slice_axis", "slice_position", "slice_live", "glyph_size_auto", "animate"}
 
 
 @pytest.mark.parametrize("text, want", [("100000", 100000), ("1e5", 100000),
