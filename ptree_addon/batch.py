@@ -159,7 +159,39 @@ def cli_values(args) -> dict:
         v["slice_axis"], v["slice_position"] = args.slice
     if args.glyph_size is not None:
         v["glyph_size_auto"] = False          # --size is kept as given; otherwise auto
+    if v["frames"]:
+        parse_frames(v["frames"])             # refused here (exit 2), before any work
+        v["animate"] = True
     return v
+
+
+def parse_frames(text: str) -> list:
+    """``A-B[:STEP]`` (or one frame ``A``) as the list of frames, in order."""
+    body, _, step = text.strip().partition(":")
+    a, dash, b = body.partition("-")
+    try:
+        lo = int(a)
+        hi = int(b) if dash else lo
+        st = int(step) if step else 1
+    except ValueError:
+        raise table.SettingsError(f"--frames takes A-B[:STEP] like 1-48 or 1-48:2, got "
+                                  f"{text!r}") from None
+    if hi < lo or st < 1:
+        raise table.SettingsError(f"--frames {text!r}: the range must run forward (A <= B) "
+                                  "with a step >= 1")
+    return list(range(lo, hi + 1, st))
+
+
+def frame_path(pattern: str, frame: int) -> str:
+    """An output path for ``frame``, as Blender names frames: the last run of ``#`` becomes
+    the zero-padded frame number; without one, four digits go before the extension."""
+    import re
+    runs = list(re.finditer(r"#+", pattern))
+    if runs:
+        r = runs[-1]
+        return pattern[:r.start()] + f"{frame:0{len(r.group())}d}" + pattern[r.end():]
+    stem, ext = os.path.splitext(pattern)
+    return f"{stem}{frame:04d}{ext}"
 
 
 def _argv(argv):
@@ -198,11 +230,16 @@ def main(argv=None) -> int:
         for row in table.SETTINGS:            # --glyph-object NAME and the like
             if row.kind == "datablock" and isinstance(values[row.name], str):
                 values[row.name] = scatter.datablock(row, values[row.name])
+        frames = parse_frames(values["frames"]) if values["frames"] else None
+        if frames:
+            scene.frame_set(frames[0])
         obj, f = scatter.scatter(bpy.context, values, role)
     except PTreeError as e:
         print(f"ptree batch: error: {e}", file=sys.stderr)
         return EXIT_DATA
     print(f"ptree batch: {obj.name}: {scatter.summary(f)}")
+    if frames:
+        return _run_frames(bpy, scene, obj, values, frames)
     if values["render"]:
         try:
             path = render.workbench(bpy.context, obj, os.path.abspath(values["render"]),
@@ -225,6 +262,66 @@ def main(argv=None) -> int:
     return EXIT_OK
 
 
+def _run_frames(bpy, scene, obj, values, frames) -> int:
+    """Each frame: the handler gives the output that frame's glyphs; render it when asked;
+    with --out, bake every frame into the saved .blend. A frame that fails gets no glyphs and
+    is listed; the others go on; exit 1 if any failed."""
+    from ptree_addon.core.errors import PTreeError
+    from ptree_addon.blender import animation, render
+    failed = {}
+    for fr in frames:
+        scene.frame_set(fr)                  # animation.on_frame_change runs here
+        if obj.get(animation.ERROR_PROP):
+            failed[fr] = obj[animation.ERROR_PROP]
+            continue
+        print(f"ptree batch: frame {fr}: {len(obj.data.vertices)} glyphs")
+        if values["render"]:
+            try:
+                path = render.workbench(bpy.context, obj,
+                                        os.path.abspath(frame_path(values["render"], fr)),
+                                        resolution=tuple(values["resolution"]),
+                                        engine=values["engine"], view=values["view"])
+            except PTreeError as e:
+                failed[fr] = str(e)
+                continue
+            print(f"ptree batch: rendered {path}")
+    if values["out"]:
+        scene.frame_set(frames[0])
+        bake = animation.Bake(bpy.context, obj, frames).run()
+        failed.update({fr: why for fr, why in bake.failed.items() if fr not in failed})
+        out = os.path.abspath(values["out"])
+        bpy.ops.wm.save_as_mainfile(filepath=out, check_existing=False)
+        print(f"ptree batch: saved {out} ({len(bake.meshes)} baked frames)")
+    for fr in sorted(failed):
+        print(f"ptree batch: error: frame {fr}: {failed[fr]}", file=sys.stderr)
+    if failed:
+        print(f"ptree batch: error: {len(failed)} of {len(frames)} frames failed: "
+              f"{sorted(failed)}", file=sys.stderr)
+        return EXIT_DATA
+    return EXIT_OK
+
+
+def _sequence(bpy, vol, path: str) -> None:
+    """Make ``vol`` read the numbered sequence ``path`` belongs to, as Blender's own import
+    does: frame 1 reads the first file, as many frames as there are files."""
+    from ptree_addon.blender.sources import SourceError
+    import re
+    d, base = os.path.split(path)
+    stem, ext = os.path.splitext(base)
+    m = re.search(r"(\d+)$", stem)
+    if not m:
+        raise SourceError(f"--sequence needs a numbered file such as fluid_data_0001.vdb, got "
+                          f"{base!r}")
+    prefix = stem[:m.start()]
+    numbers = sorted(int(mm.group(1)) for name in os.listdir(d or ".")
+                     for mm in [re.fullmatch(re.escape(prefix) + r"(\d+)" + re.escape(ext),
+                                             name)] if mm)
+    vol.is_sequence = True
+    vol.frame_start = 1
+    vol.frame_offset = numbers[0] - 1
+    vol.frame_duration = numbers[-1] - numbers[0] + 1
+
+
 def _set_source(bpy, scene, args, v) -> None:
     """Point the settings ``v`` at the requested source (adding a volume object for a file)."""
     from ptree_addon.blender.sources import SourceError
@@ -235,6 +332,8 @@ def _set_source(bpy, scene, args, v) -> None:
             name = os.path.splitext(os.path.basename(path))[0]
             vol = bpy.data.volumes.new(name)
             vol.filepath = path
+            if v["sequence"]:
+                _sequence(bpy, vol, path)
             obj = bpy.data.objects.new(name, vol)
             scene.collection.objects.link(obj)
         else:

@@ -135,3 +135,27 @@ def test_bake_of_a_range_with_a_bad_frame_reports_it(scene, tmp_path):
     out = _glyphs()
     baked = sorted(m["ptree_frame"] for m in bpy.data.meshes if m.get(animation.BAKED_OF) == out.name)
     assert baked == [1, 2, 4, 5, 6]
+
+
+def test_batch_frames_render_each_frame_and_bake(tmp_path):
+    from tests.blender.test_batch import batch
+    first = write_sequence(tmp_path)
+    os.remove(str(tmp_path / "seq_0005.vdb"))               # one frame is missing
+    out, png = tmp_path / "anim.blend", tmp_path / "shot_##.png"
+    r = batch(["--volume", first, "--sequence", "--frames", "2-6:2", "--count", "200",
+               "--render", str(png), "--resolution", "64", "48", "--out", str(out)], tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]              # frames 2, 4, 6: 5 is skipped
+    assert [p.name for p in sorted(tmp_path.glob("shot_*.png"))] == \
+        ["shot_02.png", "shot_04.png", "shot_06.png"]
+    assert "3 baked frames" in r.stdout
+    r = batch(["--volume", first, "--sequence", "--frames", "4-6", "--count", "200"], tmp_path)
+    assert r.returncode == 1
+    assert "frame 5:" in r.stderr and "seq_0005.vdb" in r.stderr and "[5]" in r.stderr
+    assert "frame 6: 200 glyphs" in r.stdout                # the rest still ran
+
+
+@pytest.mark.parametrize("bad", ["6-2", "1-4:0", "a-b", "1-"])
+def test_batch_refuses_a_bad_frame_range(tmp_path, bad):
+    from tests.blender.test_batch import batch
+    r = batch(["--volume", "x.vdb", "--frames", bad], tmp_path)
+    assert r.returncode == 2 and "--frames" in r.stderr
