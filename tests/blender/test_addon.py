@@ -312,12 +312,65 @@ def test_smoothing_order_from_the_operator(scene, tmp_path):
     assert scene.ptree.order == "1"
 
 
+def active_box_bin_masses(values, bins=8):
+    """Mass of ``values`` on bins^3 equal bins of its non-zero voxels' bounding box (the VDB's
+    active box, which is what the add-on reads), computed here apart from the add-on: every
+    voxel split into ``bins``^3 equal parts, so each bin is a whole number of parts."""
+    nz = np.nonzero(values)
+    box = values[tuple(slice(int(i.min()), int(i.max()) + 1) for i in nz)].astype(np.float64)
+    fine = box
+    for a in range(3):
+        fine = np.repeat(fine, bins, axis=a)
+    s = box.shape
+    p = fine.reshape(bins, s[0], bins, s[1], bins, s[2]).sum(axis=(1, 3, 5))
+    return p / p.sum()
+
+
+def binomial_expected_tv(n, p):
+    """E TV = 1/2 sum_i E|c_i / n - p_i| of n independent points, c_i ~ Binomial(n, p_i): summed
+    exactly over every count (log pmf from a log-factorial table), no normal approximation."""
+    p = np.asarray(p, dtype=np.float64).ravel()
+    p = p[p > 0]
+    logfact = np.concatenate([[0.0], np.cumsum(np.log(np.arange(1, n + 1)))])
+    x = np.arange(n + 1)[None, :]
+    q = p[:, None]
+    with np.errstate(divide="ignore"):
+        logpmf = (logfact[n] - logfact[x] - logfact[n - x] + x * np.log(q)
+                  + (n - x) * np.log1p(-q))
+    mad = (np.abs(x - n * q) * np.exp(logpmf)).sum(axis=1)
+    return 0.5 * float(mad.sum()) / n
+
+
 def test_figures_include_the_expected_distribution_error(scene, tmp_path):
-    volume_object(tmp_path, two_blobs(16))
+    from ptree_addon import convergence
+    values = two_blobs(16)
+    p = active_box_bin_masses(values, 8)
+    volume_object(tmp_path, values)
     bpy.ops.ptree.scatter_glyphs(count=2000, pattern="random")
     random_tv = scene.ptree.stat_est_tv
-    assert 0 < random_tv < 1
+    expected = binomial_expected_tv(2000, p)
+    # The panel's figure is the binomial law with the volume's own bin masses at 8^3 bins.
+    # Against the exact expectation of 2000 independent points on these masses (0.0897): the
+    # law puts the normal approximation sqrt(2 n p (1 - p) / pi) for each bin's mean absolute
+    # deviation, here 0.3% off, so 1% leaves room for that approximation only; the wrong count,
+    # bins, masses (even mass: 0.20) or pattern (sobol's law: 0.044) are far outside it.
+    assert random_tv == pytest.approx(expected, rel=0.01)
+    # The float property holds float32 (rel 6e-8): the same law on the masses computed here.
+    assert random_tv == pytest.approx(
+        convergence.estimated_tv(2000, "random", 3, 8, masses=p), rel=1e-6)
+    # And the glyphs drawn are that far from the masses. Their TV is a function of 2000
+    # independent points which one point changes by at most 1/n, so by McDiarmid's inequality
+    # P(|TV - E TV| >= t) <= 2 exp(-2 n t^2): t = sqrt(ln(2 / 1e-6) / (2 n)) = 0.060 at 1e-6.
+    x = index_of_world(np.eye(4), 0.1, (0.0, 0.0, 0.0), instances_of(outputs()[0])[:, :3, 3])
+    lo = np.array([int(i.min()) for i in np.nonzero(values)])          # the active box, voxels
+    size = np.array([int(i.max()) + 1 for i in np.nonzero(values)]) - lo
+    b = np.clip(np.floor((x - lo) / size * 8).astype(int), 0, 7)
+    counts = np.bincount(np.ravel_multi_index(tuple(b.T), (8, 8, 8)), minlength=512)
+    measured = 0.5 * np.abs(counts / counts.sum() - p.ravel()).sum()
+    t = np.sqrt(np.log(2 / 1e-6) / (2 * 2000))
+    assert abs(measured - expected) < t, (measured, expected, t)
     bpy.ops.ptree.scatter_glyphs(count=2000, pattern="sobol")
-    assert 0 < scene.ptree.stat_est_tv < random_tv       # stratified: smaller at equal N
+    assert scene.ptree.stat_est_tv == pytest.approx(
+        convergence.estimated_tv(2000, "sobol", 3, 8, masses=p), rel=1e-6)
     bpy.ops.ptree.glyph_slice(count=100)
     assert scene.ptree.stat_est_tv == -1.0               # no fit for slices

@@ -173,11 +173,42 @@ def test_partial_update_keeps_other_inputs(points):
     assert got["Glyph"] == glyphs.ensure_glyph("CONE")
 
 
-def test_zero_values_give_no_nan(clean_scene):
-    obj = make_points([[0, 0, 0], [1, 0, 0]], [0.0, 0.0], [[0, 0, 0], [0, 0, 1]])
-    nodes.attach_modifier(obj, glyph="ARROW", scale_by_value=0.0)
+def test_zero_values_give_no_nan_and_directions_follow_the_gradient(clean_scene):
+    """Points as the add-on writes them (``output.build_mesh``, not this file's helper), all
+    values 0, directions the unit ``fields.gradient_at`` of a blob: every glyph is finite, of
+    the plain size (no value to scale by), at its point, and its Z axis along the gradient
+    recomputed at the glyph's own position. A direction attribute the writer names differently
+    from what the node group reads leaves the glyphs unrotated and fails here."""
+    from ptree_addon import fields
+    from ptree_addon.blender import output
+    from ptree_addon.pipeline import Scatter
+    n = 12
+    c = np.arange(n) + 0.5
+    X, Y, Z = np.meshgrid(c, c, c, indexing="ij")
+    values = np.exp(-((X - 4.0) ** 2 + (Y - 6.5) ** 2 + (Z - 5.0) ** 2) / 12.0)
+    rng = np.random.default_rng(11)
+    pos = rng.uniform(1.0, n - 1.0, (40, 3))
+    pos = pos[np.linalg.norm(pos - [4.0, 6.5, 5.0], axis=1) > 2.0][:12]   # clear of the top
+    g = fields.gradient_at(values, pos).astype(np.float64)   # index = world here (unit voxels)
+    zero = np.zeros(len(pos))
+    scatter = Scatter(positions=pos, value=zero, pdf=zero, scale=zero,
+                      direction=g / np.linalg.norm(g, axis=1, keepdims=True))
+    obj = bpy.data.objects.new("Scatter", output.build_mesh("Scatter", scatter))
+    bpy.context.scene.collection.objects.link(obj)
+    nodes.attach_modifier(obj, glyph="ARROW", scale_by_value=0.0, size=0.2)
     found = instances(obj)
-    assert len(found) == 2 and all(np.isfinite(m).all() for m, _, _ in found)
+    assert len(found) == len(pos)
+    mats = np.array([m for m, _, _ in found])
+    assert np.isfinite(mats).all()
+    at = mats[:, :3, 3]
+    order = [int(np.argmin(np.linalg.norm(pos - p, axis=1))) for p in at]
+    assert sorted(order) == list(range(len(pos)))
+    np.testing.assert_allclose(at, pos[order], atol=1e-5)
+    lin = mats[:, :3, :3]
+    np.testing.assert_allclose(np.linalg.norm(lin, axis=1), 0.2, rtol=1e-5)
+    want = fields.gradient_at(values, at.astype(np.float64))
+    for m, w in zip(lin, want):
+        assert angle(m[:, 2], w) < 1e-3, (m[:, 2], w)
 
 
 def test_group_interface_and_defaults(clean_scene):

@@ -43,23 +43,102 @@ REASON = _reason()
 pytestmark = pytest.mark.skipif(bool(REASON), reason=REASON or "available")
 
 
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _reserve_display():
+    """A display number that no X server holds (no /tmp/.X<N>-lock, no /tmp/.X11-unix/X<N>) and
+    no other run of these tests holds: each run takes an exclusive lock (flock) on
+    /tmp/ptree-test-display-<N>, released when the run closes it or ends in any way, so there is
+    nothing stale to clean up. Returns (N, the open lock file)."""
+    import fcntl
+    for n in range(100, 200):
+        if os.path.exists(f"/tmp/.X{n}-lock") or os.path.exists(f"/tmp/.X11-unix/X{n}"):
+            continue
+        f = open(f"/tmp/ptree-test-display-{n}", "a")
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            f.close()
+            continue
+        # an X server may have taken it between the check and the lock
+        if os.path.exists(f"/tmp/.X{n}-lock") or os.path.exists(f"/tmp/.X11-unix/X{n}"):
+            f.close()
+            continue
+        return n, f
+    pytest.skip("no free X display number in :100-:199")
+
+
+def _read_pid(path):
+    try:
+        with open(path) as f:
+            return int(f.read().strip())
+    except (OSError, ValueError):
+        return None
+
+
+def _end(pid, marker: str) -> None:
+    """End one process this test started, by its pid, if it is still there and its command line
+    still holds ``marker`` (so a pid reused by someone else's process is left alone)."""
+    if pid is None or not _alive(pid):
+        return
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            cmd = f.read().replace(b"\0", b" ").decode(errors="replace")
+    except OSError:
+        return
+    if marker not in cmd:
+        return
+    import signal
+    import time
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.kill(pid, sig)
+        except ProcessLookupError:
+            return
+        for _ in range(50):
+            if not _alive(pid):
+                return
+            time.sleep(0.1)
+
+
 def gui_run(script, args, out, flags=(), wait=90):
     """Run ``script`` in a real Blender window (Xvfb) with ``args`` after "--"; it writes JSON to
-    ``out`` and quits. Returns the parsed JSON."""
+    ``out`` and quits. Returns the parsed JSON.
+
+    The window gets a display number of its own (``REAL_BLENDER_DISPLAY``), so two runs never
+    share one. ``gui-stop`` ends the Blender and the Xvfb that ``gui-start`` started; whichever
+    of those two pids is still alive after it is ended here, by pid. Nothing else is touched."""
     import json
     import time
     path = os.path.join(ROOT, "tests", "blender", script)
-    # no pipes: the GUI outlives this call
-    subprocess.run([TOOL, "gui-start", *flags, "-P", path, "--", *map(str, args), str(out)],
-                   cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=180)
+    display, lock = _reserve_display()
+    env = dict(os.environ, REAL_BLENDER_DISPLAY=str(display))
+    pid_files = {f"/tmp/real-blender-xvfb-{display}.pid": f"Xvfb :{display}",
+                 f"/tmp/real-blender-gui-{display}.pid": path}
     try:
+        # no pipes: the GUI outlives this call
+        subprocess.run([TOOL, "gui-start", *flags, "-P", path, "--", *map(str, args), str(out)],
+                       cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                       timeout=180)
         for _ in range(wait):
             if out.exists():
                 break
             time.sleep(1)
     finally:
-        subprocess.run([TOOL, "gui-stop"], cwd=ROOT, capture_output=True, timeout=60)
-        subprocess.run(["pkill", "-f", "Xvfb :99"], capture_output=True)
+        # the pids gui-start wrote (gui-stop removes the files)
+        started = {_read_pid(f): marker for f, marker in pid_files.items()}
+        subprocess.run([TOOL, "gui-stop"], cwd=ROOT, env=env, capture_output=True, timeout=60)
+        for pid, marker in started.items():
+            _end(pid, marker)
+        lock.close()
     return json.loads(out.read_text())
 
 

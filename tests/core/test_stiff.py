@@ -75,22 +75,64 @@ def test_deep_1d_tree_of_2_to_the_24_bins():
     assert np.all((cdf[j] <= u[:, 0] + 1e-12) & (u[:, 0] - 1e-12 <= cdf[j + 1]))
 
 
-@pytest.mark.parametrize("uval", [0.0, ONE_BELOW, 1.0])
-def test_u_at_the_ends(uval):
+# The 3x3 grid below has one non-zero voxel per row: rows 0, 1, 2 hold 1, 2, 3 of its mass 6, so
+# u0 picks the row on the steps 1/6 and 1/2 of the rows' CDF (in this grid every split of axis 0
+# sees only these rows' masses), and the column is the row's only non-zero voxel.
+STEPS_3X3 = (1.0 / 6.0, 0.5)
+U_3X3 = sorted({0.0, float(np.nextafter(0.0, 1.0)), ONE_BELOW, 1.0}
+               | {float(np.nextafter(c, d)) for c in STEPS_3X3 for d in (0.0, 1.0)}
+               | set(STEPS_3X3))
+
+
+@pytest.mark.parametrize("u1", U_3X3)
+@pytest.mark.parametrize("u0", U_3X3)
+def test_u_at_the_ends_and_one_ulp_around_each_step(u0, u1):
     g = np.array([[0.0, 1.0, 0.0], [2.0, 0.0, 0.0], [0.0, 0.0, 3.0]])
     tree = ProbabilityTree.from_grid(g)
-    x, pdf = tree.generate(np.full((4, 2), uval))
+    x, pdf = tree.generate(np.tile([u0, u1], (4, 1)))
     check_samples(tree, g, x, pdf)
+    # the row: where the CDF steps (0, 1/6, 1/2, 1) put u0; within one ulp of a step either
+    # neighbour is right (the stored threshold is the step rounded)
+    row = int(tree.voxel_index(x)[0, 0])
+    cdf = (0.0, 1.0 / 6.0, 0.5, 1.0)
+    ulp = float(np.spacing(1.0))
+    assert cdf[row] - ulp <= min(u0, ONE_BELOW) <= cdf[row + 1] + ulp, (row, u0)
 
 
 def test_node_probabilities_exactly_zero_and_one():
-    # Only the upper half (p0 = 0) and, inside it, only the lower quarter (p0 = 1).
+    # Only the upper half (p0 = 0) and, inside it, only the lower quarter (p0 = 1): the root's
+    # threshold is exactly 0 and the others exactly 1, so u one ulp above 0 and one below 1 too.
     g = np.zeros(8)
     g[4] = 1.0
     tree = ProbabilityTree.from_grid(g)
-    for v in (0.0, 0.5, ONE_BELOW, 1.0):
-        x, _ = tree.generate([[v]])
-        assert 0.5 <= x[0, 0] < 0.625
+    for v in (0.0, float(np.nextafter(0.0, 1.0)), 0.5, float(np.nextafter(ONE_BELOW, 0.0)),
+              ONE_BELOW, 1.0):
+        x, pdf = tree.generate([[v]])
+        assert 0.5 <= x[0, 0] < 0.625, v
+        assert pdf[0] == 8.0, v                 # all the mass in one voxel of width 1/8
+
+
+def test_one_ulp_around_every_cdf_step_of_a_grid_with_zero_runs():
+    """u on each step of the grid's CDF (computed exactly, in fractions, then rounded) and one
+    ulp either side: the sample is in a voxel with mass, the voxel whose CDF interval holds u.
+    On this grid a build that computed the threshold of a node with an empty upper half, instead
+    of taking its interval's end, would round it one ulp low and send one of these u into an
+    empty voxel."""
+    from fractions import Fraction
+    vals = [0, 4, 0, 1, 0, 0, 9, 0, 0, 0, 10, 0, 6, 0, 10, 0, 0, 0, 0, 7, 0, 7, 12, 0]
+    g = np.array(vals, dtype=np.float64)
+    total = sum(vals)
+    steps = np.array([float(Fraction(sum(vals[:j]), total)) for j in range(len(vals) + 1)])
+    u = sorted({float(np.nextafter(c, d)) for c in steps for d in (0.0, 1.0)} | set(steps))
+    u = np.array([v for v in u if 0.0 <= v <= 1.0])
+    tree = ProbabilityTree.from_grid(g)
+    x, pdf = tree.generate(u[:, None])
+    check_samples(tree, g, x, pdf)
+    j = tree.voxel_index(x)[:, 0]
+    ua = np.minimum(u, ONE_BELOW)
+    ulp = float(np.spacing(1.0))
+    inside = (steps[j] - ulp <= ua) & (ua <= steps[j + 1] + ulp)
+    assert inside.all(), list(zip(u[~inside], j[~inside]))
 
 
 @pytest.mark.parametrize("shape", [(1,), (1, 1, 1), (7, 1, 13), (3, 5, 7, 11)])

@@ -639,4 +639,9 @@ def test_valid_files_pass_the_delayed_load_check(openvdb, tmp_path):
     path = tmp_path / "stiff32.vdb"
     vdb.write_vdb(str(path), {"density": v})
     g = vdb.read_vdb(str(path))
-    assert np.isfinite(g.values).all() and g.values.sum() > 0
+    # every voxel of the fog is non-zero (1e-6 .. 1), so the active box is the whole array and
+    # the read-back must be the written float32 array itself, voxel for voxel, to the bit
+    assert v.dtype == np.float32 and (v > 0).all()
+    assert g.meta["bbox_min"] == (0, 0, 0) and g.meta["bbox_max"] == (31, 31, 31)
+    assert g.values.shape == v.shape
+    np.testing.assert_array_equal(g.values, v)

@@ -68,22 +68,72 @@ def test_sobol_is_smaller_than_random_at_equal_n():
     assert _mean_tv(tree, 20000, "sobol", 8) < 0.5 * _mean_tv(tree, 20000, "random", 8)
 
 
-def test_estimate_falls_with_n_and_is_capped():
+def test_estimate_falls_with_n_and_never_below_the_floor_of_few_points():
+    # n points occupy at most n of the m = bins^k bins, so at even mass the empty bins alone
+    # put TV >= (m - n) / m: below the bins the estimate, which is then only a bound, must not
+    # fall under that floor (true for any point set, whatever the pattern).
+    m = 32 ** 3
     for pattern in ("random", "jitter", "sobol"):
-        e = [convergence.estimated_tv(n, pattern, 3, 32) for n in (1, 10, 10**3, 10**5, 10**7)]
+        ns = (1, 10, 50, 10**3, 5000, 20000, 10**5, 10**7)
+        e = [convergence.estimated_tv(n, pattern, 3, 32) for n in ns]
         assert all(0 < x <= 1 for x in e)
         assert e == sorted(e, reverse=True)
-        assert e[0] == 1.0
-    # below the bins a stratified pattern's estimate is never above random's
-    assert convergence.estimated_tv(50, "sobol", 3, 32) <= \
-        convergence.estimated_tv(50, "random", 3, 32)
-
-
-def test_constants_cover_every_pattern_and_dimension():
+        for n, x in zip(ns, e):
+            if n < m:
+                assert x >= 1 - n / m, (pattern, n, x)
+    # and at 8^3 bins, where random's law (0.64 at n = 200) is below sobol's (0.74)
     for pattern in ("random", "jitter", "sobol"):
-        for k in (1, 2, 3):
-            c, alpha = convergence.FITTED[(pattern, k)]
-            assert c > 0 and 0.4 <= alpha <= 1.3
+        for n in (100, 200, 300, 500):
+            assert convergence.estimated_tv(n, pattern, 3, 8) >= 1 - n / 512, (pattern, n)
+
+
+def exact_random_tv(n, p):
+    """E TV = 1/2 sum_i E|c_i / n - p_i| for n independent points, c_i ~ Binomial(n, p_i),
+    summed over every count (log pmf from a log-factorial table)."""
+    p = np.asarray(p, dtype=np.float64).ravel()
+    p = p[p > 0]
+    logfact = np.concatenate([[0.0], np.cumsum(np.log(np.arange(1, n + 1)))])
+    x = np.arange(n + 1)[None, :]
+    q = p[:, None]
+    with np.errstate(divide="ignore"):
+        logpmf = (logfact[n] - logfact[x] - logfact[n - x] + x * np.log(q)
+                  + (n - x) * np.log1p(-q))
+    return 0.5 * float((np.abs(x - n * q) * np.exp(logpmf)).sum()) / n
+
+
+@pytest.mark.parametrize("k,bins", [(1, 32), (2, 8), (3, 8)])
+def test_random_constants_give_the_exact_binomial_error(k, bins):
+    # The law's constants for random against the exact expectation, not against themselves:
+    # C n^-1/2 sum sqrt(p (1 - p)) is the normal approximation of each bin's binomial mean
+    # absolute deviation, whose relative error is about 1 / (12 n p); allow twice that.
+    m = bins ** k
+    for per_bin in (20, 100):
+        n = per_bin * m
+        want = exact_random_tv(n, np.full(m, 1.0 / m))
+        got = convergence.estimated_tv(n, "random", k, bins)
+        assert got == pytest.approx(want, rel=2.0 / (12 * per_bin)), (n, got, want)
+
+
+@pytest.mark.parametrize("pattern", ["jitter", "sobol"])
+@pytest.mark.parametrize("k,n_vox,bins,seeds", [(1, 256, 32, 64), (2, 64, 8, 64), (3, 24, 8, 16)])
+def test_fitted_constants_give_the_measured_error(pattern, k, n_vox, bins, seeds):
+    """The fitted (C, alpha) of each stratified pattern and dimension against the mean TV of
+    real samples, at n = 32 x the occupied bins (inside the fit's range, n >= 4 x)."""
+    tree = ProbabilityTree.from_grid(_blob(n_vox, k))
+    masses = convergence.tree_bin_masses(tree, bins)
+    n = 32 * int((masses > 0).sum())
+    tv = np.array([convergence.measured_tv(tree, tree.sample(n, seed=s, pattern=pattern), bins,
+                                           masses=masses) for s in range(seeds)])
+    est = convergence.estimated_tv(n, pattern, k, bins, masses=masses)
+    # Two allowances, on the log of measured / estimated: the law's own misfit, which the study
+    # found to be an RMS factor of at most 1.16 over its volumes (docs/error_vs_time.md), taken
+    # twice (x1.35); and the seed noise of the mean, 5 standard errors, sd / sqrt(seeds) with the
+    # sd of the seeds' own TVs (per seed 5-25% here: 0.06-0.1 on the log, 0.36-0.40 in all). A C
+    # wrong by x1.5, or an exponent off by 0.2 (with the masses' term, a factor (n / occupied
+    # bins)^0.2 = 32^0.2 = 2), is outside both.
+    stderr = tv.std(ddof=1) / np.sqrt(seeds) / tv.mean()
+    allowed = np.log(1.16 ** 2) + 5 * stderr
+    assert abs(np.log(tv.mean() / est)) < allowed, (pattern, k, tv.mean(), est, allowed)
 
 
 # --------------------------------------------------------------------------- measurements

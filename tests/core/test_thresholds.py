@@ -1,0 +1,280 @@
+"""A zero-mass half is never reached, not even one ulp away: uniforms on every stored threshold.
+
+The build folds the paper's renormalisation into thresholds T = lo + (hi - lo) * p0 and gives a
+node whose upper (lower) half has no mass the exact endpoint T = hi (T = lo). Computed instead,
+lo + (hi - lo) * 1 can round one ulp below hi, and u = T then descends into the empty half: a
+sample in a zero-valued voxel with pdf 0. Such a u is as likely as any other, but random u never
+hits it, so these tests feed u = T, nextafter(T, 0) and nextafter(T, 1) on the node's axis for
+every internal node T of the tree, with the other coordinates drawn inside the box of uniforms
+that reaches the node (so the sample really meets that threshold). Every sample must land in a
+voxel with mass, with pdf > 0 and pdf == tree.density(x); in 1-D the voxel must also be the one
+the inverse CDF of the grid gives (computed here from the grid, independently of the tree).
+
+The same for the restricted (slice) trees of ``unify`` and for the smoothed orders 1 and 2
+(whose warp is the same descent; the offsets then move samples across voxel faces and, mirrored,
+across the box's faces).
+
+``stored_thresholds`` below is the only place this file reads the tree's internals.
+"""
+import numpy as np
+import pytest
+
+hyp = pytest.importorskip("hypothesis")
+from hypothesis import example, given, settings, strategies as st  # noqa: E402
+
+from ptree_addon.core import ProbabilityTree  # noqa: E402
+
+ONE_BELOW = float(np.nextafter(1.0, 0.0))
+
+
+def stored_thresholds(tree, fixed=None):
+    """Every internal node of ``tree`` (or, with ``fixed`` as for ``unify``, of its restricted
+    tree on that plane): (axis (M,), threshold T (M,), lo (M, k), hi (M, k)), where [lo, hi) is
+    the box of uniforms (all k columns; a fixed axis keeps [0, 1)) whose descent reaches the node.
+
+    Walks the nodes top down from the root: each level splits one axis; an internal node sends
+    u[axis] < T to its lower child and u[axis] >= T to the upper one (``child``, ``child + 1``);
+    a leaf's threshold is NaN.
+    """
+    if fixed is None:
+        lv = tree.levels
+    else:
+        fixed = np.asarray(fixed, dtype=np.float64)
+        j = tree.voxel_index(np.where(np.isnan(fixed), tree.bounds[:, 0], fixed)[None])[0]
+        lv, _ = tree.plane({a: int(j[a]) for a in np.flatnonzero(~np.isnan(fixed))})
+    k = tree.k
+    nodes = np.zeros(1, dtype=np.int64)
+    lo, hi = np.zeros((1, k)), np.ones((1, k))
+    out = [], [], [], []
+    for a in lv.axes.tolist():
+        t = lv.threshold[nodes]
+        inner = ~np.isnan(t)
+        nodes, t, lo, hi = nodes[inner], t[inner], lo[inner], hi[inner]
+        for acc, v in zip(out, (np.full(t.size, a), t, lo, hi)):
+            acc.append(v)
+        first = lv.child[nodes].astype(np.int64)
+        nodes = np.stack([first, first + 1], 1).ravel()
+        lo, hi = np.repeat(lo, 2, 0), np.repeat(hi, 2, 0)
+        lo[1::2, a] = t
+        hi[0::2, a] = t
+        if nodes.size == 0:
+            break
+    if not out[0]:                           # a single voxel: no split at all
+        return np.zeros(0, np.intp), np.zeros(0), np.zeros((0, k)), np.zeros((0, k))
+    axis, T, lo, hi = (np.concatenate(v) for v in out)
+    return axis.astype(np.intp), T, lo, hi
+
+
+# -------------------------------------------------------------------------------- helpers
+def threshold_uniforms(tree, rng, fixed=None):
+    """(3M, k) uniforms: for each internal node, u[axis] = T, one ulp below and one above,
+    the other columns uniform inside the node's box. Values outside [0, 1] are dropped."""
+    axis, T, lo, hi = stored_thresholds(tree, fixed)
+    if T.size == 0:
+        return np.zeros((0, tree.k))
+    rows = []
+    for ua in (T, np.nextafter(T, 0.0), np.nextafter(T, 1.0)):
+        u = lo + (hi - lo) * rng.random(lo.shape)
+        u[np.arange(T.size), axis] = ua
+        rows.append(u)
+    u = np.concatenate(rows)
+    return u[np.all((u >= 0.0) & (u <= 1.0), axis=1)]
+
+
+def check_in_mass(tree, grid, x, pdf, u, what=""):
+    """Every sample in a voxel with mass, pdf > 0, pdf == density(x)."""
+    assert np.all(np.isfinite(x)) and np.all(x >= tree.bounds[:, 0]) and \
+        np.all(x < tree.bounds[:, 1]), what
+    j = tree.voxel_index(x)
+    bad = np.flatnonzero((grid[tuple(j.T)] == 0) | ~(pdf > 0))
+    assert bad.size == 0, (f"{what}: u = {u[bad[0]].tolist()!r} -> voxel {j[bad[0]].tolist()}, "
+                           f"value {float(grid[tuple(j[bad[0]])])!r}, pdf {float(pdf[bad[0]])!r}; "
+                           f"grid {grid.tolist()!r}")
+    np.testing.assert_array_equal(pdf, tree.density(x), err_msg=what)
+
+
+def check_inverse_cdf(tree, grid, x, u):
+    """1-D: the voxel j of each sample has cdf[j] <= u <= cdf[j+1], to rounding (the grid's own
+    cumulative sum: an independent inverse CDF)."""
+    cdf = np.concatenate([[0.0], np.cumsum(grid, dtype=np.float64)])
+    cdf /= cdf[-1]
+    j = tree.voxel_index(x)[:, 0]
+    ua = np.minimum(u[:, 0], ONE_BELOW)
+    slack = 1e-12
+    bad = np.flatnonzero((cdf[j] > ua + slack) | (ua > cdf[j + 1] + slack))
+    assert bad.size == 0, (f"u = {ua[bad[0]]!r} gave voxel {int(j[bad[0]])} "
+                           f"([{cdf[j[bad[0]]]!r}, {cdf[j[bad[0]] + 1]!r}] of the CDF); "
+                           f"grid {grid.tolist()!r}")
+
+
+# ----------------------------------------------------------------------------- strategies
+# Non-zero values: small integers (their sums give the ties and exact fractions where rounding
+# bites) and floats over twelve decades.
+nonzero = st.one_of(st.integers(1, 9).map(float), st.floats(1e-6, 1e6))
+runs = st.lists(st.tuples(st.booleans(), st.integers(1, 8), nonzero), min_size=1, max_size=16)
+
+
+def grid_of(spec, size=None):
+    """A flat grid of zero runs and non-zero runs (values varied along the run)."""
+    out = []
+    for zero, length, v in spec:
+        out += [0.0] * length if zero else [v * (1.0 + 0.37 * i) for i in range(length)]
+    g = np.array(out)
+    if size is not None:
+        g = np.resize(g, size)
+    if not g.any():
+        g[len(g) // 2] = 1.0
+    return g
+
+
+@st.composite
+def grids(draw, k):
+    spec = draw(runs)
+    if k == 1:
+        return grid_of(spec)
+    shape = tuple(draw(st.lists(st.integers(1, 6 if k == 2 else 4), min_size=k, max_size=k)))
+    return grid_of(spec, int(np.prod(shape))).reshape(shape)
+
+
+# ---------------------------------------------------------------------------------- tests
+# Grids where lo + (hi - lo) * 1 rounds one ulp below hi (found by search with the exact
+# endpoints removed): e.g. [0, 1, 5, 0, 1], node {2, 3} has [lo, hi) = [1/7, 6/7), 1/7 + (6/7 -
+# 1/7) rounds below 6/7, and u = that value would draw voxel 3 (value 0).
+REGRESSION = ([0.0, 1.0, 5.0, 0.0, 1.0], [1.0, 3.0, 5.0, 0.0, 1.0],
+              [1.0, 0.0, 9.0, 0.0, 3.0, 0.0], [4.0, 0.0, 5.0, 0.0, 3.0, 8.0, 0.0],
+              [0.0, 5.0, 9.0, 0.0, 1.0, 0.0, 9.0, 9.0])
+
+
+@settings(max_examples=300, deadline=None)
+@given(grid=grids(1), seed=st.integers(0, 2**32 - 1))
+@example(grid=np.array(REGRESSION[0]), seed=0)
+@example(grid=np.array(REGRESSION[1]), seed=0)
+@example(grid=np.array(REGRESSION[2]), seed=0)
+@example(grid=np.array(REGRESSION[3]), seed=0)
+@example(grid=np.array(REGRESSION[4]), seed=0)
+def test_1d_thresholds_never_reach_zero_mass(grid, seed):
+    tree = ProbabilityTree.from_grid(grid)
+    u = threshold_uniforms(tree, np.random.default_rng(seed))
+    # in 1-D the stored thresholds are the u values themselves
+    x, pdf = tree.generate(u)
+    check_in_mass(tree, grid, x, pdf, u, "1-D")
+    check_inverse_cdf(tree, grid, x, u)
+
+
+def test_1d_thresholds_on_3000_seeded_grids():
+    """The rounding is rare (a few grids in a thousand), so besides hypothesis's few hundred
+    examples, a fixed sweep of 3000 grids of 2..64 voxels with runs of zeros."""
+    rng = np.random.default_rng(17)
+    for i in range(3000):
+        n = int(rng.integers(2, 65))
+        g = rng.random(n) if i % 2 else rng.integers(1, 10, n).astype(np.float64)
+        g[rng.random(n) < rng.uniform(0.2, 0.7)] = 0.0
+        if not g.any():
+            g[n // 2] = 1.0
+        tree = ProbabilityTree.from_grid(g)
+        u = threshold_uniforms(tree, rng)
+        x, pdf = tree.generate(u)
+        check_in_mass(tree, g, x, pdf, u, f"grid {i}")
+        check_inverse_cdf(tree, g, x, u)
+
+
+# The same rounding in 2-D (found by the same search): a node of axis 0 and, on the plane x0 = 0,
+# a node of the restricted tree.
+REGRESSION_2D = [[0.0, 5.0], [3.0, 7.0], [4.0, 5.0], [0.0, 6.0], [0.0, 3.0]]
+REGRESSION_SLICE = [[2.0, 0.0, 7.0, 0.0, 1.0], [8.0, 0.0, 5.0, 5.0, 3.0], [5.0, 0.0, 0.0, 1.0, 5.0]]
+
+
+@settings(max_examples=150, deadline=None)
+@given(grid=st.sampled_from([2, 3]).flatmap(grids), seed=st.integers(0, 2**32 - 1))
+@example(grid=np.array(REGRESSION_2D), seed=0)
+def test_kd_thresholds_never_reach_zero_mass(grid, seed):
+    tree = ProbabilityTree.from_grid(grid)
+    u = threshold_uniforms(tree, np.random.default_rng(seed))
+    x, pdf = tree.generate(u)
+    check_in_mass(tree, grid, x, pdf, u, f"{grid.ndim}-D")
+
+
+@settings(max_examples=150, deadline=None)
+@given(grid=st.sampled_from([2, 3]).flatmap(grids), seed=st.integers(0, 2**32 - 1),
+       axis_pick=st.integers(0, 2), layer_pick=st.integers(0, 5),
+       frac=st.one_of(st.just(0.0), st.floats(0.0, 0.999)))
+@example(grid=np.array(REGRESSION_SLICE), seed=0, axis_pick=0, layer_pick=0, frac=0.0)
+def test_slice_tree_thresholds_never_reach_zero_mass(grid, seed, axis_pick, layer_pick, frac):
+    """The restricted tree of a plane has its own thresholds, rebuilt from the plane's masses.
+    The plane is anywhere in a layer with mass, its lower boundary included (frac = 0)."""
+    tree = ProbabilityTree.from_grid(grid)
+    k = grid.ndim
+    axis = axis_pick % k
+    layers = np.flatnonzero(np.moveaxis(grid, axis, 0).reshape(grid.shape[axis], -1).any(1))
+    layer = int(layers[layer_pick % layers.size])
+    fixed = np.full(k, np.nan)
+    fixed[axis] = (layer + frac) / grid.shape[axis]
+    rng = np.random.default_rng(seed)
+    u = threshold_uniforms(tree, rng, fixed)
+    if u.shape[0] == 0:                      # a one-voxel plane: nothing to split
+        u = rng.random((4, k))
+    x, pdf = tree.unify(u, fixed)
+    assert np.all(x[:, axis] == fixed[axis])
+    check_in_mass(tree, grid, x, pdf, u, f"slice axis {axis} = {fixed[axis]!r}")
+
+
+def expected_offset(tree, z, offsets, order):
+    """z plus the sum of ``order`` offsets (u - 1/2) * w per axis, mirrored at the faces."""
+    k = tree.k
+    x = z.copy()
+    for a in range(k):
+        low, high = tree.bounds[a]
+        w = (high - low) / tree.shape[a]
+        s = sum(offsets[:, i * k + a] - 0.5 for i in range(order))
+        xa = z[:, a] + s * w
+        xa = np.where(xa < low, 2 * low - xa, xa)
+        x[:, a] = np.where(xa > high, 2 * high - xa, xa)
+    return x
+
+
+@settings(max_examples=150, deadline=None)
+@given(grid=st.sampled_from([1, 1, 2, 3]).flatmap(grids), seed=st.integers(0, 2**32 - 1),
+       order=st.sampled_from([1, 2]))
+@example(grid=np.array(REGRESSION[0]), seed=0, order=1)
+@example(grid=np.array(REGRESSION_2D), seed=0, order=2)
+def test_smoothed_orders_from_thresholds(grid, seed, order):
+    """Orders 1, 2: the warp columns on the thresholds, the offsets random. The warped point
+    (order 0, the same descent) is in a voxel with mass; the offset and mirrored sample has
+    pdf > 0 equal to density(x, order) and sits where the offsets put it.
+
+    The offsets are drawn from [1e-9, 1 - 1e-9]: at the very ends a sample from the lower edge of
+    a voxel goes to the centre of an empty neighbour, where the smoothed density is 0; that is
+    test_smoothed_offsets_at_their_ends below (a known failure)."""
+    tree = ProbabilityTree.from_grid(grid)
+    rng = np.random.default_rng(seed)
+    k = grid.ndim
+    warp = threshold_uniforms(tree, rng)
+    if warp.shape[0] == 0:
+        warp = rng.random((4, k))
+    z, pdf0 = tree.generate(warp)
+    check_in_mass(tree, grid, z, pdf0, warp, "warp")
+    off = 1e-9 + (1 - 2e-9) * rng.random((warp.shape[0], k * order))
+    # offsets that take the sample across the box's faces, for the samples near a face
+    off[::3] = np.where(rng.random(off[::3].shape) < 0.5, 1e-9, 1 - 1e-9)
+    x, pdf = tree.generate(np.hstack([warp, off]), order=order)
+    assert np.all(x >= tree.bounds[:, 0]) and np.all(x < tree.bounds[:, 1])
+    bad = np.flatnonzero(~(pdf > 0))
+    assert bad.size == 0, (f"order {order}: warp u {warp[bad[0]].tolist()!r}, offsets "
+                           f"{off[bad[0]].tolist()!r} -> x {x[bad[0]].tolist()!r}, pdf "
+                           f"{float(pdf[bad[0]])!r}; grid {grid.tolist()!r}")
+    np.testing.assert_array_equal(pdf, tree.density(x, order=order))
+    np.testing.assert_allclose(x, expected_offset(tree, z, off, order), rtol=0, atol=1e-12)
+
+
+@pytest.mark.xfail(strict=True, reason="known bug: the smoothed sampler returns pdf 0 when the "
+                   "warp puts a sample on a voxel's lower edge and every offset u is 0 (the "
+                   "sample lands on the centre of an empty neighbour, on the edge of the "
+                   "kernel's support)")
+@pytest.mark.parametrize("order", [1, 2])
+def test_smoothed_offsets_at_their_ends(order):
+    # voxels 0, 1 empty: u = 0 puts the warped sample at x = 1/2, the lower edge of voxel 2;
+    # offsets of u = 0 move it by -order/2 voxels, to 3/8 (order 1, the centre of voxel 1) or
+    # 1/4 (order 2, voxel 1's lower edge), where no kernel of voxel 2 or 3 reaches.
+    tree = ProbabilityTree.from_grid([0.0, 0.0, 1.0, 1.0])
+    x, pdf = tree.generate([[0.0] * (1 + order)], order=order)
+    assert pdf[0] > 0, f"x = {x[0, 0]!r}, pdf = {pdf[0]!r}"
