@@ -12,7 +12,7 @@ from typing import Callable, Optional
 import bpy
 import numpy as np
 
-from .. import settings as table
+from .. import memory, settings as table
 from ..core.errors import PTreeError
 from ..io.grid import Grid
 from . import image_read, volume_read
@@ -90,7 +90,8 @@ def _volume(context, v, settings_key, obj=None, frame=None) -> Source:
 
     def read():
         g = volume_read.read_volume_object(obj, v["grid"], vector, frame=frame,
-                                           downsample=int(v["downsample"]))
+                                           downsample=int(v["downsample"]),
+                                           budget=memory.budget_bytes(v["budget"]))
         # keep the object-space map so a moved object reuses the cached tree
         g.meta["index_to_object"] = np.linalg.inv(world) @ g.index_to_world
         return g
@@ -114,6 +115,7 @@ def _image(v, settings_key) -> Source:
     def read():
         return image_read.read_image(img, v["channel"], use_alpha=v["use_alpha"],
                                      invert=v["invert"], downsample=int(v["downsample"]),
+                                     budget=memory.budget_bytes(v["budget"]),
                                      plane=v["image_plane"], obj=target)
     return Source("IMAGE", img.name, f"IMAGE:{img.name}", key, read, target)
 
@@ -127,7 +129,8 @@ def _stack(v, settings_key) -> Source:
 
     def read():
         return image_read.read_stack(folder, channel=v["channel"], voxel_size=v["voxel_size"],
-                                     downsample=int(v["downsample"]), top_down=v["top_down"])
+                                     downsample=int(v["downsample"]), top_down=v["top_down"],
+                                     budget=memory.budget_bytes(v["budget"]))
     # identity by folder name, so a .blend that stores the folder relative to itself
     # still replaces its own output after a move
     return Source("STACK", label, f"STACK:{label}", key, read, None)

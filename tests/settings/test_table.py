@@ -31,14 +31,18 @@ def _other_value(s, values):
 
 
 def _satisfy(s, values):
-    """Values in which row ``s`` applies (e.g. importance ISOSURFACE for iso_value)."""
+    """Values in which row ``s`` applies (e.g. importance ISOSURFACE for iso_value): try each
+    choice of each enum and bool row until ``applies`` holds."""
     v = dict(values)
-    for name, want in (("orient", "VECTOR"), ("importance", "ISOSURFACE"), ("use_clamp", True),
-                       ("image_plane", "UV"), ("glyph", "OBJECT")):
-        if s.applies is not None and not s.applies(v):
-            v[name] = want
-    assert s.applies is None or s.applies(v), f"cannot make {s.name} apply"
-    return v
+    if s.applies is None or s.applies(v):
+        return v
+    for other in table.SETTINGS:
+        options = other.choices if other.kind == "enum" else (True, False) \
+            if other.kind == "bool" else ()
+        for c in options:
+            if s.applies(dict(v, **{other.name: c})):
+                return dict(v, **{other.name: c})
+    raise AssertionError(f"cannot make {s.name} apply")
 
 
 @pytest.mark.parametrize("kind", table.SOURCES)
@@ -81,7 +85,7 @@ def test_setting_that_does_not_apply_reuses_the_tree():
 
 @pytest.mark.parametrize("name, bad, match", [
     ("count", 0, r"count must be >= 1"), ("count", 2.5, "integer"),
-    ("count", table.MAX_COUNT + 1, "<= 5e\\+07"), ("iso_width", -1.0, "> 0"),
+    ("count", table.MAX_COUNT + 1, "<= " + f"{table.MAX_COUNT:g}".replace("+", "\\+")), ("iso_width", -1.0, "> 0"),
     ("gamma", 0.0, "> 0"), ("voxel_size", (0.0, 1.0, 1.0), "voxel_size must be > 0"),
     ("order", 2.0, "one of"), ("order", True, "one of"), ("pattern", "halton", "one of"),
     ("slab", 1.5, "<= 1"), ("tolerance", float("inf"), "finite"),
