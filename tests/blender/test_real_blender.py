@@ -221,3 +221,35 @@ def test_escape_cancels_a_build_and_leaves_nothing(work):
     assert r["after_cancel"] == r["before"], r
     assert "big Glyphs" in r["after_finish"], r
     assert r["figures"]["count"] == 500 and not r["figures"]["cached"], r
+
+
+def test_animation_renders_two_frames_in_real_blender(work):
+    """An animated scatter saved by the installed extension; a second Blender renders the file
+    with `-f 2 -f 5` and the add-on enabled: two pictures, the glyphs where each frame's blob is
+    (it drifts +0.1 along x per frame: 0.3 units, about 20 px at this camera)."""
+    d, z = work
+    import bpy
+    import numpy as np
+    from tests.blender.test_animation import write_sequence
+    seq = d / "seq"
+    seq.mkdir(exist_ok=True)
+    first = write_sequence(seq)
+    blend = d / "anim.blend"
+    r = blender(["-b", "--factory-startup", "-P", "tests/blender/realblender_anim_check.py",
+                 "--", z, first, str(blend)])
+    assert r.returncode == 0 and blend.exists(), r.stdout[-3000:] + r.stderr[-2000:]
+    r = blender(["-b", str(blend), "--addons", "bl_ext.user_default.ptree_addon",
+                 "-o", str(d / "frame_#"), "-f", "2", "-f", "5"])
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
+    centre = {}
+    for f in (2, 5):
+        img = bpy.data.images.load(str(d / f"frame_{f}.png"))
+        w, h = img.size
+        px = np.empty(w * h * 4, np.float32)
+        img.pixels.foreach_get(px)
+        bpy.data.images.remove(img)
+        rgb = px.reshape(h, w, 4)[..., :3]
+        glyph = np.abs(rgb - rgb[0, 0]).max(axis=-1) > 0.05
+        assert glyph.mean() > 0.005, f"frame {f}: no glyphs in the picture"
+        centre[f] = np.nonzero(glyph)[1].mean()
+    assert centre[5] - centre[2] > 10, centre
