@@ -1,6 +1,10 @@
 """Bake a small Mantaflow smoke to OpenVDB frames in a real Blender (the bpy wheel's Mantaflow fails):
 
-    ../shared/tools/real-blender blender -b -P tests/benchmarks/mantaflow_bake.py -- OUT_DIR [RES]
+    ../shared/tools/real-blender blender -b -P tests/benchmarks/mantaflow_bake.py -- OUT_DIR [RES [TIME_SCALE]]
+
+TIME_SCALE < 1 slows the simulation per frame (Mantaflow's domain time scale), as a render at a
+higher frame rate would: at 1.0 the smoke's centroid moves about half a glyph spacing (N = 4000)
+per frame, at 0.25 about an eighth.
 
 The frames land in OUT_DIR/data/fluid_data_####.vdb (24 frames, two inflows).
 """
@@ -8,7 +12,9 @@ The frames land in OUT_DIR/data/fluid_data_####.vdb (24 frames, two inflows).
 # moves and merges (a stiffer case for coherence than one plume).
 import bpy, sys, os
 out = sys.argv[sys.argv.index("--") + 1]
-res = int(sys.argv[sys.argv.index("--") + 2]) if len(sys.argv) > sys.argv.index("--") + 2 else 32
+rest = sys.argv[sys.argv.index("--") + 2:]
+res = int(rest[0]) if rest else 32
+time_scale = float(rest[1]) if len(rest) > 1 else 1.0
 frames = 24
 bpy.ops.wm.read_factory_settings(use_empty=True)
 sc = bpy.context.scene
@@ -17,7 +23,7 @@ bpy.ops.mesh.primitive_cube_add(size=2, location=(0, 0, 1))
 dom = bpy.context.active_object
 m = dom.modifiers.new("Fluid", "FLUID"); m.fluid_type = 'DOMAIN'
 d = m.domain_settings
-d.domain_type = 'GAS'; d.resolution_max = res
+d.domain_type = 'GAS'; d.resolution_max = res; d.time_scale = time_scale
 d.cache_type = 'ALL'; d.cache_data_format = 'OPENVDB'
 d.cache_directory = out
 d.cache_frame_start, d.cache_frame_end = 1, frames
