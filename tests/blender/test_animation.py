@@ -159,3 +159,18 @@ def test_batch_refuses_a_bad_frame_range(tmp_path, bad):
     from tests.blender.test_batch import batch
     r = batch(["--volume", "x.vdb", "--frames", bad], tmp_path)
     assert r.returncode == 2 and "--frames" in r.stderr
+
+
+def test_an_animated_slice_follows_the_frames(scene, tmp_path):
+    sequence_object(write_sequence(tmp_path))
+    assert bpy.ops.ptree.glyph_slice(slice_axis="Z", slice_position=0.5, count=300,
+                                     animate=True) == {'FINISHED'}
+    out = [o for o in outputs() if o.get("ptree_output") == "SLICE"][0]
+    xs = {}
+    for f in (2, 5):
+        scene.frame_set(f)
+        p = positions(out)
+        assert len(p) == 300
+        assert np.ptp(p[:, 2]) < 1e-6                     # still on the plane
+        xs[f] = p[:, 0].mean()
+    assert xs[5] - xs[2] == pytest.approx(0.3, abs=0.03)  # the blob drifted 3 voxels of 0.1

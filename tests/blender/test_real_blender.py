@@ -253,3 +253,53 @@ def test_animation_renders_two_frames_in_real_blender(work):
         assert glyph.mean() > 0.005, f"frame {f}: no glyphs in the picture"
         centre[f] = np.nonzero(glyph)[1].mean()
     assert centre[5] - centre[2] > 10, centre
+
+
+def test_mantaflow_bake_reads_the_same_here_and_scatters_by_its_density(work):
+    """A real Mantaflow bake (Blender 5.2 writes VDB version 225; the wheels' openvdb 12 says
+    it expects 224): the wheel's reader must give exactly what Blender 5.2's own gives, and an
+    animated scatter of a frame must follow that frame's density (chi-square over 4^3 bins)."""
+    d, _ = work
+    import hashlib
+    import json
+    import numpy as np
+    from ptree_addon import pipeline
+    from ptree_addon.frames import anchored
+    from ptree_addon.io import vdb
+    cache = d / "manta"
+    r = blender(["-b", "--factory-startup", "-P", "tests/benchmarks/mantaflow_bake.py", "--",
+                 str(cache), "24", "0.5"])
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
+    files = sorted(str(p) for p in (cache / "data").glob("fluid_data_*.vdb"))
+    assert len(files) == 24
+    picked = files[8::5]
+    r = blender(["-b", "--factory-startup", "-P", "tests/blender/realblender_read_check.py",
+                 "--", str(d / "read.json")] + picked)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
+    theirs = json.loads((d / "read.json").read_text())
+    for f in picked:
+        g = vdb.read_vdb(f, "density")
+        assert list(g.values.shape) == theirs[f]["shape"], f
+        assert hashlib.sha256(g.values.tobytes()).hexdigest() == theirs[f]["sha"], f
+        np.testing.assert_allclose(g.index_to_world, theirs[f]["index_to_world"], atol=1e-9)
+    # the frame's glyphs against the frame's own density, over 4^3 bins of its lattice
+    g = anchored(vdb.read_vdb(picked[-1], "density"))
+    built = pipeline.build(g, pipeline.BuildSettings(orient="NONE"))
+    n = 20000
+    sc = pipeline.scatter(built, pipeline.SampleSettings(count=n, seed=5, pattern="random"))
+    x = sc.meta["index_points"]
+    shape = np.array(g.values.shape)
+    bins = np.minimum((x / shape * 4).astype(int), 3)
+    counts = np.zeros((4, 4, 4))
+    np.add.at(counts, tuple(bins.T), 1)
+    v = built.importance.astype(np.float64)
+    s = [v.shape[a] // 4 for a in range(3)]
+    mass = v.reshape(4, s[0], 4, s[1], 4, s[2]).sum(axis=(1, 3, 5))
+    expected = n * mass / mass.sum()
+    keep = expected > 5
+    chi2 = float(((counts[keep] - expected[keep]) ** 2 / expected[keep]).sum())
+    dof = int(keep.sum()) - 1
+    # independent points: chi-square with dof degrees of freedom; mean dof, sd sqrt(2 dof).
+    # 6 sd above the mean is a p-value far below 1e-6 for any dof here
+    assert chi2 < dof + 6 * np.sqrt(2 * dof), (chi2, dof)
+    assert counts[~keep].sum() <= expected[~keep].sum() + 6 * np.sqrt(expected[~keep].sum() + 1)
