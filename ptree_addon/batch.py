@@ -162,6 +162,8 @@ def cli_values(args) -> dict:
     if v["frames"]:
         parse_frames(v["frames"])             # refused here (exit 2), before any work
         v["animate"] = True
+    # the checks that need two settings (a count over the memory budget): exit 2, before any work
+    table.check({k: x for k, x in v.items() if table.BY_NAME[k].kind != "datablock"})
     return v
 
 
@@ -204,6 +206,35 @@ def _argv(argv):
 
 
 def main(argv=None) -> int:
+    """Exit codes as the module says; an expected failure (memory, disk, permissions, Blender
+    refusing to save or render) is one line on stderr and exit 1, never a traceback."""
+    from ptree_addon import failures
+    from ptree_addon.core.errors import PTreeError
+    try:
+        return _main(argv)
+    except PTreeError as e:
+        print(f"ptree batch: error: {e}", file=sys.stderr)
+    except failures.EXPECTED_BATCH as e:
+        print(f"ptree batch: error: {failures.failure_text(e)}", file=sys.stderr)
+    return EXIT_DATA
+
+
+def _outputs_refusal(values) -> str:
+    """Why --out or --render cannot be written (checked before any work), or ""."""
+    from ptree_addon import failures
+    frames = len(parse_frames(values["frames"])) if values["frames"] else 1
+    w, h = values["resolution"]
+    for opt, need in (("out", (values["count"] * 64 * frames) + (1 << 20)),
+                      ("render", w * h * 4 + (1 << 16))):
+        path = values[opt] if opt == "out" or not values["frames"] \
+            else frame_path(values[opt], 0)
+        why = failures.unwritable(path, f"--{opt}", need)
+        if why:
+            return why
+    return ""
+
+
+def _main(argv=None) -> int:
     p = parser()
     args = p.parse_args(_argv(argv))
     try:
@@ -214,6 +245,10 @@ def main(argv=None) -> int:
         if path is not None and not os.path.exists(path):
             print(f"ptree batch: error: {what} {path!r} does not exist", file=sys.stderr)
             return EXIT_DATA
+    why = _outputs_refusal(values)
+    if why:
+        print(f"ptree batch: error: {why}", file=sys.stderr)
+        return EXIT_DATA
     import bpy
     if not bpy.data.filepath:
         # no scene given: start from an empty one, not the startup file's cube and lamp

@@ -52,13 +52,14 @@ class TreeCache:
             self._fresh.add(key)
         self._trim()
 
-    def get_or_build(self, key, read: Callable, settings, progress: Optional[Callable] = None):
+    def get_or_build(self, key, read: Callable, settings, progress: Optional[Callable] = None,
+                     budget: Optional[int] = None):
         built = self.get(key)
         if built is not None:
             return built
         from .pipeline import build
         self.misses += 1
-        built = build(read(), settings, progress)
+        built = build(read(), settings, progress, budget)
         self.put(key, built)
         return built
 

@@ -128,16 +128,19 @@ def _spacing(index_to_world: np.ndarray, k: int) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------- build
-def build(grid: Grid, settings: BuildSettings, progress: Optional[Callable] = None) -> GridTree:
+def build(grid: Grid, settings: BuildSettings, progress: Optional[Callable] = None,
+          budget: Optional[int] = None) -> GridTree:
     """Importance field, then the tree over it (in index space). ``progress(fraction)`` is
-    called between the steps, for Blender's progress bar."""
+    called between the steps, for Blender's progress bar. ``budget``: bytes the build may use
+    (the ``budget`` setting, ``memory.budget_bytes``; None = automatic)."""
     settings.validate()
     values = grid.values
     if not isinstance(values, np.ndarray) or values.ndim not in (1, 2, 3) or values.size == 0:
         raise SettingsError(f"the grid must be a non-empty 1D-3D array, got shape "
                             f"{getattr(values, 'shape', None)}")
     # the build peaked at 17.8x the float32 grid on 512^3 (bench_large.py): refuse before trying
-    check_budget(values.shape, itemsize=4, copies=18, path=grid.source, grid=grid.name)
+    check_budget(values.shape, itemsize=4, copies=18, budget=budget, path=grid.source,
+                 grid=grid.name)
     t0 = time.perf_counter()
     spacing = _spacing(grid.index_to_world, values.ndim)
     imp = fields.importance(values, settings.importance, iso_value=settings.iso_value,

@@ -17,13 +17,14 @@ import math
 from dataclasses import dataclass, field, fields as dc_fields, make_dataclass
 from typing import Any, Callable, Optional
 
+from . import memory
 from .core.errors import PTreeError
 from .core.patterns import PATTERNS
 
 GROUPS = ("source", "importance", "sampling", "glyph", "slice", "animation", "output")
 SOURCES = ("VOLUME", "IMAGE", "STACK")
 ALL_SOURCES = SOURCES
-MAX_COUNT = 50_000_000
+MAX_COUNT = 2**31 - 1       # Blender indexes a mesh's vertices with 32-bit ints; memory: budget
 
 
 class SettingsError(PTreeError):
@@ -252,6 +253,9 @@ SETTINGS: tuple = (
     # -- sampling: what is drawn from a built tree
     Setting("count", "sampling", "int", 5000, "Count", "Exact number of glyphs", min=1,
             max=MAX_COUNT, soft_max=1_000_000),
+    Setting("budget", "sampling", "float", 0.0, "Memory budget", "GiB a scatter may use: grids "
+            "and counts over it are refused with what fits (0 = automatic: a quarter of this "
+            "machine's memory)", min=0.0, soft_max=64.0, precision=1),
     Setting("seed", "sampling", "int", 0, "Seed", "Seed of the point pattern", min=0),
     Setting("pattern", "sampling", "enum", "sobol", "Pattern", "The uniform point pattern warped "
             "onto the density",
@@ -358,6 +362,10 @@ def check(values: dict, rows=None) -> dict:
     if out.get("use_clamp") and not out.get("clamp_low", 0.0) < out.get("clamp_high", 1.0):
         raise SettingsError(f"clamp must have low < high, got low {out['clamp_low']!r}, "
                             f"high {out['clamp_high']!r}")
+    if "count" in out and "budget" in out:       # refused before any work, with what fits
+        refusal = memory.count_refusal(out["count"], out["budget"])
+        if refusal:
+            raise SettingsError(refusal)
     return out
 
 

@@ -7,7 +7,7 @@ import threading
 import bpy
 from bpy.props import EnumProperty, FloatProperty
 
-from .. import pipeline, settings as table
+from .. import failures, pipeline, settings as table
 from ..core.errors import PTreeError
 from . import output, props, scatter, sources
 
@@ -16,9 +16,9 @@ class BuildJob(threading.Thread):
     """``pipeline.build`` on a grid already read: numpy and the core only (no bpy), so it may
     run beside Blender's main thread. A PTreeError is kept for the operator to report."""
 
-    def __init__(self, grid, bset, key):
+    def __init__(self, grid, bset, key, budget=None):
         super().__init__(daemon=True, name="ptree build")
-        self.grid, self.bset, self.key = grid, bset, key
+        self.grid, self.bset, self.key, self.budget = grid, bset, key, budget
         self.built = None
         self.error = None
         self.fraction = 0.0
@@ -29,11 +29,11 @@ class BuildJob(threading.Thread):
 
     def run(self):
         try:
-            self.built = pipeline.build(self.grid, self.bset, self._progress)
+            self.built = pipeline.build(self.grid, self.bset, self._progress, self.budget)
         except PTreeError as e:
             self.error = e
-        except MemoryError:
-            self.error = PTreeError("out of memory while building the tree: raise Downsample")
+        except failures.EXPECTED as e:
+            self.error = PTreeError(failures.failure_text(e, "building the tree"))
 
 
 def _poll_source(cls, context) -> bool:
@@ -86,6 +86,9 @@ class _ScatterBase:
         except PTreeError as e:
             self.report({'ERROR'}, str(e))
             return {'CANCELLED'}
+        except failures.EXPECTED as e:
+            self.report({'ERROR'}, failures.failure_text(e))
+            return {'CANCELLED'}
         self.show(f["values"])
         self.report({'INFO'}, self.describe(v, f))
         return {'FINISHED'}
@@ -104,7 +107,10 @@ class _ScatterBase:
         except PTreeError as e:
             self.report({'ERROR'}, str(e))
             return {'CANCELLED'}
-        self._job = BuildJob(grid, pl.build, pl.key)
+        except failures.EXPECTED as e:
+            self.report({'ERROR'}, failures.failure_text(e, "reading the source"))
+            return {'CANCELLED'}
+        self._job = BuildJob(grid, pl.build, pl.key, pl.budget)
         self._job.start()
         wm = context.window_manager
         self._timer = wm.event_timer_add(0.1, window=context.window)

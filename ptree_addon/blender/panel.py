@@ -3,6 +3,7 @@ import os
 
 import bpy
 
+from .. import memory
 from ..core.errors import PTreeError
 from ..io import vdb as vdb_io
 from . import sources
@@ -120,6 +121,9 @@ class PTREE_PT_importance(_Sidebar, bpy.types.Panel):
         col.separator()
         col.prop(p, "tolerance")
         col.prop(p, "downsample")
+        col.prop(p, "budget")
+        if p.budget == 0:
+            col.label(text=f"Automatic: {memory.describe(0).split(' (')[0]}")
 
 
 class PTREE_PT_glyph(_Sidebar, bpy.types.Panel):

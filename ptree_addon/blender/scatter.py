@@ -14,7 +14,7 @@ from dataclasses import asdict, dataclass
 
 import bpy
 
-from .. import pipeline, settings as table
+from .. import memory, pipeline, settings as table
 from ..core.errors import PTreeError
 from . import glyphs, material, nodes, output, sources
 
@@ -143,6 +143,11 @@ class Plan:
         # the source's identity + every build setting of the table (settings.cache_key)
         return self.source.key
 
+    @property
+    def budget(self) -> int:
+        """Bytes the read and the build may use (the ``budget`` setting)."""
+        return memory.budget_bytes(self.values["budget"])
+
 
 def plan(context, v: dict, role: str = "SCATTER", volume_object=None, frame=None) -> Plan:
     v = checked(v)
@@ -177,7 +182,8 @@ def grid_tree(context, pl: Plan):
     built, cached = pipeline.CACHE.take(pl.key)
     if built is None:
         with _Progress(context) as progress:
-            built = pipeline.CACHE.get_or_build(pl.key, pl.source.read, pl.build, progress)
+            built = pipeline.CACHE.get_or_build(pl.key, pl.source.read, pl.build, progress,
+                                                pl.budget)
     return built, cached
 
 

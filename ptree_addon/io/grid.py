@@ -7,6 +7,7 @@ from typing import Optional
 
 import numpy as np
 
+from ..memory import FIX, size_text
 from .errors import BudgetError
 
 
@@ -81,10 +82,12 @@ def check_budget(shape, itemsize: int = 4, budget: Optional[int] = None, path: s
             break
         factor += 1
     dims = "x".join(str(int(n)) for n in shape)
+    what = "a dense copy" if copies == 1 else f"{copies:g} dense copies"
     raise BudgetError(
-        f"a dense copy of the {dims} grid needs {need / 2**20:.0f} MiB, over the memory budget "
-        f"of {budget / 2**20:.0f} MiB; downsample by {factor} per axis (the 'downsample' "
-        f"setting) or raise the budget", factor, path, grid)
+        f"{what} of the {dims} grid need{'s' if copies == 1 else ''} {size_text(need)}, over "
+        f"the memory budget of {size_text(budget)}; downsample by {factor} per axis "
+        f"(--downsample {factor} / Downsample {factor} in the panel), or {FIX}",
+        factor, path, grid)
 
 
 def downsample(values: np.ndarray, factor: int) -> np.ndarray:
