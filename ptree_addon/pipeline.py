@@ -98,6 +98,17 @@ class GridTree:
         """How many voxels have importance: the volume glyphs fill."""
         return int(np.count_nonzero(self.importance))
 
+    @cached_property
+    def clipped(self) -> Optional[dict]:
+        """What the negatives policy CLIP dropped from a VALUE importance: negative ``voxels``,
+        their ``fraction`` of all and ``mass`` (share of the total |value|), as
+        ``fields.clipped_negatives``; None when nothing was dropped."""
+        s = self.settings
+        if s.importance != "VALUE" or s.negatives != "CLIP":
+            return None
+        c = fields.clipped_negatives(self.grid.values)
+        return c if c["voxels"] else None
+
     @property
     def nbytes(self) -> int:
         extra = self.__dict__["gradient_field"].nbytes if "gradient_field" in self.__dict__ else 0
@@ -107,7 +118,8 @@ class GridTree:
         t = self.tree
         return {"leaves": int(t.n_leaves), "nodes": int(t.n_nodes), "bytes": int(t.nbytes),
                 "error": float(t.error), "depth": int(t.depth),
-                "build_ms": 1000.0 * self.build_seconds, "shape": list(t.shape)}
+                "build_ms": 1000.0 * self.build_seconds, "shape": list(t.shape),
+                "clipped": self.clipped}
 
 
 @dataclass
@@ -145,7 +157,8 @@ def build(grid: Grid, settings: BuildSettings, progress: Optional[Callable] = No
     spacing = _spacing(grid.index_to_world, values.ndim)
     imp = fields.importance(values, settings.importance, iso_value=settings.iso_value,
                             iso_width=settings.iso_width, clamp=settings.clamp,
-                            gamma=settings.gamma, negatives=settings.negatives, spacing=spacing)
+                            gamma=settings.gamma, negatives=settings.negatives, spacing=spacing,
+                            contour_sigma=settings.contour_sigma)
     if progress:
         progress(0.3)
     if not np.any(imp > 0):
@@ -154,8 +167,10 @@ def build(grid: Grid, settings: BuildSettings, progress: Optional[Callable] = No
     tree = ProbabilityTree.from_grid(imp, bounds=bounds, tolerance=settings.tolerance)
     if progress:
         progress(1.0)
-    return GridTree(grid=grid, settings=settings, tree=tree, importance=imp,
-                    build_seconds=time.perf_counter() - t0, spacing=spacing)
+    built = GridTree(grid=grid, settings=settings, tree=tree, importance=imp,
+                     build_seconds=time.perf_counter() - t0, spacing=spacing)
+    built.clipped            # measured with the build (in its thread), kept with the tree
+    return built
 
 
 def _empty_message(grid: Grid, s: BuildSettings, values: np.ndarray) -> str:
@@ -166,6 +181,10 @@ def _empty_message(grid: Grid, s: BuildSettings, values: np.ndarray) -> str:
     if s.importance == "ISOSURFACE":
         hint = (f"the isosurface band {s.iso_value:g} +- {s.iso_width:g} misses them; move the "
                 "iso value into that range or widen the band")
+    elif s.importance == "CONTOUR":
+        level, mean, sigma = fields.contour_level(values, s.contour_sigma)
+        hint = (f"the contour level mean + {s.contour_sigma:g} sigma = {level:.4g} (mean "
+                f"{mean:.4g}, sigma {sigma:.4g}) leaves no value above it; lower the level (sigma)")
     elif s.importance == "VALUE" and s.negatives == "CLIP":
         hint = "no value is positive; choose negatives = ABS to scatter on magnitude"
     else:

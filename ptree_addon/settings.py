@@ -225,7 +225,10 @@ SETTINGS: tuple = (
                          ("ISOSURFACE", "Isosurface", "A Gaussian band about an iso value "
                           "(paper's Figure 10)"),
                          ("GRADIENT", "Gradient magnitude", "Glyph density follows |grad f| "
-                          "(edges and surfaces)")), build=True),
+                          "(edges and surfaces)"),
+                         ("CONTOUR", "Contour level (sigma)", "Signed maps (cryo-EM): the density "
+                          "above the contour level mean + k sigma, max(value - level, 0)")),
+            build=True),
     Setting("iso_value", "importance", "float", 0.5, "Iso value",
             "The value whose isosurface the glyphs show", precision=4, build=True,
             applies=lambda v: v["importance"] == "ISOSURFACE"),
@@ -233,6 +236,10 @@ SETTINGS: tuple = (
             "Standard deviation of the Gaussian band about the iso value", min=0.0,
             min_exclusive=True, soft_min=1e-4, precision=4, build=True,
             applies=lambda v: v["importance"] == "ISOSURFACE"),
+    Setting("contour_sigma", "importance", "float", 1.0, "Level (sigma)", "The contour level in "
+            "standard deviations of the map above its mean: glyphs fill what lies above "
+            "mean + k sigma", soft_min=-3.0, soft_max=10.0, precision=2, build=True,
+            applies=lambda v: v["importance"] == "CONTOUR"),
     Setting("use_clamp", "importance", "bool", False, "Clamp",
             "Map [low, high] to [0, 1] before the gamma", build=True, cli=None),  # CLI: --clamp
     Setting("clamp_low", "importance", "float", 0.0, "Low", "Values at or below get importance 0",

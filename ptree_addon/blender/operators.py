@@ -169,6 +169,8 @@ class PTREE_OT_scatter_glyphs(_ScatterBase, bpy.types.Operator):
         if self.importance == "ISOSURFACE":
             layout.prop(self, "iso_value")
             layout.prop(self, "iso_width")
+        elif self.importance == "CONTOUR":
+            layout.prop(self, "contour_sigma")
 
 
 class PTREE_OT_glyph_slice(_ScatterBase, bpy.types.Operator):

@@ -85,6 +85,8 @@ class PTREE_PT_scatter_glyphs(_Sidebar, bpy.types.Panel):
         if p.importance == "ISOSURFACE":
             col.prop(p, "iso_value")
             col.prop(p, "iso_width")
+        elif p.importance == "CONTOUR":
+            col.prop(p, "contour_sigma")
         col.prop(p, "count")
         col.prop(p, "seed")
         col.prop(p, "pattern")
@@ -194,12 +196,18 @@ class PTREE_PT_figures(_Sidebar, bpy.types.Panel):
                 ("Build", "cached" if p.stat_cached else f"{p.stat_build_ms:.0f} ms"),
                 ("Sampling", f"{p.stat_sample_ms:.1f} ms"),
                 ("Expected error", "-" if p.stat_est_tv < 0 else f"{p.stat_est_tv:.3g}"))
+        if p.stat_clipped_voxels > 0:
+            rows += (("Negatives clipped", f"{p.stat_clipped_voxels:,} voxels "
+                      f"({p.stat_clipped_fraction:.0%}), {p.stat_clipped_mass:.0%} of mass"),)
         for name, value in rows:
             grid.label(text=name)
             grid.label(text=value)
         if p.stat_est_tv >= 0:
             layout.label(text="Expected error: total variation at 8^3 bins, from the measured "
                          "convergence (docs/error_vs_time.md)")
+        if p.stat_clipped_voxels > 0:
+            layout.label(text="Negatives: Absolute, or Importance: Contour level, keeps them",
+                         icon='INFO')
 
 
 classes = (PTREE_PT_scatter_glyphs, PTREE_PT_importance, PTREE_PT_glyph, PTREE_PT_slice,

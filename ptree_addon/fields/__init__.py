@@ -33,11 +33,12 @@ from __future__ import annotations
 # fields.importance is the function, as it was before the package)
 from .checks import FieldError
 from .gradient import gradient_at, whole_gradient_pays, zucker_hummel_gradient
-from .importance import IMPORTANCE, NEGATIVES, importance
+from .importance import IMPORTANCE, NEGATIVES, clipped_negatives, contour_level, importance
 from .lookup import sample_at, trilinear_at
 from .orientation import ORIENT, orientation
 
-__all__ = ["FieldError", "IMPORTANCE", "NEGATIVES", "ORIENT", "importance",
+__all__ = ["FieldError", "IMPORTANCE", "NEGATIVES", "ORIENT", "importance", "contour_level",
+           "clipped_negatives",
            "zucker_hummel_gradient", "orientation", "sample_at", "trilinear_at", "gradient_at",
            "whole_gradient_pays"]
 

@@ -1,5 +1,6 @@
 """The importance the probability tree samples: the value (Figure 9), a Gaussian band about an
-isovalue (Figure 10) or the gradient magnitude, then the clamp / gamma remap."""
+isovalue (Figure 10), the gradient magnitude or the density above a contour level in standard
+deviations (signed maps, cryo-EM), then the clamp / gamma remap."""
 from __future__ import annotations
 
 import numpy as np
@@ -8,12 +9,13 @@ from .checks import (FieldError, as_grid, choice, clamp_range, positive, real, s
                      spacing_per_axis, where)
 from .gradient import gradient_slabs
 
-IMPORTANCE = ("VALUE", "ISOSURFACE", "GRADIENT")
+IMPORTANCE = ("VALUE", "ISOSURFACE", "GRADIENT", "CONTOUR")
 NEGATIVES = ("ABS", "CLIP", "ERROR")
 
 
 def importance(values, mode: str = "VALUE", *, iso_value=0.5, iso_width=0.1, clamp=None,
-               gamma=1.0, negatives: str = "CLIP", spacing=None) -> np.ndarray:
+               gamma=1.0, negatives: str = "CLIP", spacing=None,
+               contour_sigma=1.0) -> np.ndarray:
     """The importance to sample: float32, non-negative, finite, of the same shape as ``values``.
 
     ``mode``:
@@ -24,8 +26,12 @@ def importance(values, mode: str = "VALUE", *, iso_value=0.5, iso_width=0.1, cla
         exp(-((v - iso_value) / iso_width)^2 / 2); ``iso_width`` > 0 in the data's units (the band
         falls to half its peak at iso_value +- iso_width * sqrt(2 ln 2)).
       * "GRADIENT": the magnitude of ``zucker_hummel_gradient(values, spacing)``.
-    For ISOSURFACE and GRADIENT the result is non-negative whatever the sign of the data, so
-    ``negatives`` does not apply (it is still validated).
+      * "CONTOUR": the density above the contour level ``mean + contour_sigma * sigma`` of the
+        whole grid (population standard deviation, as EM viewers count contour levels in units
+        of the map's sigma): max(v - level, 0), so glyphs fill what a surface drawn at that
+        level encloses, denser where the map rises further above it (``contour_level``).
+    For ISOSURFACE, GRADIENT and CONTOUR the result is non-negative whatever the sign of the data,
+    so ``negatives`` does not apply (it is still validated).
 
     Remap, after the mode: ``clamp=(lo, hi)`` maps [lo, hi] linearly onto [0, 1], clipping outside;
     then ``gamma`` (> 0) raises to x**gamma. Without clamp, and gamma != 1, the gamma is applied
@@ -41,7 +47,9 @@ def importance(values, mode: str = "VALUE", *, iso_value=0.5, iso_width=0.1, cla
     iso_width = positive(iso_width, "iso_width")
     lohi = clamp_range(clamp)
     gamma = positive(gamma, "gamma")
+    k_sigma = real(contour_sigma, "contour_sigma")
     h = spacing_per_axis(spacing, grid.ndim)
+    level = _contour_level(grid, k_sigma)[0] if mode == "CONTOUR" else 0.0
 
     if mode == "VALUE" and negatives == "ERROR":
         _refuse_negatives(grid)
@@ -50,10 +58,43 @@ def importance(values, mode: str = "VALUE", *, iso_value=0.5, iso_width=0.1, cla
         if mode == "GRADIENT":
             _gradient_magnitude_into(out, grid, h, lohi, gamma)
         else:
-            _pointwise_into(out, grid, mode, negatives, iso_value, iso_width, lohi, gamma)
+            _pointwise_into(out, grid, mode, negatives, iso_value, iso_width, lohi, gamma, level)
         if lohi is None and gamma != 1.0:
             _gamma_of_relative(out, gamma)
     return out
+
+
+def contour_level(values, k_sigma: float = 1.0):
+    """(level, mean, sigma): the contour level ``mean + k_sigma * sigma`` of a grid, with its mean
+    and population standard deviation over every voxel (float64, two passes, slab by slab)."""
+    return _contour_level(as_grid(values), k_sigma)
+
+
+def _contour_level(grid: np.ndarray, k_sigma: float):
+    n = grid.size
+    rows = list(slab_rows(grid.shape[0], int(np.prod(grid.shape[1:]))))
+    mean = sum(float(grid[s:e].sum(dtype=np.float64)) for s, e in rows) / n
+    sq = 0.0
+    for s, e in rows:
+        d = grid[s:e].astype(np.float64) - mean
+        sq += float(np.vdot(d, d))
+    sigma = (sq / n) ** 0.5
+    return mean + float(k_sigma) * sigma, mean, sigma
+
+
+def clipped_negatives(values) -> dict:
+    """What the CLIP policy drops: ``voxels`` (negative voxels), ``fraction`` (of all voxels)
+    and ``mass`` (their share of the total |value|, the mass negatives ABS would keep)."""
+    grid = as_grid(values)
+    count, neg, total = 0, 0.0, 0.0
+    for s, e in slab_rows(grid.shape[0], int(np.prod(grid.shape[1:]))):
+        x = grid[s:e].astype(np.float64)
+        below = x < 0
+        count += int(np.count_nonzero(below))
+        neg -= float(x[below].sum())
+        total += float(np.abs(x).sum())
+    return {"voxels": count, "fraction": count / grid.size,
+            "mass": neg / total if total > 0 else 0.0}
 
 
 def _refuse_negatives(grid: np.ndarray) -> None:
@@ -86,8 +127,10 @@ def _gradient_magnitude_into(out: np.ndarray, grid: np.ndarray, h: tuple, lohi,
 
 
 def _pointwise_into(out: np.ndarray, grid: np.ndarray, mode: str, negatives: str,
-                    iso_value: float, iso_width: float, lohi, gamma: float) -> None:
-    """VALUE (after the negatives policy) or the ISOSURFACE band, remapped, slab by slab."""
+                    iso_value: float, iso_width: float, lohi, gamma: float,
+                    level: float = 0.0) -> None:
+    """VALUE (after the negatives policy), the ISOSURFACE band or the density above the CONTOUR
+    level, remapped, slab by slab."""
     for s, e in slab_rows(grid.shape[0], int(np.prod(grid.shape[1:]))):
         x = grid[s:e].astype(np.float64)
         if mode == "ISOSURFACE":
@@ -96,6 +139,9 @@ def _pointwise_into(out: np.ndarray, grid: np.ndarray, mode: str, negatives: str
             np.square(x, out=x)
             x *= -0.5
             np.exp(x, out=x)
+        elif mode == "CONTOUR":
+            x -= level
+            np.maximum(x, 0.0, out=x)
         elif negatives == "ABS":
             np.abs(x, out=x)
         else:                                 # CLIP; ERROR has passed the check
