@@ -168,6 +168,9 @@ def layer_mixture(tree, coords: dict, order: int):
 
 
 # -------------------------------------------------------------------------------- sampling
+_EDGE = 2.0 ** -40      # in voxel widths: far below any visible distance, far above rounding
+
+
 def offset(tree, x: np.ndarray, u: np.ndarray, axes, order: int) -> None:
     """Add ``order`` uniform offsets of one voxel width to ``x`` on ``axes``, in place, and
     mirror what leaves the box at the face it crossed.
@@ -178,10 +181,15 @@ def offset(tree, x: np.ndarray, u: np.ndarray, axes, order: int) -> None:
     box = tree.box
     axes = list(axes)
     d = len(axes)
+    # The sum stays strictly inside the kernel's support: at its very edge the sample's own
+    # voxel has weight 0, and next to an empty voxel the sample would get pdf 0. What moves is
+    # a set of measure zero (every offset uniform exactly 0 or 1), so the law is unchanged.
+    edge = 0.5 * order - _EDGE
     for m, a in enumerate(axes):
         s = np.zeros(x.shape[0])
         for i in range(order):
             s += u[:, i * d + m] - 0.5
+        np.clip(s, -edge, edge, out=s)
         x[:, a] = box.mirror(a, x[:, a] + s * box.width[a])
 
 

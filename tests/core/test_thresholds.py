@@ -209,6 +209,10 @@ def test_slice_tree_thresholds_never_reach_zero_mass(grid, seed, axis_pick, laye
     layer = int(layers[layer_pick % layers.size])
     fixed = np.full(k, np.nan)
     fixed[axis] = (layer + frac) / grid.shape[axis]
+    # (layer + 0) / n can round one ulp below the layer's lower face, into the layer beneath
+    # (which may be empty): step up to the first coordinate the tree puts in the layer
+    while tree.voxel_index(np.where(np.isnan(fixed), 0.0, fixed)[None])[0, axis] < layer:
+        fixed[axis] = np.nextafter(fixed[axis], np.inf)
     rng = np.random.default_rng(seed)
     u = threshold_uniforms(tree, rng, fixed)
     if u.shape[0] == 0:                      # a one-voxel plane: nothing to split
@@ -242,9 +246,9 @@ def test_smoothed_orders_from_thresholds(grid, seed, order):
     (order 0, the same descent) is in a voxel with mass; the offset and mirrored sample has
     pdf > 0 equal to density(x, order) and sits where the offsets put it.
 
-    The offsets are drawn from [1e-9, 1 - 1e-9]: at the very ends a sample from the lower edge of
-    a voxel goes to the centre of an empty neighbour, where the smoothed density is 0; that is
-    test_smoothed_offsets_at_their_ends below (a known failure)."""
+    The offsets are drawn from [0, 1], their very ends included (a third of the rows at 0 or 1
+    exactly): at the ends a sample from the lower edge of a voxel would reach the edge of the
+    kernel's support, where its own voxel's weight is 0 (test_smoothed_offsets_at_their_ends)."""
     tree = ProbabilityTree.from_grid(grid)
     rng = np.random.default_rng(seed)
     k = grid.ndim
@@ -253,9 +257,9 @@ def test_smoothed_orders_from_thresholds(grid, seed, order):
         warp = rng.random((4, k))
     z, pdf0 = tree.generate(warp)
     check_in_mass(tree, grid, z, pdf0, warp, "warp")
-    off = 1e-9 + (1 - 2e-9) * rng.random((warp.shape[0], k * order))
-    # offsets that take the sample across the box's faces, for the samples near a face
-    off[::3] = np.where(rng.random(off[::3].shape) < 0.5, 1e-9, 1 - 1e-9)
+    off = rng.random((warp.shape[0], k * order))
+    # offsets at their very ends, which also take samples near a face across it
+    off[::3] = np.where(rng.random(off[::3].shape) < 0.5, 0.0, 1.0)
     x, pdf = tree.generate(np.hstack([warp, off]), order=order)
     assert np.all(x >= tree.bounds[:, 0]) and np.all(x < tree.bounds[:, 1])
     bad = np.flatnonzero(~(pdf > 0))
@@ -266,12 +270,10 @@ def test_smoothed_orders_from_thresholds(grid, seed, order):
     np.testing.assert_allclose(x, expected_offset(tree, z, off, order), rtol=0, atol=1e-12)
 
 
-@pytest.mark.xfail(strict=True, reason="known bug: the smoothed sampler returns pdf 0 when the "
-                   "warp puts a sample on a voxel's lower edge and every offset u is 0 (the "
-                   "sample lands on the centre of an empty neighbour, on the edge of the "
-                   "kernel's support)")
 @pytest.mark.parametrize("order", [1, 2])
 def test_smoothed_offsets_at_their_ends(order):
+    # Found by this file: the sampler returned pdf 0 here until the offsets' sum was kept
+    # strictly inside the kernel's support (core/smooth.py offset).
     # voxels 0, 1 empty: u = 0 puts the warped sample at x = 1/2, the lower edge of voxel 2;
     # offsets of u = 0 move it by -order/2 voxels, to 3/8 (order 1, the centre of voxel 1) or
     # 1/4 (order 2, voxel 1's lower edge), where no kernel of voxel 2 or 3 reaches.
