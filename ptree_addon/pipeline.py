@@ -16,7 +16,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from . import fields, settings as table
+from . import fields, plane_slice, regions, settings as table
 from .cache import CACHE, TreeCache  # noqa: F401  (re-exported: pipeline.CACHE)
 from .core import ProbabilityTree, PTreeError
 from .io.grid import Grid, check_budget
@@ -194,18 +194,31 @@ def _empty_message(grid: Grid, s: BuildSettings, values: np.ndarray) -> str:
 
 # -------------------------------------------------------------------------------- scatter
 def scatter(built: GridTree, s: SampleSettings,
-            index_to_world: Optional[np.ndarray] = None) -> Scatter:
+            index_to_world: Optional[np.ndarray] = None, plane: Optional[np.ndarray] = None,
+            region: Optional["regions.Region"] = None) -> Scatter:
     """Draw ``s.count`` glyph points from a built tree (whole volume, a plane or a slab).
 
     ``index_to_world`` places the grid (default: where it was read); passing the object's
-    current placement lets a moved volume reuse its tree."""
+    current placement lets a moved volume reuse its tree. ``plane``: a plane object's world
+    matrix: glyphs on its local XY plane, at any angle (``plane_slice``; with ``s.slab`` > 0
+    in the slab about it); ``region``: a world ``regions.Region``: only inside it, the count
+    exact (``regions``). Their figures are in ``meta``."""
     tree = built.tree
     s.validate(tree.k)
     M = built.grid.index_to_world if index_to_world is None else np.asarray(index_to_world,
                                                                             np.float64)
     t0 = time.perf_counter()
     n = int(s.count)
-    if s.slice_axis is None:
+    extra = {}
+    if plane is not None and s.slab > 0:
+        region = regions.slab(plane, M, tree.shape, float(s.slab))
+    if region is not None:
+        x, pdf_world, extra = regions.sample(tree, built.importance, region, M, n, s.pattern,
+                                             s.seed, int(s.order))
+    elif plane is not None:
+        x, pdf_world, extra = plane_slice.sample(tree, plane, M, n, s.pattern, s.seed,
+                                                 int(s.order))
+    elif s.slice_axis is None:
         x, pdf = tree.sample(n, seed=s.seed, pattern=s.pattern, return_pdf=True,
                              order=int(s.order))
         pdf_world = pdf / _measure(M, range(tree.k))
@@ -223,7 +236,7 @@ def scatter(built: GridTree, s: SampleSettings,
     return Scatter(positions=positions, value=value, pdf=pdf_world.astype(np.float32),
                    direction=direction, scale=np.asarray(scale, dtype=np.float32),
                    sample_seconds=time.perf_counter() - t0,
-                   meta={"index_points": x})
+                   meta={"index_points": x, **extra})
 
 
 AUTO_SIZE = 1.0     # glyph size over glyph spacing: neighbouring arrows just meet end to end
@@ -231,12 +244,15 @@ AUTO_RANGE = (1 / 200, 1 / 20)    # of the volume's largest extent: never specks
 
 
 def glyph_spacing(built: GridTree, s: SampleSettings,
-                  index_to_world: Optional[np.ndarray] = None) -> float:
+                  index_to_world: Optional[np.ndarray] = None, support=None) -> float:
     """Mean world distance between neighbouring glyphs of scatter ``s``: the measure they fill
-    (the voxels with importance, or on a slice that layer's) over the count, to the 1/d."""
+    (the voxels with importance, or on a slice that layer's) over the count, to the 1/d.
+    ``support``: (measure, d) of a plane or region scatter (its ``meta["support"]``)."""
     M = built.grid.index_to_world if index_to_world is None else index_to_world
     tree, n = built.tree, int(s.count)
-    if s.slice_axis is None:
+    if support is not None:
+        measure, d = float(support[0]), int(support[1])
+    elif s.slice_axis is None:
         d = tree.k
         measure = built.support_voxels * _measure(M, range(d))
     else:
@@ -249,14 +265,14 @@ def glyph_spacing(built: GridTree, s: SampleSettings,
 
 
 def auto_glyph_size(built: GridTree, s: SampleSettings,
-                    index_to_world: Optional[np.ndarray] = None) -> float:
+                    index_to_world: Optional[np.ndarray] = None, support=None) -> float:
     """The glyph size a first scatter gets: ``AUTO_SIZE`` times the glyph spacing, kept within
     ``AUTO_RANGE`` of the volume's largest world extent (a few glyphs in a big box would
     otherwise each be as big as the box)."""
     M = built.grid.index_to_world if index_to_world is None else index_to_world
     extent = float((_spacing(M, built.k) * np.array(built.tree.shape)).max())
     lo, hi = AUTO_RANGE[0] * extent, AUTO_RANGE[1] * extent
-    return float(np.clip(AUTO_SIZE * glyph_spacing(built, s, M), lo, hi))
+    return float(np.clip(AUTO_SIZE * glyph_spacing(built, s, M, support), lo, hi))
 
 
 def _to_world(M: np.ndarray, x: np.ndarray) -> np.ndarray:

@@ -171,6 +171,8 @@ def _items(*rows):
 
 AXIS_ITEMS = (("X", "X", "The volume's own X axis"), ("Y", "Y", "The volume's own Y axis"),
               ("Z", "Z", "The volume's own Z axis"))
+# a slice's axis is the volume's own (a Y-up VDB imported rotated has its Z horizontal)
+SLICE_AXIS_ITEMS = tuple((i, f"Volume's {i}", d) for i, _, d in AXIS_ITEMS)
 CHANNELS = ("LUMINANCE", "R", "G", "B", "A")
 
 SETTINGS: tuple = (
@@ -288,6 +290,19 @@ SETTINGS: tuple = (
                          ("IMPORTANCE", "Importance", "Glyph size follows the importance"),
                          ("MAGNITUDE", "Magnitude", "Glyph size follows the gradient or "
                           "vector magnitude"))),
+    Setting("region", "sampling", "enum", "VOLUME", "Region", "Where glyphs are scattered; the "
+            "count is exact inside it and the rest of the volume costs nothing",
+            items=_items(("VOLUME", "Whole volume", "Everywhere the density is"),
+                         ("OBJECT", "Object's box", "Inside the region object's bounding box"),
+                         ("CAMERA", "Camera view", "Inside the active camera's view, between "
+                          "Near and Far"))),
+    Setting("region_object", "sampling", "datablock", None, "Region object",
+            "The object whose bounding box holds the glyphs (Region: Object's box)",
+            datablock="OBJECT"),
+    Setting("region_near", "sampling", "float", 0.0, "Near", "Nearest distance from the camera "
+            "(Region: Camera view; 0 = the camera's clip start)", min=0.0, subtype="DISTANCE"),
+    Setting("region_far", "sampling", "float", 0.0, "Far", "Farthest distance from the camera "
+            "(Region: Camera view; 0 = the camera's clip end)", min=0.0, subtype="DISTANCE"),
     # -- glyph: the modifier's inputs (no re-sampling needed)
     Setting("glyph", "glyph", "enum", "ARROW", "Glyph", "The mesh instanced at every point",
             items=_items(("ARROW", "Arrow", ""), ("CONE", "Cone", ""),
@@ -309,11 +324,15 @@ SETTINGS: tuple = (
             "The glyph's own axis that points along the orientation", items=AXIS_ITEMS),
     # -- slice: glyphs on a plane or slab by unification
     Setting("slice_axis", "slice", "enum", "Z", "Axis",
-            "The volume's own axis the plane is normal to", items=AXIS_ITEMS, nullable=True,
-            cli=None),                              # CLI: --slice AXIS=POSITION
+            "The volume's own axis the plane is normal to", items=SLICE_AXIS_ITEMS,
+            nullable=True, cli=None),               # CLI: --slice AXIS=POSITION
     Setting("slice_position", "slice", "float", 0.5, "Position",
             "Where the plane lies, as a fraction of the volume's extent", min=0.0, max=1.0,
             subtype="FACTOR", cli=None),
+    Setting("plane_object", "slice", "datablock", None, "Plane object",
+            "Glyphs on this object's local XY plane (a Plane, an Empty) at any angle, where it "
+            "cuts the volume, following it when it moves; none = the volume axis above",
+            datablock="OBJECT"),
     Setting("slab", "slice", "float", 0.0, "Slab", "Thickness about the plane, as a fraction of "
             "the extent (0 = glyphs exactly on the plane)", min=0.0, max=1.0, subtype="FACTOR"),
     Setting("slice_live", "slice", "bool", True, "Live",
