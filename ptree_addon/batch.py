@@ -259,7 +259,7 @@ def _main(argv=None) -> int:
         addon.register()
     from ptree_addon.blender import render, scatter
     scene = bpy.context.scene
-    role = "SLICE" if args.slice else "SCATTER"
+    role = "SLICE" if args.slice or values.get("plane_object") else "SCATTER"
     try:
         _set_source(bpy, scene, args, values)
         for row in table.SETTINGS:            # --glyph-object NAME and the like

@@ -60,7 +60,11 @@ class _ScatterBase:
     role = "SCATTER"
 
     def values(self, context) -> dict:
-        return scatter.operator_values(self, context)
+        v = scatter.operator_values(self, context)
+        given = self.properties.is_property_set
+        if given("region_object") and not given("region") and v["region_object"] is not None:
+            v["region"] = "OBJECT"          # scatter_glyphs(region_object="Box") means its box
+        return v
 
     def show(self, v: dict) -> None:
         """The values used, on the operator's own properties, so the redo panel shows them."""
@@ -183,7 +187,7 @@ class PTREE_OT_glyph_slice(_ScatterBase, bpy.types.Operator):
     # axis / position: the names the slice operator was first specified with, kept as aliases
     __annotations__ = {
         **props.operator_properties(*props.SLICE_GROUPS),
-        "axis": EnumProperty(name="Axis (alias)", items=list(table.AXIS_ITEMS),
+        "axis": EnumProperty(name="Axis (alias)", items=list(table.SLICE_AXIS_ITEMS),
                              description="Alias of slice_axis"),
         "position": FloatProperty(name="Position (alias)", description="Alias of "
                                   "slice_position", soft_min=0.0, soft_max=1.0),
@@ -207,13 +211,15 @@ class PTREE_OT_glyph_slice(_ScatterBase, bpy.types.Operator):
         return v
 
     def describe(self, v, f) -> str:
+        if v.get("plane_object") is not None:
+            return f"slice on {v['plane_object'].name}: " + scatter.summary(f)
         return f"slice {v['slice_axis']} = {v['slice_position']:.3f}: " + scatter.summary(f)
 
     def draw(self, context):
         layout = self.layout
         layout.use_property_split = True
-        for name in ("slice_axis", "slice_position", "slab", "count", "seed", "pattern",
-                     "order"):
+        for name in ("plane_object", "slice_axis", "slice_position", "slab", "count", "seed",
+                     "pattern", "order"):
             layout.prop(self, name)
 
 

@@ -168,14 +168,43 @@ class PTREE_PT_slice(_Sidebar, bpy.types.Panel):
         layout.use_property_decorate = False
         p = context.scene.ptree
         col = layout.column()
-        col.prop(p, "slice_axis")
-        col.prop(p, "slice_position", slider=True)
+        col.prop(p, "plane_object")
+        sub = col.column()
+        sub.active = p.plane_object is None       # a plane object sets the plane itself
+        sub.prop(p, "slice_axis")
+        sub.prop(p, "slice_position", slider=True)
         col.prop(p, "slab", slider=True)
         col.prop(p, "slice_live")
         op = col.operator("ptree.glyph_slice", icon='MESH_PLANE')
         op.slice_axis = p.slice_axis
         op.slice_position = p.slice_position
         op.slab = p.slab
+        op.plane_object = p.plane_object.name if p.plane_object is not None else ""
+
+
+class PTREE_PT_region(_Sidebar, bpy.types.Panel):
+    bl_label = "Region"
+    bl_parent_id = "PTREE_PT_scatter_glyphs"
+    bl_options = {'DEFAULT_CLOSED'}
+
+    @classmethod
+    def poll(cls, context):
+        return context.scene.ptree.source != "IMAGE"
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        p = context.scene.ptree
+        col = layout.column()
+        col.prop(p, "region")
+        if p.region == "OBJECT":
+            col.prop(p, "region_object")
+        elif p.region == "CAMERA":
+            if context.scene.camera is None:
+                col.label(text="The scene has no active camera", icon='ERROR')
+            col.prop(p, "region_near")
+            col.prop(p, "region_far")
 
 
 class PTREE_PT_figures(_Sidebar, bpy.types.Panel):
@@ -211,7 +240,7 @@ class PTREE_PT_figures(_Sidebar, bpy.types.Panel):
 
 
 classes = (PTREE_PT_scatter_glyphs, PTREE_PT_importance, PTREE_PT_glyph, PTREE_PT_slice,
-           PTREE_PT_figures)
+           PTREE_PT_region, PTREE_PT_figures)
 
 
 def register():

@@ -23,7 +23,13 @@ def _poll_glyph(self, obj):
     return obj.type in {'MESH', 'CURVE'} and not obj.get("ptree_output")
 
 
-_POLLS = {"image_object": _poll_mesh, "glyph_object": _poll_glyph}
+def _poll_placing(self, obj):
+    # a plane or region object: any object but the add-on's own output and volumes
+    return not obj.get("ptree_output") and obj.type != 'VOLUME'
+
+
+_POLLS = {"image_object": _poll_mesh, "glyph_object": _poll_glyph,
+          "plane_object": _poll_placing, "region_object": _poll_placing}
 _ID_TYPES = {"IMAGE": "Image", "OBJECT": "Object"}
 
 

@@ -17,6 +17,7 @@ import bpy
 from .. import memory, pipeline, settings as table
 from ..core.errors import PTreeError
 from . import glyphs, material, nodes, output, sources
+from . import follow, geometry      # plane objects and regions
 
 
 # ----------------------------------------------------------------------- settings in and out
@@ -123,8 +124,14 @@ def build_settings(v: dict) -> "pipeline.BuildSettings":
 def sample_settings(v: dict, role: str) -> "pipeline.SampleSettings":
     fields = pipeline.SampleSettings.__dataclass_fields__
     s = {f: v[f] for f in fields}
+    for f in fields:          # datablocks by name: the record is plain data (kept as JSON)
+        if table.BY_NAME[f].kind == "datablock" and hasattr(s[f], "name"):
+            s[f] = s[f].name
     if role == "SCATTER":
         s["slice_axis"] = None
+        s["plane_object"] = None
+    else:
+        s["region"] = "VOLUME"        # a region restricts the volume scatter
     return pipeline.SampleSettings(**s)
 
 
@@ -211,9 +218,11 @@ def sample(context, v: dict, role: str = "SCATTER", volume_object=None,
     pl = plan(context, v, role, volume_object, frame)
     built, cached = grid_tree(context, pl)
     M = _placement(pl, built)
-    sc = pipeline.scatter(built, pl.sample, index_to_world=M)
+    sc = pipeline.scatter(built, pl.sample, index_to_world=M,
+                          **geometry.inputs(context, pl.role, pl.values))
     if pl.values["glyph_size_auto"]:
-        pl.values["glyph_size"] = float(pipeline.auto_glyph_size(built, pl.sample, M))
+        pl.values["glyph_size"] = float(pipeline.auto_glyph_size(built, pl.sample, M,
+                                                                 sc.meta.get("support")))
     return Sampled(pl, built, sc, cached)
 
 
@@ -234,6 +243,7 @@ def write(context, s: Sampled, store: bool = True):
                    source=pl.source.ident, est_tv=_estimated_error(built, pl.sample),
                    values=pl.values)
     _remember(obj, pl)
+    follow.remember(obj, pl)
     store_figures(context.scene.ptree, figures)
     if store:
         store_values(context.scene, pl.values)
@@ -323,7 +333,7 @@ def _estimated_error(built, samp):
     have, from the convergence measured in docs/error_vs_time.md and this volume's own bin
     masses (memoised with the tree). None where the fit does not apply (slices, smoothing
     orders above 0)."""
-    if samp.slice_axis is not None or samp.order != 0:
+    if samp.slice_axis is not None or samp.order != 0 or samp.region != "VOLUME":
         return None
     from .. import convergence
     try:

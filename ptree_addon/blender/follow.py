@@ -1,0 +1,149 @@
+"""A slice on a plane object follows it: when the plane object (or the volume) moves, its slice
+is redrawn, at most every ``THROTTLE`` seconds, like the live slider.
+
+A slice made on a plane object keeps the object and the placement it was drawn at
+(``remember``). A ``depsgraph_update_post`` handler compares that placement with the current
+one; a changed one is redrawn by the scatter service at once, or by a one-shot timer when the
+last redraw was less than ``THROTTLE`` ago (so the final position is always drawn). The
+handler never raises: an error goes to the console and onto the output
+(``ptree_plane_error``), and the slice stays where it was until the plane moves again.
+"""
+import time
+from types import SimpleNamespace
+
+import bpy
+from bpy.app.handlers import persistent
+
+from ..core.errors import PTreeError
+
+THROTTLE = 0.1                      # seconds between redraws while a plane moves
+PLANE_PROP = "ptree_plane_object"   # on a slice output: the plane object it follows
+STAMP_PROP = "ptree_plane_stamp"    # the plane's and the volume's matrices it was drawn at
+ERROR_PROP = "ptree_plane_error"    # why the last redraw failed
+
+_state = {"last": 0.0, "pending": False, "busy": False}
+
+
+def _stamp(plane, volume) -> list:
+    out = [float(x) for row in plane.matrix_world for x in row]
+    if volume is not None:
+        out += [float(x) for row in volume.matrix_world for x in row]
+    return out
+
+
+def remember(obj, pl) -> None:
+    """Called when a scatter is written: a slice on a plane object follows it from now on."""
+    plane = pl.values.get("plane_object") if pl.role == "SLICE" else None
+    if plane is not None:
+        obj[PLANE_PROP] = plane
+        obj[STAMP_PROP] = _stamp(plane, pl.source.obj)
+        if ERROR_PROP in obj:
+            del obj[ERROR_PROP]
+    elif pl.role == "SLICE":
+        for key in (PLANE_PROP, STAMP_PROP, ERROR_PROP):
+            if key in obj:
+                del obj[key]
+
+
+def _volume(obj):
+    src = obj.get("ptree_source_object")
+    return src if isinstance(src, bpy.types.Object) else None
+
+
+def following(scene=None) -> list:
+    """The slice outputs that follow a plane object (in ``scene``, when given)."""
+    out = []
+    for o in bpy.data.objects:
+        if o.get("ptree_output") != "SLICE" or not isinstance(o.get(PLANE_PROP),
+                                                                bpy.types.Object):
+            continue
+        if scene is None or scene in o.users_scene:
+            out.append(o)
+    return out
+
+
+def due(obj) -> bool:
+    """Has the plane (or the volume) moved since this slice was drawn?"""
+    stamp = obj.get(STAMP_PROP)
+    now = _stamp(obj[PLANE_PROP], _volume(obj))
+    return stamp is None or list(stamp) != now
+
+
+def redraw(obj, scene) -> bool:
+    """Redraw one following slice from the panel's settings on its own plane and volume;
+    False (and the reason on the output) when it cannot be drawn there."""
+    from . import scatter, sources
+    plane, volume = obj[PLANE_PROP], _volume(obj)
+    context = SimpleNamespace(scene=scene, active_object=volume, window_manager=None,
+                              view_layer=getattr(bpy.context, "view_layer", None))
+    try:
+        v = scatter.scene_values(scene)
+        v["plane_object"] = plane
+        if sources.resolve(context, scatter.checked(v)).ident != obj.get("ptree_source"):
+            return False                   # the panel now shows another source: leave it
+        scatter.scatter(context, v, "SLICE", store=False)
+        return True
+    except PTreeError as e:
+        obj[ERROR_PROP] = str(e)
+        obj[STAMP_PROP] = _stamp(plane, volume)       # retried when the plane moves again
+        print(f"ptree: slice on {plane.name!r} not updated: {e}")
+        return False
+
+
+def update(scene=None) -> int:
+    """Redraw every following slice whose plane moved; how many were redrawn."""
+    scene = scene if scene is not None else bpy.context.scene
+    done = 0
+    _state["busy"] = True
+    try:
+        for obj in following(scene):
+            if due(obj) and redraw(obj, scene):
+                done += 1
+    finally:
+        _state["busy"] = False
+        _state["last"] = time.monotonic()
+    return done
+
+
+def _deferred():
+    """The throttle's timer: the wait is over, redraw what moved meanwhile."""
+    _state["pending"] = False
+    try:
+        update(bpy.context.scene)
+    except Exception as e:       # noqa: BLE001  (a timer that raises is dropped noisily)
+        print(f"ptree: following plane objects failed: {type(e).__name__}: {e}")
+    return None
+
+
+@persistent
+def on_depsgraph_update(scene, depsgraph=None):
+    """The handler: redraw moved planes' slices now, or after the throttle. Never raises."""
+    try:
+        if _state["busy"] or scene is None:
+            return
+        if not any(due(o) for o in following(scene)):
+            return
+        wait = THROTTLE - (time.monotonic() - _state["last"])
+        if wait > 0:
+            if not _state["pending"]:
+                _state["pending"] = True
+                bpy.app.timers.register(_deferred, first_interval=wait)
+            return
+        update(scene)
+    except Exception as e:       # noqa: BLE001  (a handler that raises breaks Blender's loop)
+        print(f"ptree: following plane objects failed: {type(e).__name__}: {e}")
+
+
+def register():
+    handlers = bpy.app.handlers.depsgraph_update_post
+    if on_depsgraph_update not in handlers:
+        handlers.append(on_depsgraph_update)
+
+
+def unregister():
+    handlers = bpy.app.handlers.depsgraph_update_post
+    while on_depsgraph_update in handlers:
+        handlers.remove(on_depsgraph_update)
+    if bpy.app.timers.is_registered(_deferred):
+        bpy.app.timers.unregister(_deferred)
+    _state.update(pending=False, busy=False)
