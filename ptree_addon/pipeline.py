@@ -94,6 +94,11 @@ class GridTree:
         return convergence.bin_masses(self.importance, 8)
 
     @cached_property
+    def n_leaves(self) -> int:
+        """The tree's leaves (a scan of all its thresholds: counted once, the tree is fixed)."""
+        return int(self.tree.n_leaves)
+
+    @cached_property
     def support_voxels(self) -> int:
         """How many voxels have importance: the volume glyphs fill."""
         return int(np.count_nonzero(self.importance))
@@ -116,7 +121,7 @@ class GridTree:
 
     def stats(self) -> dict:
         t = self.tree
-        return {"leaves": int(t.n_leaves), "nodes": int(t.n_nodes), "bytes": int(t.nbytes),
+        return {"leaves": self.n_leaves, "nodes": int(t.n_nodes), "bytes": int(t.nbytes),
                 "error": float(t.error), "depth": int(t.depth),
                 "build_ms": 1000.0 * self.build_seconds, "shape": list(t.shape),
                 "clipped": self.clipped}
@@ -224,19 +229,25 @@ def scatter(built: GridTree, s: SampleSettings,
         pdf_world = pdf / _measure(M, range(tree.k))
     else:
         x, pdf_world = _slice(built, s, n, M)
-    value = fields.sample_at(built.grid.values, x).astype(np.float32)
+    t1 = time.perf_counter()
+    value = np.asarray(fields.sample_at(built.grid.values, x), dtype=np.float32)
+    if s.scale_by == "IMPORTANCE":
+        scale = np.asarray(fields.sample_at(built.importance, x), dtype=np.float32)
+    t2 = time.perf_counter()
     direction, magnitude = directions_at(built, x, M)
+    t3 = time.perf_counter()
     if s.scale_by == "VALUE":
         scale = value
-    elif s.scale_by == "IMPORTANCE":
-        scale = fields.sample_at(built.importance, x).astype(np.float32)
-    else:
+    elif s.scale_by != "IMPORTANCE":
         scale = magnitude
-    positions = _to_world(M, x).astype(np.float32)
-    return Scatter(positions=positions, value=value, pdf=pdf_world.astype(np.float32),
-                   direction=direction, scale=np.asarray(scale, dtype=np.float32),
-                   sample_seconds=time.perf_counter() - t0,
-                   meta={"index_points": x, **extra})
+    positions = _world_positions(M, x)
+    pdf32 = np.asarray(pdf_world, dtype=np.float32)
+    t4 = time.perf_counter()
+    # per step, for the benchmarks and the panel: tree sampling, look-ups, orientation, world
+    seconds = {"sample": t1 - t0, "values": t2 - t1, "directions": t3 - t2, "world": t4 - t3}
+    return Scatter(positions=positions, value=value, pdf=pdf32, direction=direction,
+                   scale=scale, sample_seconds=t4 - t0,
+                   meta={"index_points": x, "seconds": seconds, **extra})
 
 
 AUTO_SIZE = 1.0     # glyph size over glyph spacing: neighbouring arrows just meet end to end
@@ -276,10 +287,22 @@ def auto_glyph_size(built: GridTree, s: SampleSettings,
 
 
 def _to_world(M: np.ndarray, x: np.ndarray) -> np.ndarray:
-    p = np.zeros((x.shape[0], 4))
-    p[:, :x.shape[1]] = x
-    p[:, 3] = 1.0
-    return (p @ M.T)[:, :3]
+    """(N, k) index points -> (N, 3) float64 world points."""
+    M = np.asarray(M, dtype=np.float64)
+    p = x @ M[:3, :x.shape[1]].T
+    p += M[:3, 3]
+    return p
+
+
+def _world_positions(M: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """(N, k) index points -> (N, 3) float32 world points: float64 arithmetic, rounded once,
+    no (N, 4) homogeneous copy and no float64 result kept."""
+    M = np.asarray(M, dtype=np.float64)
+    p = x @ np.ascontiguousarray(M[:3, :x.shape[1]].T)       # (a contiguous 3x3: 2x faster)
+    out = np.empty((x.shape[0], 3), dtype=np.float32)
+    for j in range(3):                  # the translation added column by column, cast on the way
+        np.add(p[:, j], M[j, 3], out=out[:, j])
+    return out
 
 
 def _measure(M: np.ndarray, axes) -> float:
@@ -336,18 +359,28 @@ def directions_at(built: GridTree, x: np.ndarray, M: np.ndarray):
         if grid.vectors is None:
             raise SettingsError("orientation VECTOR needs a vec3 grid: choose one (e.g. "
                                 "'velocity') or orient by GRADIENT")
-        v = fields.trilinear_at(grid.vectors, x).astype(np.float64)
+        return _unit(fields.trilinear_at(grid.vectors, x))
+    # the whole field once it is made (memoised with the tree), or when these points pay for it
+    if "gradient_field" in built.__dict__ or fields.whole_gradient_pays(n, grid.values.shape):
+        g_index = fields.trilinear_at(built.gradient_field, x)
     else:
-        if fields.whole_gradient_pays(n, grid.values.shape):
-            g_index = fields.trilinear_at(built.gradient_field, x)
-        else:
-            g_index = fields.gradient_at(grid.values, x)  # (n, k) per index step
-        # the world gradient of a field given in index coordinates is A^-T g_index for the
-        # linear part A of index_to_world (pinv covers an image's 3x2 plane map)
-        A = np.asarray(M, dtype=np.float64)[:3, :grid.values.ndim]
-        v = g_index @ np.linalg.pinv(A)
-    mag = np.linalg.norm(v, axis=1)
-    safe = np.where(mag > 0, mag, 1.0)
-    d = (v / safe[:, None]).astype(np.float32)
-    d[mag == 0] = 0.0
-    return d, mag.astype(np.float32)
+        g_index = fields.gradient_at(grid.values, x)      # (n, k) per index step
+    # the world gradient of a field given in index coordinates is A^-T g_index for the linear
+    # part A of index_to_world (pinv covers an image's 3x2 plane map)
+    B = np.linalg.pinv(np.asarray(M, dtype=np.float64)[:3, :grid.values.ndim])
+    d, mag = _unit(g_index @ B.astype(np.float32))
+    if not np.isfinite(mag).all():        # float32 overflow of a huge gradient: redo in float64
+        d, mag = _unit(g_index.astype(np.float64) @ B)
+    return d, mag
+
+
+def _unit(v: np.ndarray):
+    """(N, 3) vectors -> float32 unit vectors (zero where the vector is zero) and lengths,
+    column by column (no (N, 1) broadcasts, no float64 copies of float32 input)."""
+    mag = np.hypot(v[:, 0], v[:, 1])
+    np.hypot(mag, v[:, 2], out=mag)
+    safe = np.where(mag > 0, mag, mag.dtype.type(1))
+    d = np.empty(v.shape, dtype=np.float32)
+    for j in range(3):
+        np.divide(v[:, j], safe, out=d[:, j])
+    return d, mag.astype(np.float32, copy=False)

@@ -204,42 +204,102 @@ def zucker_hummel_gradient(values, spacing=None) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------- at points
-def _zh_at_voxels(f: np.ndarray, idx: np.ndarray) -> np.ndarray:
-    """The Zucker-Hummel gradient (per index step) at voxels ``idx`` (M, k) only: the same
-    operator and face rule as :func:`zucker_hummel_gradient`, without computing the field."""
-    k = f.ndim
-    n = np.array(f.shape)
-    out = np.zeros((idx.shape[0], k), dtype=np.float64)
-    offsets = np.array(np.meshgrid(*([[-1, 0, 1]] * k), indexing="ij")).reshape(k, -1).T
+_BLOCK_CHUNK = 1 << 12   # points per chunk of the point-wise gradient (a 4^k block each)
+
+
+def _sl_block(k: int, axis: int, s) -> tuple:
+    t = [slice(None)] * (k + 1)              # k block axes, then the points
+    t[axis] = s
+    return tuple(t)
+
+
+def _zh_block(block: np.ndarray, k: int, weights: list) -> list:
+    """Per axis, the Zucker-Hummel derivative at the 2^k inner voxels of 4^k blocks (shape
+    (4,)*k + (m,)): the same operations in the same order as ``_derivative_along`` on the
+    edge-replicated grid, so each value is bit for bit the whole field's (faces not yet
+    doubled). Returns k arrays of shape (2,)*k + (m,)."""
+    lo, mid, hi = slice(0, 2), slice(1, 3), slice(2, 4)
+    out = []
     for a in range(k):
-        num = np.zeros(idx.shape[0])
-        wsum = 0.0
-        for o in offsets:
-            if o[a] != 0:
-                continue
-            # weight 1 / distance of the (+-1 along a, o across) neighbours: 1, 1/sqrt2, 1/sqrt3
-            w = 1.0 / math.sqrt(1.0 + float(np.sum(o != 0)))
-            wsum += w
-            base = np.clip(idx + o, 0, n - 1)
-            hi_, lo_ = base.copy(), base.copy()
-            hi_[:, a] = np.minimum(idx[:, a] + 1, n[a] - 1)
-            lo_[:, a] = np.maximum(idx[:, a] - 1, 0)
-            num += w * (f[tuple(hi_.T)].astype(np.float64) - f[tuple(lo_.T)].astype(np.float64))
-        d = num / (2.0 * wsum)
-        # at a face the difference spans one step, not two: a one-sided difference
-        if n[a] > 1:
-            face = (idx[:, a] == 0) | (idx[:, a] == n[a] - 1)
-            d[face] *= 2.0
+        w0, r_e, r_c = weights[a]
+        d = np.subtract(block[_sl_block(k, a, hi)], block[_sl_block(k, a, lo)])
+        others = [b for b in range(k) if b != a]
+        if not others:
+            c = d
+        elif len(others) == 1:
+            b = others[0]
+            c = np.add(d[_sl_block(k, b, lo)], d[_sl_block(k, b, hi)])
+            c *= r_e
+            c += d[_sl_block(k, b, mid)]
         else:
-            d[:] = 0.0
-        out[:, a] = d
+            p, r = others
+            sums = np.add(d[_sl_block(k, p, lo)], d[_sl_block(k, p, hi)])
+            dc = d[_sl_block(k, p, mid)]
+            c = np.add(sums[_sl_block(k, r, lo)], sums[_sl_block(k, r, hi)])   # the 4 corners
+            c *= r_c
+            c += sums[_sl_block(k, r, mid)]                                     # the 4 edges
+            c += dc[_sl_block(k, r, lo)]
+            c += dc[_sl_block(k, r, hi)]
+            c *= r_e
+            c += dc[_sl_block(k, r, mid)]                                       # the centre
+        out.append(np.multiply(c, w0, out=c if c is not d else None))
     return out
 
 
+def _gradient_chunk(flat: np.ndarray, shape, x: np.ndarray, weights: list, work) -> np.ndarray:
+    """The interpolated ZH gradient at one chunk of (m, k) points: each point's 4^k block of
+    voxels (edge-replicated) in one gather, the ZH derivative at its 2^k inner voxels, then
+    ``trilinear_at``'s own lerps. (k, m) in ``work``."""
+    k, m = len(shape), x.shape[0]
+    strides = [1] * k
+    for a in range(k - 2, -1, -1):
+        strides[a] = strides[a + 1] * int(shape[a + 1])
+    idx = np.zeros((1,) * k + (m,), dtype=np.intp)
+    ts, faces = [], []
+    for a in range(k):
+        n = int(shape[a])
+        u = np.subtract(x[:, a], 0.5)                 # as lookup._Lerp: the lower corner, t
+        np.maximum(u, 0.0, out=u)
+        np.minimum(u, float(n - 1), out=u)
+        fl = np.floor(u)
+        np.minimum(fl, float(max(n - 2, 0)), out=fl)
+        np.subtract(u, fl, out=u)
+        ts.append(u.astype(work))
+        lo = fl.astype(np.intp)
+        rows = lo + np.arange(-1, 3, dtype=np.intp)[:, None]          # (4, m) block rows
+        np.clip(rows, 0, n - 1, out=rows)
+        if n > 1:        # a face voxel's difference spans one step: doubled (one-sided)
+            inner = rows[1:3]
+            faces.append(np.where((inner == 0) | (inner == n - 1), work(2), work(1)))
+        else:
+            faces.append(None)
+        rows *= strides[a]
+        idx = idx + rows.reshape((1,) * a + (4,) + (1,) * (k - 1 - a) + (m,))
+    block = np.take(flat, idx)
+    if block.dtype != work:
+        block = block.astype(work)
+    grads = _zh_block(block, k, weights)
+    g = np.stack(grads)                                                # (k,) + (2,)*k + (m,)
+    for a, face in enumerate(faces):
+        if face is not None:
+            for j in range(2):
+                g[(a,) + _sl_block(k, a, j)[:k]] *= face[j]
+    for a in range(k):                    # lerp along axis 0, 1, 2 as trilinear_at does
+        lo_, hi_ = g[:, 0], g[:, 1]
+        np.subtract(hi_, lo_, out=hi_)
+        np.multiply(hi_, ts[a], out=hi_)
+        np.add(lo_, hi_, out=lo_)
+        g = lo_
+    return g
+
+
 def whole_gradient_pays(n_points: int, shape) -> bool:
-    """Whether the whole gradient field is cheaper than ``n_points`` point-wise gradients: once
-    the points' 2^k corner voxels would be more than 1/200 of the grid (point-wise costs ~1.5 us
-    per voxel touched, the whole field ~10 ns per voxel)."""
+    """Whether to make the whole gradient field rather than ``n_points`` point-wise gradients:
+    once the points' 2^k corner voxels would be more than 1/200 of the grid. Point-wise costs
+    ~0.5 us a point (a 4^k block each), the whole field 10-30 ns a voxel, so for one scatter the
+    break-even is nearer 1/25 of the grid; the earlier switch is kept because the pipeline
+    memoises the field with the tree, and every later re-scatter then reads it (8 gathers a
+    point, ~0.07 us) instead of differentiating again."""
     return n_points * (1 << len(shape)) * 200 > int(np.prod(shape))
 
 
@@ -248,30 +308,37 @@ def gradient_at(values, x_index, spacing=None) -> np.ndarray:
     between voxel centres (as :func:`trilinear_at` of :func:`zucker_hummel_gradient`), float32
     (N, k), per world unit given ``spacing``.
 
-    Only the voxels the points touch are differentiated, so a few thousand glyphs on a large
-    grid cost a few thousand operator evaluations, not a gradient field the size of the grid
-    (which is made instead when the points would touch more than 1/200 of the voxels:
-    point-wise costs ~1.5 us per voxel, the field ~10 ns).
+    Only the voxels the points touch are differentiated (each point's 4^k block, in chunks),
+    so a few thousand glyphs on a large grid cost a few thousand operator evaluations, not a
+    gradient field the size of the grid, and the grid is never scanned whole (only what is read
+    is checked). For float32 grids the result is bit for bit the interpolated whole field. The
+    whole field is made instead when the points would touch more than 1/200 of the voxels.
     """
-    f = as_grid(values)
+    f = as_array(values, "values")
+    if not 1 <= f.ndim <= 3 or f.size == 0:
+        as_grid(f)                                 # raises the grid's own message
     x = as_array(x_index, "x_index")
     k = f.ndim
     if x.ndim != 2 or x.shape[1] != k:
         raise FieldError(f"x_index must be (N, {k}) for a {k}-D grid, got shape {x.shape}")
-    x = x.astype(np.float64)
+    x = np.asarray(x, dtype=np.float64)
     check_finite(x, "x_index")
-    sp = np.array(spacing_per_axis(spacing, k), dtype=np.float64)
+    h = spacing_per_axis(spacing, k)
     if whole_gradient_pays(x.shape[0], f.shape):
-        return trilinear_at(zucker_hummel_gradient(f, spacing), x)
-    pairs = corners(f.shape, x)
-    corner_idx = [idx for idx, _ in pairs]
-    weights = [w for _, w in pairs]
-    allidx = np.concatenate(corner_idx)
-    flat = np.ravel_multi_index(tuple(allidx.T), f.shape)
-    uniq, inverse = np.unique(flat, return_inverse=True)
-    g = _zh_at_voxels(f, np.array(np.unravel_index(uniq, f.shape)).T)
-    if not np.isfinite(g).all():
-        raise FieldError("gradient_at read a NaN or infinite value; clean the grid first")
-    gi = g[inverse.reshape(1 << k, -1)]                    # (2^k, N, k)
-    acc = np.einsum("cn,cnk->nk", np.array(weights), gi)
-    return (acc / sp).astype(np.float32)
+        return trilinear_at(zucker_hummel_gradient(f, h), x)
+    out = np.empty((x.shape[0], k), dtype=np.float32)
+    flat = f.reshape(-1)
+    first = _work_dtype(f, 0.0)
+    with np.errstate(over="ignore", invalid="ignore"):
+        for s in range(0, x.shape[0], _BLOCK_CHUNK):
+            e = min(s + _BLOCK_CHUNK, x.shape[0])
+            for work in (first, np.float64):
+                weights = [tuple(work(w) for w in ws) for ws in _zh_weights(k, h)]
+                g = _gradient_chunk(flat, f.shape, x[s:e], weights, work)
+                if np.isfinite(g).all():
+                    break             # (float32 overflow of huge values: once more in float64)
+            else:
+                raise FieldError("gradient_at read a NaN or infinite value; clean the grid "
+                                 "first")
+            out[s:e] = g.T
+    return out

@@ -1,11 +1,25 @@
 """The add-on's own costs in Blender (bpy wheel), printed as numbers, side by side with Blender's
-Distribute Points in Volume node on the same volume object.
+Distribute Points in Volume node on the same volume file, in the same process.
 
-    .venv-test-bpy50/bin/python tests/benchmarks/bench_addon.py [--n 128]
+    .venv-test-bpy50/bin/python tests/benchmarks/bench_addon.py [--n 128] [--runs 9]
 
-Per step, medians of 5 runs: read + build (cold), a scatter of 10^4 and 10^5 glyphs with the tree
-cached (sampling + writing the mesh), a live slice update of 10^4 glyphs (the panel's slider),
-and the native node evaluating 10^4 / 10^5 points through the depsgraph.
+Rows (medians of ``--runs``, ours and the native node interleaved run by run, so a busy machine
+slows both alike):
+
+* read + build + 10^3 glyphs (cold);
+* re-scatter of 10^4 and 10^5 glyphs, tree cached, orientation GRADIENT, written to the scene:
+  the Scatter operator as a script calls it, which includes Blender's view-layer update after it
+  (the glyph group instancing the new points);
+* a live slice update of 10^4 glyphs (the panel's slider, no operator), and the view-layer update
+  that follows it;
+* the native node for the same expected counts (a second volume object on the same file:
+  Random mode, Density set for the count, evaluated through the depsgraph).
+
+Then the ratio ours / native per row, the same without the tree's own sampling (measured apart:
+``tree.sample`` is the core's), and the per-step breakdown from the scatter's own figures
+(``Scatter.meta["seconds"]``): sample (the tree), values, directions, world positions, mesh write,
+modifier, glyph instancing (the depsgraph evaluating our group) and the rest (settings, cache,
+panel figures).
 """
 import argparse
 import os
@@ -25,6 +39,8 @@ from ptree_addon.io import vdb  # noqa: E402
 from tests.benchmarks.native import native_group  # noqa: E402
 from tests.benchmarks.volumes import blobs  # noqa: E402
 
+STEPS = ("sample", "values", "directions", "world", "mesh", "modifier")
+
 
 def median_time(fn, runs=5):
     ts = []
@@ -35,9 +51,15 @@ def median_time(fn, runs=5):
     return statistics.median(ts)
 
 
+def timed(fn):
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
 def native_points(obj, count):
     """Blender's Distribute Points in Volume (Random) on ``obj``, density set for ``count``
-    expected points; returns the evaluated point count."""
+    expected points; returns the group, its distribute node and the modifier."""
     group = bpy.data.node_groups.get("bench native")
     if group is None:
         group, _ = native_group("bench native")
@@ -47,9 +69,57 @@ def native_points(obj, count):
     return group, dist, mod
 
 
+class Native:
+    """The native node on its own volume object (so our scatters never evaluate it and its
+    evaluations never re-instance our glyphs)."""
+
+    def __init__(self, path, mass):
+        vol = bpy.data.volumes.new("native blobs")
+        vol.filepath = path
+        self.obj = bpy.data.objects.new("native blobs", vol)
+        bpy.context.scene.collection.objects.link(self.obj)
+        self.mass = mass
+        _, self.dist, _ = native_points(self.obj, 1)
+        self.got = {}
+
+    def evaluate(self, count):
+        # Random mode draws Poisson(Density * value * voxel volume) points per voxel, so this
+        # Density gives `count` expected points in all
+        self.dist.inputs["Density"].default_value = count / self.mass
+        dg = bpy.context.evaluated_depsgraph_get()
+        t0 = time.perf_counter()
+        self.obj.update_tag()
+        dg.update()
+        geometry = self.obj.evaluated_get(dg).evaluated_geometry()   # alive while it is read
+        cloud = geometry.pointcloud
+        got = len(cloud.points) if cloud is not None else 0
+        t = time.perf_counter() - t0
+        self.got[count] = got
+        return t
+
+
+class Steps:
+    """The per-step figures of every pipeline scatter the service runs (pipeline.scatter wrapped,
+    the Scatter it returns kept: output.write adds its mesh and modifier times to it)."""
+
+    def __init__(self):
+        self.last = None
+        inner = pipeline.scatter
+
+        def scatter(*args, **kwargs):
+            self.last = inner(*args, **kwargs)
+            return self.last
+        pipeline.scatter = scatter
+
+    def take(self):
+        sc, self.last = self.last, None
+        return dict(sc.meta["seconds"]) if sc is not None else {}
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=128)
+    ap.add_argument("--runs", type=int, default=9)
     args = ap.parse_args()
     import ptree_addon
     bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -66,53 +136,87 @@ def main():
     bpy.context.view_layer.objects.active = obj
     p = bpy.context.scene.ptree
     p.orient = "GRADIENT"
+    steps = Steps()
+    view_layer = bpy.context.view_layer
 
     def cold():
         pipeline.CACHE.clear()
         bpy.ops.ptree.scatter_glyphs(count=1000)
     t_cold = median_time(cold, 3)
-    rows = [("read + build + 10^3 glyphs (cold)", t_cold)]
+    native = Native(path, float(values.sum(dtype=np.float64)) / n ** 3)
+    view_layer.update()
+
+    # warm every path once (the memoised gradient field, the slice output, the native grids)
     for count in (10_000, 100_000):
-        rows.append((f"scatter {count} (tree cached)",
-                     median_time(lambda: bpy.ops.ptree.scatter_glyphs(count=count))))
+        bpy.ops.ptree.scatter_glyphs(count=count)
+        native.evaluate(count)
     bpy.ops.ptree.glyph_slice(slice_axis='Z', slice_position=0.5, count=10_000)
-    positions = iter(np.linspace(0.3, 0.7, 50))
     p.count = 10_000
+    positions = iter(np.linspace(0.3, 0.7, args.runs + 1))
+    output = [o for o in bpy.data.objects if o.get("ptree_output") == "SCATTER"][0]
+    steps.take()
 
-    def slide():
-        p.slice_position = float(next(positions))    # the live update, as the slider does it
-    rows.append(("slice slider update, 10^4 glyphs", median_time(slide, 9)))
-    # the native node, same volume object (our output objects hidden from the depsgraph cost)
-    for o in bpy.data.objects:
-        if o.get("ptree_output"):
-            o.hide_viewport = True
-    # Random mode draws Poisson(Density * value * voxel volume) points per voxel, so this
-    # Density gives `count` expected points in all
-    mass = float(values.sum(dtype=np.float64)) / n ** 3
-    group, dist, mod = native_points(obj, 1)
-    for count in (10_000, 100_000):
-        dist.inputs["Density"].default_value = count / mass
-        dg = bpy.context.evaluated_depsgraph_get()
+    t = {}            # row -> list of seconds
+    per_step = {}     # row -> {step -> list of seconds}
 
-        def evaluate():
-            obj.update_tag()
-            dg.update()
-            ev = obj.evaluated_get(dg)
-            geometry = ev.evaluated_geometry()     # keep it alive while its cloud is read
-            cloud = geometry.pointcloud
-            return len(cloud.points) if cloud is not None else 0
-        got = evaluate()
-        rows.append((f"native Distribute Points in Volume ~{count} (got {got})",
-                     median_time(evaluate)))
-    obj.modifiers.remove(mod)
-    print(f"Blender {bpy.app.version_string}, {n}^3 two-blob volume, medians")
-    for name, t in rows:
-        print(f"  {name:<58} {1000 * t:9.1f} ms")
-    ours = dict(rows)
-    for count in (10_000, 100_000):
-        nat = [t for k, t in rows if k.startswith(f"native Distribute Points in Volume ~{count}")]
-        if nat:
-            print(f"  ratio scatter {count} / native: {ours[f'scatter {count} (tree cached)'] / nat[0]:.2f}")
+    def add(row, seconds, figures=None):
+        t.setdefault(row, []).append(seconds)
+        for k, v in (figures or {}).items():
+            per_step.setdefault(row, {}).setdefault(k, []).append(v)
+
+    for _ in range(args.runs):
+        for count in (10_000, 100_000):
+            row = f"re-scatter {count}"
+            add(row, timed(lambda: bpy.ops.ptree.scatter_glyphs(count=count)), steps.take())
+            # the glyph instancing the operator's view-layer update paid, once more on its own
+            per_step[row].setdefault("instancing", []).append(
+                timed(lambda: (output.update_tag(), view_layer.update())))
+            add(f"native {count}", native.evaluate(count))
+        # the live update, as the slider does it (its own cost; the redraw that follows
+        # evaluates the glyph group)
+        row = "live slice 10000"
+        p.count = 10_000                 # (the operators store their count in the panel)
+        view_layer.update()
+        steps.take()
+        dt = timed(lambda: setattr(p, "slice_position", float(next(positions))))
+        add(row, dt, steps.take())
+        per_step[row].setdefault("instancing", []).append(timed(view_layer.update))
+
+    med = {row: statistics.median(v) for row, v in t.items()}
+    steps_med = {row: {k: statistics.median(v) for k, v in d.items()}
+                 for row, d in per_step.items()}
+    ms = 1000.0
+    print(f"Blender {bpy.app.version_string}, numpy {np.__version__}, {n}^3 two-blob volume, "
+          f"medians of {args.runs} interleaved runs")
+    print(f"  read + build + 10^3 glyphs (cold){'':<26} {ms * t_cold:9.1f} ms")
+    print()
+    print(f"  {'':<44} {'ours':>8} {'native':>8} {'ratio':>6} {'w/o tree.sample':>16}")
+    for row, nat in (("re-scatter 10000", 10_000), ("re-scatter 100000", 100_000),
+                     ("live slice 10000", 10_000)):
+        ours, theirs = med[row], med[f"native {nat}"]
+        rest = ours - steps_med[row].get("sample", 0.0)
+        extra = ""
+        if row.startswith("live"):
+            inst = steps_med[row]["instancing"]
+            extra = f"   (+ {ms * inst:.1f} ms glyph instancing at the redraw)"
+        label = {"re-scatter 10000": "re-scatter 10^4, in the scene (operator)",
+                 "re-scatter 100000": "re-scatter 10^5, in the scene (operator)",
+                 "live slice 10000": "live slice update 10^4 (slider)"}[row]
+        print(f"  {label:<44} {ms * ours:8.1f} {ms * theirs:8.1f} {ours / theirs:6.2f} "
+              f"{rest / theirs:16.2f}{extra}")
+    print(f"  (native got {native.got.get(10_000)} and {native.got.get(100_000)} points)")
+    print()
+    cols = STEPS + ("instancing", "other")
+    print("  per step, ms (medians): " + " ".join(f"{c:>10}" for c in cols))
+    for row in ("re-scatter 10000", "re-scatter 100000", "live slice 10000"):
+        d = steps_med[row]
+        known = sum(d.get(c, 0.0) for c in STEPS)
+        if row.startswith("re-scatter"):    # the operator's time holds the instancing
+            known += d.get("instancing", 0.0)
+        d = dict(d, other=max(med[row] - known, 0.0))
+        print(f"  {row:<23} " + " ".join(f"{ms * d.get(c, float('nan')):10.2f}" for c in cols))
+    print("  (sample = the tree's own sampling, the core's; instancing = the depsgraph evaluating "
+          "the glyph group: in the operator's time, after the slider's)")
     os._exit(0)
 
 
