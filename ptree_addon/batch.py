@@ -4,7 +4,9 @@
         --out out.blend --render out.png
     python -m ptree_addon.batch --object Smoke --slice Z=0.4 --out out.blend    # bpy wheel
 
-Sources: ``--volume FILE.vdb`` (adds a volume object for it), ``--object NAME`` (a volume object
+Sources: ``--volume FILE`` (a .vdb adds a volume object for it; an MRC/CCP4 map, NIfTI, TIFF
+stack, DICOM series (a file of it or its folder) or VTK .vti is read by its content, the File
+source), ``--object NAME`` (a volume object
 of the opened scene), ``--image FILE`` (a 2D importance on the image plane), ``--stack FOLDER``
 (a folder of slices as a volume). Exit codes: 0 success, 2 bad arguments, 1 data errors (the
 message on stderr).
@@ -124,7 +126,9 @@ def _add_row(group, row):
 def parser():
     p = _Parser(prog="ptree batch", description=__doc__.split("\n\n")[0])
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--volume", metavar="FILE.vdb", help="an OpenVDB file")
+    src.add_argument("--volume", metavar="FILE", help="a volume file, its format read from its "
+                     "content: OpenVDB .vdb, MRC/CCP4 .map/.mrc, NIfTI .nii/.nii.gz, TIFF/OME-TIFF, "
+                     "DICOM (a file of the series, or its folder), VTK .vti")
     src.add_argument("--object", metavar="NAME", help="a volume object in the opened scene")
     src.add_argument("--image", metavar="FILE", help="an image file: 2D importance")
     src.add_argument("--stack", metavar="FOLDER", help="a folder of image slices: 3D volume")
@@ -357,9 +361,26 @@ def _sequence(bpy, vol, path: str) -> None:
     vol.frame_duration = numbers[-1] - numbers[0] + 1
 
 
+def _volume_format(path: str) -> str:
+    """The format of a --volume file, from its content (io.formats.detect); says which it
+    read. A folder of image slices belongs to --stack."""
+    from ptree_addon.blender.sources import SourceError
+    from ptree_addon.io import formats
+    fmt = formats.detect(path)
+    if fmt == "stack":
+        raise SourceError(f"{path!r} is a folder of image slices: give it as --stack FOLDER")
+    if fmt != "vdb":
+        print(f"ptree batch: {path}: {formats.describe(formats.inspect(path, fmt))}")
+    return fmt
+
+
 def _set_source(bpy, scene, args, v) -> None:
     """Point the settings ``v`` at the requested source (adding a volume object for a file)."""
     from ptree_addon.blender.sources import SourceError
+    if args.volume and _volume_format(args.volume) != "vdb":
+        v["source"] = "FILE"                 # read by io.formats, placed by the file's affine
+        v["file_path"] = os.path.abspath(args.volume)
+        return
     if args.volume or args.object:
         v["source"] = "VOLUME"
         if args.volume:

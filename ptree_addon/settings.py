@@ -22,7 +22,7 @@ from .core.errors import PTreeError
 from .core.patterns import PATTERNS
 
 GROUPS = ("source", "importance", "sampling", "glyph", "slice", "animation", "output")
-SOURCES = ("VOLUME", "IMAGE", "STACK")
+SOURCES = ("VOLUME", "IMAGE", "STACK", "FILE")
 ALL_SOURCES = SOURCES
 MAX_COUNT = 2**31 - 1       # Blender indexes a mesh's vertices with 32-bit ints; memory: budget
 
@@ -181,7 +181,10 @@ SETTINGS: tuple = (
             items=_items(("VOLUME", "Volume", "The active volume object (an OpenVDB grid)"),
                          ("IMAGE", "Image", "An image as a 2D importance on a plane"),
                          ("STACK", "Slice stack", "A folder of image slices as a 3D volume "
-                          "(CT, microscopy)")),
+                          "(CT, microscopy)"),
+                         ("FILE", "File", "A scientific volume file, read by its content: an "
+                          "MRC/CCP4 map, NIfTI, a TIFF stack, a DICOM series (a file of it, or "
+                          "its folder), VTK .vti, or a .vdb")),
             build=True, cli=None),      # the CLI chooses by --volume / --object / --image / --stack
     Setting("grid", "source", "str", "density", "Grid", "The float grid to scatter from",
             build=True, sources=("VOLUME",)),
@@ -217,6 +220,10 @@ SETTINGS: tuple = (
     Setting("top_down", "source", "bool", False, "First slice on top",
             "The first slice is the top of the volume (scanners often run head to foot)",
             build=True, sources=("STACK",)),
+    Setting("file_path", "source", "path", "", "File", "The volume file (MRC/CCP4 .map/.mrc, "
+            "NIfTI .nii/.nii.gz, TIFF/OME-TIFF, DICOM, VTK .vti, .vdb) or a DICOM series' "
+            "folder; the format is read from the file's content", subtype="FILE_PATH",
+            build=True, sources=("FILE",), cli=None),                        # CLI: --volume FILE
     Setting("downsample", "source", "int", 1, "Downsample",
             "Average blocks of this many voxels per axis (for grids over the memory budget)",
             min=1, max=64, build=True),
@@ -260,6 +267,10 @@ SETTINGS: tuple = (
             "Relative L1 error the tree may make to save leaves (0 = exact)", min=0.0,
             soft_max=0.5, precision=3, build=True),
     # -- sampling: what is drawn from a built tree
+    Setting("unit_scale", "sampling", "float", 1.0, "Unit scale", "World units per unit of "
+            "a File source (its voxel sizes and origin: Angstrom for maps, mm for NIfTI and "
+            "DICOM), e.g. 0.001 for mm to m; it places the glyphs, the tree is kept", min=0.0,
+            min_exclusive=True, soft_min=1e-6, soft_max=10.0, precision=6, sources=("FILE",)),
     Setting("count", "sampling", "int", 5000, "Count", "Exact number of glyphs", min=1,
             max=MAX_COUNT, soft_max=1_000_000),
     Setting("budget", "sampling", "float", 0.0, "Memory budget", "GiB a scatter may use: grids "

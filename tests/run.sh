@@ -25,6 +25,8 @@ for env in $envs; do
   venv=".venv-test-$env"
   [ -x "$venv/bin/python" ] || "$py" -m venv "$venv"
   "$venv/bin/python" -m pip install -q --upgrade "${spec[@]}" pytest hypothesis scipy
+  # the scientific volume readers' libraries, from the wheels the extension bundles (offline)
+  "$venv/bin/python" -m pip install -q --no-deps ptree_addon/wheels/*.whl
   echo "== $env: numpy $("$venv/bin/python" -c 'import numpy; print(numpy.__version__)') =="
   "$venv/bin/python" -m pytest -q -p no:cacheprovider tests "$@"
 done

@@ -31,6 +31,47 @@ def grid_list(obj):
     return _grid_cache[key]
 
 
+_file_cache = {}
+
+
+def file_info(path: str):
+    """``(info, error)`` for a FILE source's path: its format and header (io.formats.inspect),
+    cached per path and modification stamp, so drawing reads no voxels and a DICOM folder's
+    headers are read once."""
+    from ..io import formats
+    try:
+        st = os.stat(path)
+    except OSError as e:
+        return None, f"cannot open it: {e.strerror or e}"
+    key = (path, st.st_mtime_ns, st.st_size)
+    if key not in _file_cache:
+        try:
+            _file_cache[key] = (formats.inspect(path), "")
+        except Exception as e:       # drawing must never fail: the scatter says it again
+            _file_cache[key] = (None, str(e).replace(f" (file {path!r})", ""))
+        if len(_file_cache) > 32:
+            _file_cache.pop(next(iter(_file_cache)))
+    return _file_cache[key]
+
+
+def draw_file_source(col, p) -> None:
+    """The File source: its path, the format read from its content, the voxel grid, units and
+    axes, and the unit scale."""
+    from ..io import formats
+    col.prop(p, "file_path")
+    if p.file_path:
+        info, error = file_info(os.path.normpath(bpy.path.abspath(p.file_path)))
+        if info is None:
+            col.label(text=error[:200], icon='ERROR')
+        else:
+            col.label(text=formats.describe(info), icon='FILE_VOLUME')
+            if info.get("axes"):
+                col.label(text="Axes: " + info["axes"])
+            for note in info.get("notes", [])[:3]:
+                col.label(text=note[:200], icon='INFO')
+    col.prop(p, "unit_scale")
+
+
 class _Sidebar:
     bl_space_type = 'VIEW_3D'
     bl_region_type = 'UI'
@@ -74,11 +115,13 @@ class PTREE_PT_scatter_glyphs(_Sidebar, bpy.types.Panel):
             col.prop(p, "image_plane")
             if p.image_plane == "UV":
                 col.prop(p, "image_object")
-        else:
+        elif p.source == "STACK":
             col.prop(p, "stack_folder")
             col.prop(p, "channel")
             col.prop(p, "voxel_size")
             col.prop(p, "top_down")
+        else:
+            draw_file_source(col, p)
 
         col = layout.column()
         col.prop(p, "importance")

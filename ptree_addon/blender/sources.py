@@ -69,6 +69,8 @@ def resolve(context, v: dict, volume_object=None, frame=None) -> Source:
         return _image(v, settings_key)
     if kind == "STACK":
         return _stack(v, settings_key)
+    if kind == "FILE":
+        return _file(context, v, settings_key, frame)
     raise SourceError(f"unknown source kind {kind!r}")
 
 
@@ -134,3 +136,56 @@ def _stack(v, settings_key) -> Source:
     # identity by folder name, so a .blend that stores the folder relative to itself
     # still replaces its own output after a move
     return Source("STACK", label, f"STACK:{label}", key, read, None)
+
+def file_label(path: str) -> str:
+    """What a FILE source's output is named after: the file without its extension(s), or the
+    DICOM series' folder."""
+    base = os.path.basename(os.path.normpath(path))
+    for ext in (".nii.gz", ".map.gz", ".mrc.gz", ".ome.tiff", ".ome.tif"):
+        if base.lower().endswith(ext):
+            return base[:-len(ext)] or base
+    return os.path.splitext(base)[0] or base or "volume"
+
+
+def file_frame(path: str, fmt: str, frame: int) -> Optional[int]:
+    """The volume a scene frame reads from a file with several (a 4D NIfTI, a TIFF with a time
+    axis): frame 1 reads the first, as Blender's volume sequences do, and frames before or past
+    the ends hold the first or last (Blender's default, Extend); None for a single volume."""
+    from ..io import formats
+    n = formats.frame_count(path, fmt)
+    if n <= 1:
+        return None
+    return min(max(int(frame) - 1, 0), n - 1)
+
+
+def _file(context, v, settings_key, frame=None) -> Source:
+    """A volume file read by its content (io.formats): MRC/CCP4, NIfTI, TIFF, DICOM, .vti, .vdb.
+    Placed by the file's own affine, times the unit scale (the placement, so a new scale
+    reuses the tree)."""
+    from ..io import formats
+    if not v["file_path"]:
+        raise SourceError("choose a volume file (or a DICOM series' folder) in the Scatter "
+                          "glyphs panel")
+    path = os.path.normpath(bpy.path.abspath(v["file_path"]))
+    fmt = formats.detect(path)
+    if fmt == "stack":
+        raise SourceError(f"{path!r} is a folder of image slices: choose the source Slice "
+                          "stack for it")
+    scene_frame = context.scene.frame_current if frame is None else int(frame)
+    index = file_frame(path, fmt, scene_frame)
+    # a DICOM series is its folder: a slice added or replaced changes the folder's stamp
+    folder = path if os.path.isdir(path) else os.path.dirname(path)
+    key = ("FILE", path, fmt, _stamp(path), _stamp(folder) if fmt == "dicom" else None,
+           index) + settings_key
+    label = file_label(folder if fmt == "dicom" and os.path.isdir(path) else path)
+    scale = float(v["unit_scale"])
+
+    def read():
+        g = formats.read(path, fmt=fmt, frame=index, downsample=int(v["downsample"]),
+                         budget=memory.budget_bytes(v["budget"]))
+        # the file's own placement; the unit scale is applied on top (placement below)
+        g.meta["index_to_object"] = g.index_to_world.copy()
+        g.index_to_world = np.diag([scale, scale, scale, 1.0]) @ g.index_to_world
+        return g
+    return Source("FILE", label, f"FILE:{label}", key, read, None,
+                  placement=lambda: np.diag([scale, scale, scale, 1.0]))

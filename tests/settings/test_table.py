@@ -115,7 +115,7 @@ def test_every_cli_row_is_an_option_of_the_batch_parser():
             assert set(s.options) <= strings, s.name
     # the rows kept out of the CLI are exactly these, each with its own CLI form
     assert {s.name for s in table.SETTINGS if not s.options} == {
-        "source", "image", "stack_folder", "use_clamp", "clamp_low", "clamp_high",
+        "source", "image", "stack_folder", "file_path", "use_clamp", "clamp_low", "clamp_high",
         "slice_axis", "slice_position", "slice_live", "glyph_size_auto", "animate"}
 
 

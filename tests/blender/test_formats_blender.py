@@ -1,0 +1,203 @@
+"""The File source in Blender: scientific volumes (MRC/CCP4, NIfTI, TIFF, DICOM, .vti) through
+the panel's settings, the operator, the batch CLI's ``--volume FILE`` and the installed
+extension zip, whose bundled wheels must be what reads them."""
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+mrcfile = pytest.importorskip("mrcfile", reason="tests/run.sh installs the bundled wheels")
+
+from ptree_addon.io import formats  # noqa: E402
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.join(ROOT, "tests", "io"))
+import test_formats as tf  # noqa: E402
+
+
+def run_py(args, tmp_path, timeout=300):
+    env = dict(os.environ, BLENDER_USER_RESOURCES=str(tmp_path / "blender-user"),
+               PYTHONPATH=ROOT)
+    return subprocess.run([sys.executable] + args, cwd=ROOT, env=env, capture_output=True,
+                          text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def plume_map(tmp_path_factory):
+    """The plume as a cryo-EM-like map: columns along Z, rows along X, sections along Y, with
+    an origin (Angstrom)."""
+    sys.path.insert(0, ROOT)
+    from blend_examples.make_examples import plume_fields
+    d, _, h, o = plume_fields((16, 18, 24))
+    path = tmp_path_factory.mktemp("map") / "plume.map"
+    tf.write_mrc(path, np.ascontiguousarray(d.transpose(1, 0, 2)), voxel=(h, h, h),
+                 axes=(3, 1, 2), origin=tuple(float(c) for c in o))
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def registered():
+    import ptree_addon
+    if not hasattr(bpy.types.Scene, "ptree"):
+        ptree_addon.register()
+    yield
+    if hasattr(bpy.types.Scene, "ptree"):
+        ptree_addon.unregister()
+
+
+@pytest.fixture
+def addon(registered):
+    from ptree_addon import pipeline
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    pipeline.CACHE.clear()
+    yield bpy.context
+
+
+def _glyph_positions(obj):
+    co = np.empty(3 * len(obj.data.vertices), np.float32)
+    obj.data.vertices.foreach_get("co", co)
+    return co.reshape(-1, 3).astype(np.float64) @ np.array(obj.matrix_world)[:3, :3].T + \
+        np.array(obj.matrix_world)[:3, 3]
+
+
+def _outputs():
+    return [o for o in bpy.data.objects if o.get("ptree_output")]
+
+
+def _in_data(g, world):
+    inv = np.linalg.inv(g.index_to_world)
+    x = (np.c_[world, np.ones(len(world))] @ inv.T)[:, :3]
+    j = np.clip(np.floor(x).astype(int), 0, np.array(g.shape) - 1)
+    return g.values[j[:, 0], j[:, 1], j[:, 2]] > 0
+
+
+def test_file_source_scatters_a_map_and_a_new_unit_scale_keeps_the_tree(addon, plume_map):
+    p = addon.scene.ptree
+    p.source = "FILE"
+    p.file_path = plume_map
+    assert bpy.ops.ptree.scatter_glyphs(count=800, orient="GRADIENT") == {'FINISHED'}
+    (obj,) = _outputs()
+    assert obj.get("ptree_source") == "FILE:plume"
+    g = formats.read(plume_map)
+    world = _glyph_positions(obj)
+    assert len(world) == 800 and np.all(_in_data(g, world))
+    # mm -> m style rescale: the same glyphs, ten times closer to the origin, tree from cache
+    p.unit_scale = 0.1
+    assert bpy.ops.ptree.scatter_glyphs(count=800, orient="GRADIENT") == {'FINISHED'}
+    assert p.stat_cached
+    (obj,) = _outputs()
+    np.testing.assert_allclose(_glyph_positions(obj), 0.1 * world, rtol=1e-5, atol=1e-6)
+
+
+def test_file_source_bad_file_leaves_the_scene_as_it_was(addon, tmp_path):
+    bad = tmp_path / "broken.map"
+    bad.write_bytes(b"not a map at all" * 100)
+    p = addon.scene.ptree
+    p.source = "FILE"
+    p.file_path = str(bad)
+    before = set(bpy.data.objects.keys())
+    with pytest.raises(RuntimeError) as e:
+        bpy.ops.ptree.scatter_glyphs(count=100)
+    assert "broken.map" in str(e.value)
+    assert set(bpy.data.objects.keys()) == before
+
+
+def test_file_source_4d_nifti_reads_the_scene_frame(addon, tmp_path):
+    nib = pytest.importorskip("nibabel")
+    v = np.zeros((8, 8, 8, 3), np.float32)
+    for t in range(3):              # a blob in a different corner per time point
+        v[t * 2:t * 2 + 2, 1:3, 1:3, t] = 1.0
+    path = str(tmp_path / "four.nii")
+    nib.save(nib.Nifti1Image(v, np.eye(4)), path)
+    p = addon.scene.ptree
+    p.source = "FILE"
+    p.file_path = path
+    for frame, t in ((1, 0), (3, 2), (9, 2)):        # frame 1 is the first volume; past the end
+        addon.scene.frame_set(frame)
+        assert bpy.ops.ptree.scatter_glyphs(count=200, orient="NONE") == {'FINISHED'}
+        (obj,) = _outputs()
+        world = _glyph_positions(obj)
+        # index space = world (identity affine, voxel centres at integers)
+        x = world[:, 0] + 0.5
+        assert np.all((x >= 2 * t) & (x <= 2 * t + 2)), (frame, x.min(), x.max())
+
+
+def test_batch_volume_reads_a_map_by_its_content(tmp_path, plume_map):
+    out = tmp_path / "map.blend"
+    r = run_py(["-m", "ptree_addon.batch", "--volume", plume_map, "--count", "700",
+                "--orient", "NONE", "--out", str(out)], tmp_path)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
+    assert "MRC/CCP4 map, 16x18x24" in r.stdout and "700 glyphs" in r.stdout
+    code = f"""
+import bpy, numpy as np, os
+bpy.ops.wm.open_mainfile(filepath={str(out)!r})
+o = [o for o in bpy.data.objects if o.get("ptree_output")][0]
+co = np.empty(3 * len(o.data.vertices), np.float32); o.data.vertices.foreach_get("co", co)
+np.save({str(tmp_path / "co.npy")!r}, co.reshape(-1, 3) @ np.array(o.matrix_world)[:3, :3].T
+        + np.array(o.matrix_world)[:3, 3])
+os._exit(0)
+"""
+    r = run_py(["-c", code], tmp_path)
+    assert r.returncode == 0, r.stderr[-2000:]
+    world = np.load(tmp_path / "co.npy").astype(np.float64)
+    assert len(world) == 700 and np.all(_in_data(formats.read(plume_map), world))
+
+
+def test_batch_volume_refuses_an_unknown_file_naming_it(tmp_path):
+    junk = tmp_path / "junk.dat"
+    junk.write_bytes(b"\x00" * 4096)
+    r = run_py(["-m", "ptree_addon.batch", "--volume", str(junk), "--count", "10"], tmp_path)
+    assert r.returncode == 1, r.stderr
+    assert "junk.dat" in r.stderr and "not a volume file" in r.stderr
+
+
+_ONLY_BUNDLED = '''
+import importlib.abc, importlib.machinery, os, sys
+USER = os.environ["BLENDER_USER_RESOURCES"]
+LIBS = {"mrcfile", "nibabel", "tifffile", "pydicom"}
+class OnlyBundled(importlib.abc.MetaPathFinder):
+    """The format libraries may come only from the extension's installed wheels (under the
+    Blender user folder), never from this Python's own site-packages."""
+    def find_spec(self, name, path, target=None):
+        if name in LIBS:
+            spec = importlib.machinery.PathFinder.find_spec(
+                name, [p for p in sys.path if p.startswith(USER)])
+            if spec is None:
+                raise ModuleNotFoundError(f"{name} is not installed from the extension")
+            return spec
+        return None
+sys.meta_path.insert(0, OnlyBundled())
+'''
+
+
+def test_extension_zip_reads_a_map_through_its_bundled_wheel(tmp_path, plume_map):
+    """Install from Disk (offline) of the built zip; the installed add-on reads an MRC map with
+    the mrcfile the zip carries, and scatters it."""
+    sys.path.insert(0, os.path.join(ROOT, ".ci"))
+    import build_extension
+    zip_path = build_extension.build(str(tmp_path / "dist"))
+    code = _ONLY_BUNDLED + f"""
+import bpy
+bpy.ops.wm.read_factory_settings(use_empty=True)
+assert "mrcfile" not in sys.modules
+r = bpy.ops.extensions.package_install_files(filepath={zip_path!r}, repo="user_default",
+                                              enable_on_install=True)
+assert r == {{'FINISHED'}}, r
+assert "mrcfile" not in sys.modules       # installed, not imported: nothing read yet
+p = bpy.context.scene.ptree
+p.source = "FILE"; p.file_path = {plume_map!r}
+assert bpy.ops.ptree.scatter_glyphs(count=321, orient="NONE") == {{'FINISHED'}}
+import mrcfile
+print("MRCFILE", mrcfile.__version__, mrcfile.__file__)
+o = [o for o in bpy.data.objects if o.get("ptree_output")][0]
+print("GLYPHS", len(o.data.vertices))
+sys.stdout.flush()
+os._exit(0 if mrcfile.__file__.startswith(USER) else 3)
+"""
+    r = run_py(["-c", code], tmp_path)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert "GLYPHS 321" in r.stdout and "MRCFILE 1.5.4" in r.stdout
+    assert str(tmp_path / "blender-user") in r.stdout
