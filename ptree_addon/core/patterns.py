@@ -6,6 +6,7 @@ a seed gives the same points on every machine and every numpy line.
 """
 from __future__ import annotations
 
+import functools
 import os
 
 import numpy as np
@@ -155,7 +156,15 @@ def _parity(x: int) -> int:
     return bin(x).count("1") & 1
 
 
-def sobol_direction_numbers(d: int, seed: int | None, scramble: bool = True) -> np.ndarray:
+def sobol_direction_numbers(d: int, seed: int | None, scramble: bool = True):
+    """The scrambled generating matrices of ``_sobol_matrices``, memoised: building them is a
+    Python loop of a few thousand parity steps (2-5 ms), paid once per (d, seed) instead of per
+    scatter. Read-only arrays, so a caller cannot spoil the cache."""
+    return _sobol_matrices(int(d), None if seed is None else int(seed), bool(scramble))
+
+
+@functools.lru_cache(maxsize=64)
+def _sobol_matrices(d: int, seed: int | None, scramble: bool):
     """(d, 32) uint64 generating-matrix columns with 52 output digits, optionally scrambled.
 
     The scramble is Matousek's random linear matrix scramble (a random lower-triangular binary
@@ -194,6 +203,8 @@ def sobol_direction_numbers(d: int, seed: int | None, scramble: bool = True) -> 
             colv = new
             shifts[dim] = _splitmix64(key ^ 0xA5A5A5A5A5A5A5A5) >> (64 - B)
         cols[dim] = colv
+    cols.flags.writeable = False
+    shifts.flags.writeable = False
     return cols, shifts
 
 
