@@ -201,3 +201,41 @@ os._exit(0 if mrcfile.__file__.startswith(USER) else 3)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert "GLYPHS 321" in r.stdout and "MRCFILE 1.5.4" in r.stdout
     assert str(tmp_path / "blender-user") in r.stdout
+
+
+def _real_blender_reason():
+    import importlib.util
+    spec = importlib.util.spec_from_file_location(
+        "_ptree_real_blender", os.path.join(ROOT, "tests", "blender", "test_real_blender.py"))
+    rb = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(rb)
+    return rb.REASON, rb.TOOL
+
+
+def test_real_blender_installs_the_zip_and_reads_every_format(tmp_path, plume_map):
+    """Debian's Blender 5.2 (Python 3.14, numpy 2): the zip's wheels install and import there,
+    a map scatters with the File source, and a file of every format reads."""
+    reason, tool = _real_blender_reason()
+    if reason:
+        pytest.skip(reason)
+    nib = pytest.importorskip("nibabel")
+    tifffile = pytest.importorskip("tifffile")
+    sys.path.insert(0, os.path.join(ROOT, ".ci"))
+    import build_extension
+    zip_path = build_extension.build(str(tmp_path / "dist"))
+    v = tf.blob((10, 12, 14))
+    nii = str(tmp_path / "v.nii.gz")
+    nib.save(nib.Nifti1Image(v, tf.sheared_affine()), nii)
+    tif = str(tmp_path / "v.ome.tif")
+    tifffile.imwrite(tif, (v.transpose(2, 1, 0) * 1000).astype(np.uint16),
+                     metadata={"axes": "ZYX", "PhysicalSizeX": 0.5})
+    vti = tf.write_vti(tmp_path / "v.vti", v, encoding="base64", compress=True)
+    tf.write_series(str(tmp_path / "dcm"), (v.transpose(2, 1, 0) * 1000).astype(np.uint16),
+                    *tf.oblique()[:2], 2.0 * tf.oblique()[2], [0, 0, 0], 0.8, 0.8)
+    r = subprocess.run([tool, "blender", "-b", "--factory-startup", "-P",
+                        "tests/blender/realblender_formats_check.py", "--", zip_path,
+                        plume_map, nii, tif, vti, str(tmp_path / "dcm")],
+                       cwd=ROOT, capture_output=True, text=True, timeout=600)
+    print(r.stdout[-4000:])
+    assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-2000:]
+    assert "FAILURES []" in r.stdout and "python 3.14" in r.stdout
