@@ -35,8 +35,9 @@ from .regions import draw_until
 BITS = np.array([[(c >> 2) & 1, (c >> 1) & 1, c & 1] for c in range(8)], dtype=np.float64)
 EDGES = np.array([(c, c | (1 << (2 - a))) for a in range(3) for c in range(8)
                   if not c & (1 << (2 - a))])                          # (12, 2)
+EDGE_AXIS = np.repeat(np.arange(3), 4)                                  # the axis of each edge
 _GAUSS = {1: (3, 2), 2: (4, 4)}       # Gauss points in (u, v) exact for degree 3 and 6
-_CHUNK = 1 << 15
+_CHUNK = 1 << 16
 
 
 class PlaneError(PTreeError):
@@ -100,30 +101,43 @@ def cut_cells(shape, o, normal, order: int) -> np.ndarray:
 
 
 def _polygons(lo, hi, o, normal, D):
-    """Plane x cell polygons, fanned: (m, 10, 3, 3) triangle vertices in index space and their
-    (m, 10) world areas (0 for no triangle)."""
-    corners = lo[:, None, :] + BITS[None] * (hi - lo)[:, None, :]       # (m, 8, 3)
-    h = (corners - o) @ normal
-    h0, h1 = h[:, EDGES[:, 0]], h[:, EDGES[:, 1]]
+    """Plane x cell polygons, fanned into triangles: (T, 3, 3) vertices in index space, their
+    (T,) world areas (all > 0) and (T,) the row of the cell each lies in. Everything is linear
+    in the corners, so per cell only the corner values of h (signed distance) and of the plane
+    coordinates (a, b) are formed; 3D points only for the triangles' vertices."""
+    w = hi - lo
+    h = ((lo - o) @ normal)[:, None] + (w * normal) @ BITS.T              # (m, 8)
+    base = (lo - o) @ D.T                                                 # (m, 2)
+    ca = base[:, :1] + (w * D[0]) @ BITS.T                                # (m, 8) plane a
+    cb = base[:, 1:] + (w * D[1]) @ BITS.T                                # (m, 8) plane b
+    e0, e1 = EDGES[:, 0], EDGES[:, 1]
+    h0, h1 = h[:, e0], h[:, e1]
     cross = (h0 <= 0) != (h1 <= 0)
     with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(cross, h0 / (h0 - h1), 0.0)
-    c0, c1 = corners[:, EDGES[:, 0]], corners[:, EDGES[:, 1]]
-    pts = c0 + t[..., None] * (c1 - c0)                                 # (m, 12, 3)
-    ab = (pts - o) @ D.T                                                # (m, 12, 2) world
+        t = np.where(cross, h0 / (h0 - h1), 0.0)                          # (m, 12)
+    pa = ca[:, e0] + t * (ca[:, e1] - ca[:, e0])
+    pb = cb[:, e0] + t * (cb[:, e1] - cb[:, e0])
     cnt = cross.sum(1)
-    centre = (ab * cross[..., None]).sum(1) / np.maximum(cnt, 1)[:, None]
-    ang = np.arctan2(ab[..., 1] - centre[:, None, 1], ab[..., 0] - centre[:, None, 0])
+    inv = 1.0 / np.maximum(cnt, 1)
+    ma, mb = (pa * cross).sum(1) * inv, (pb * cross).sum(1) * inv
+    ang = np.arctan2(pb - mb[:, None], pa - ma[:, None])
     ang[~cross] = np.inf
-    order = np.argsort(ang, axis=1, kind="stable")
-    pts = np.take_along_axis(pts, order[..., None], 1)
-    ab = np.take_along_axis(ab, order[..., None], 1)
-    u, v = ab[:, 1:11] - ab[:, :1], ab[:, 2:12] - ab[:, :1]
-    area = 0.5 * np.abs(u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0])
-    area[np.arange(1, 11)[None, :] + 1 >= cnt[:, None]] = 0.0
-    tri = np.stack([np.broadcast_to(pts[:, :1], (pts.shape[0], 10, 3)), pts[:, 1:11],
-                    pts[:, 2:12]], axis=2)                              # (m, 10, 3, 3)
-    return tri, area
+    order = np.argsort(ang, axis=1)
+    # the fan (0, i, i + 1) of each polygon, only where it has a triangle
+    cell, i = np.nonzero(np.arange(2, 12)[None, :] < cnt[:, None])
+    k = [order[cell, 0], order[cell, i + 1], order[cell, i + 2]]
+    ua, ub = pa[cell, k[1]] - pa[cell, k[0]], pb[cell, k[1]] - pb[cell, k[0]]
+    va, vb = pa[cell, k[2]] - pa[cell, k[0]], pb[cell, k[2]] - pb[cell, k[0]]
+    area = 0.5 * np.abs(ua * vb - ub * va)
+    keep = area > 0
+    cell, k = cell[keep], [kk[keep] for kk in k]
+    axis = EDGE_AXIS
+    tri = np.empty((cell.size, 3, 3))
+    for j, kk in enumerate(k):                 # the edge's start corner + t along its axis
+        p = lo[cell] + BITS[e0[kk]] * w[cell]
+        p[np.arange(cell.size), axis[kk]] += t[cell, kk] * w[cell, axis[kk]]
+        tri[:, j] = p
+    return tri, area[keep], cell
 
 
 def _gauss(order: int):
@@ -153,46 +167,61 @@ class Plane:
         D = np.linalg.pinv(np.stack([p, q], axis=1))                   # index -> (a, b)
         shape = np.array(tree.shape)
         cells = cut_cells(shape, o, normal, self.order)
+        if cells.shape[0] == 0:
+            raise PlaneError("the plane does not cut the volume: move or turn the plane object "
+                             "into the volume's box")
+        # the cells' densities (order 0) or envelopes first: empty space costs no polygons
+        bound, taps = self._bounds(cells)
+        full = bound > 0
+        if not full.any():
+            raise PlaneError("the plane meets the volume only where the glyph density is 0: "
+                             "move it through the data")
+        cells, bound = cells[full], bound[full]
+        taps = taps[full] if taps is not None else None
         br = [breaks(n, self.order) for n in shape]
         tris, areas, owner = [], [], []
         for s in range(0, cells.shape[0], _CHUNK):
             idx = cells[s:s + _CHUNK]
             lo = np.stack([br[a][idx[:, a]] for a in range(3)], axis=1)
             hi = np.stack([br[a][idx[:, a] + 1] for a in range(3)], axis=1)
-            tri, area = _polygons(lo, hi, o, normal, D)
-            keep = area > 0
-            tris.append(tri[keep])
-            areas.append(area[keep])
-            owner.append(np.nonzero(keep)[0] + s)
-        self.tri = np.concatenate(tris) if tris else np.zeros((0, 3, 3))
-        self.area = np.concatenate(areas) if areas else np.zeros(0)
-        used, self.cell_of = np.unique(np.concatenate(owner) if owner else
-                                       np.zeros(0, np.int64), return_inverse=True)
+            tri, area, row = _polygons(lo, hi, o, normal, D)
+            tris.append(tri)
+            areas.append(area)
+            owner.append(row + s)
+        self.tri = np.concatenate(tris)
+        self.area = np.concatenate(areas)
+        used, self.cell_of = np.unique(np.concatenate(owner), return_inverse=True)
         if self.area.size == 0:
-            raise PlaneError("the plane does not cut the volume: move or turn the plane object "
-                             "into the volume's box")
-        self.cells = cells[used]
+            raise PlaneError("the plane only touches the volume's density (no area): move it "
+                             "through the data")
+        self.cells, self.bound = cells[used], bound[used]
+        self.taps = taps[used] if taps is not None else None
         self.lo = np.stack([br[a][self.cells[:, a]] for a in range(3)], axis=1)
         self.hi = np.stack([br[a][self.cells[:, a] + 1] for a in range(3)], axis=1)
+        self.mass = self.bound[self.cell_of] * self.area if self.order == 0 else \
+            self._exact_masses()
         self._weigh()
 
-    def _weigh(self):
+    def _bounds(self, cells):
+        """Per cell: the density (order 0: constant on the voxel) or the largest voxel density
+        reaching it (orders 1, 2: a bound, the B-spline weights sum to 1), and the taps."""
         tree, order = self.tree, self.order
         if order == 0:
-            self.bound = tree.density(0.5 * (self.lo + self.hi))          # per cell
-            self.mass = self.bound[self.cell_of] * self.area
-        else:
-            shape = np.array(tree.shape)
-            reach = np.arange(-1, 1) if order == 1 else np.arange(-1, 2)
-            offs = np.stack(np.meshgrid(reach, reach, reach, indexing="ij"), -1).reshape(-1, 3)
-            # break cell k reaches voxels k-1, k (order 1) or k-1 .. k+1 (order 2); a tap past a
-            # face is the mirrored voxel, i.e. the face voxel itself
-            taps = np.clip(self.cells[:, None, :] + offs[None], 0, shape - 1)
-            flat = np.ravel_multi_index(tuple(taps.reshape(-1, 3).T), tuple(shape))
-            uniq, inv = np.unique(flat, return_inverse=True)
-            centres = np.stack(np.unravel_index(uniq, tuple(shape)), axis=1) + 0.5
-            self.bound = tree.density(centres)[inv].reshape(taps.shape[:2]).max(1)
-            self.mass = self._exact_masses()
+            return tree.density(cells + 0.5), None
+        shape = np.array(tree.shape)
+        reach = np.arange(-1, 1) if order == 1 else np.arange(-1, 2)
+        offs = np.stack(np.meshgrid(reach, reach, reach, indexing="ij"), -1).reshape(-1, 3)
+        # break cell k reaches voxels k-1, k (order 1) or k-1 .. k+1 (order 2); a tap past a
+        # face is the mirrored voxel, i.e. the face voxel itself
+        taps = np.clip(cells[:, None, :] + offs[None], 0, shape - 1)
+        flat = np.ravel_multi_index(tuple(taps.reshape(-1, 3).T), tuple(shape))
+        uniq, inv = np.unique(flat, return_inverse=True)
+        centres = np.stack(np.unravel_index(uniq, tuple(shape)), axis=1) + 0.5
+        r = order + 1
+        taps = tree.density(centres)[inv].reshape((-1, r, r, r))
+        return taps.reshape(taps.shape[0], -1).max(1), taps
+
+    def _weigh(self):
         self.envelope = self.bound[self.cell_of] * self.area
         self.total = float(self.mass.sum())
         if not self.total > 0:
@@ -207,9 +236,22 @@ class Plane:
             t = self.tri[s:s + _CHUNK]
             x = (t[:, None, 0] + xi[None, :, None] * (t[:, None, 1] - t[:, None, 0])
                  + eta[None, :, None] * (t[:, None, 2] - t[:, None, 0]))
-            g = self.tree.density(x.reshape(-1, 3), order=self.order).reshape(x.shape[:2])
+            c = np.repeat(self.cell_of[s:s + _CHUNK], xi.size)
+            g = self.smooth(x.reshape(-1, 3), c).reshape(x.shape[:2])
             out[s:s + _CHUNK] = 2.0 * self.area[s:s + _CHUNK] * (g @ w)
         return out
+
+    def smooth(self, x, c) -> np.ndarray:
+        """The reconstruction of order 1 or 2 at points ``x`` of cells ``c``: the cell's taps
+        (the voxel densities reaching it, mirrored at the faces) times their B-spline weights,
+        one polynomial per cell: ``tree.density(x, order)``, without a descent per tap."""
+        t = x - self.cells[c]
+        if self.order == 1:        # cell k spans [k - 1/2, k + 1/2]: taps k - 1, k (tents)
+            s = t + 0.5
+            w = np.stack([1.0 - s, s], axis=-1)
+        else:                      # cell k is voxel k: taps k - 1, k, k + 1 (quadratic)
+            w = np.stack([0.5 * (1.0 - t) ** 2, 0.75 - (t - 0.5) ** 2, 0.5 * t ** 2], axis=-1)
+        return np.einsum("mi,mj,mk,mijk->m", w[:, 0], w[:, 1], w[:, 2], self.taps[c])
 
     @property
     def support_area(self) -> float:
@@ -258,7 +300,7 @@ class Plane:
 
     def _propose(self, u):
         x, c = self._points(u)
-        g = self.tree.density(x, order=self.order)
+        g = self.smooth(x, c)
         return np.c_[x, g / self.total], u[:, 2] * self.bound[c] < g
 
 
