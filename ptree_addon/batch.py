@@ -159,6 +159,8 @@ def cli_values(args) -> dict:
             v[row.name] = tuple(row.check(given)) if row.kind == "vector" else given
     if args.clamp is not None:
         v.update(use_clamp=True, clamp_low=args.clamp[0], clamp_high=args.clamp[1])
+    if v["region_object"] and args.region is None:
+        v["region"] = "OBJECT"                # --region-object NAME: inside its box
     if args.slice:
         v["slice_axis"], v["slice_position"] = args.slice
     if args.glyph_size is not None:

@@ -223,3 +223,41 @@ def test_region_refusals_say_why(scene, tmp_path, kwargs, match):
     with pytest.raises(RuntimeError, match=match):
         bpy.ops.ptree.scatter_glyphs(count=100, **kwargs)
     assert not outputs()
+
+
+def test_batch_plane_object_and_region_object(scene, tmp_path):
+    import os
+    import subprocess
+    import sys
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    v = two_blobs()
+    volume_object(tmp_path, v)
+    c = 0.3 * np.array(v.shape) * VOXEL
+    _empty("Plane", Matrix.Translation(c) @ Matrix.Rotation(np.radians(30), 4, 'X'))
+    _empty("Box", Matrix.Translation(c), size=0.3)
+    blend = str(tmp_path / "scene.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=blend)
+    code = f"""
+import bpy, numpy as np, os, sys
+bpy.ops.wm.open_mainfile(filepath={blend!r})
+from ptree_addon import batch
+args = sys.argv[1:]
+code = batch.main(["--object", "Blobs", "--count", "300"] + args)
+out = [o for o in bpy.data.objects if o.get("ptree_output")][0]
+co = np.empty(3 * len(out.data.vertices), np.float32)
+out.data.vertices.foreach_get("co", co)
+p = co.reshape(-1, 3).astype(float)
+if "--plane-object" in args:
+    P = np.array(bpy.data.objects["Plane"].matrix_world)
+    far = np.abs((p - P[:3, 3]) @ P[:3, 2]).max()
+else:
+    far = np.abs(p - np.array(bpy.data.objects["Box"].location)).max() - 0.3
+print("RESULT", code, out["ptree_output"], len(p), far < 1e-5)
+os._exit(0)
+"""
+    env = dict(os.environ, PYTHONPATH=root, BLENDER_USER_RESOURCES=str(tmp_path / "user"))
+    for args, role in ((["--plane-object", "Plane"], "SLICE"), (["--region-object", "Box"],
+                                                                  "SCATTER")):
+        r = subprocess.run([sys.executable, "-c", code] + args, cwd=root, env=env,
+                           capture_output=True, text=True, timeout=300)
+        assert f"RESULT 0 {role} 300 True" in r.stdout, r.stdout[-2000:] + r.stderr[-2000:]
