@@ -129,25 +129,30 @@ def budget_check(shape, factor: int, budget, path: str, name: str = "",
         raise
 
 
-def dense_xyz(source, shape, factor: int, convert=None) -> np.ndarray:
-    """float32 C-order values of shape ``shape`` (x, y, z) from ``source``, anything indexed
-    ``source[x0:x1]`` along x (a numpy view, a memmap, nibabel's array proxy), converted one
-    slab of x planes at a time (``convert(slab)`` -> float array) and block-averaged by
-    ``factor``: the full-resolution float32 array never exists when ``factor`` > 1."""
+def dense_xyz(source, shape, factor: int, convert=None, axis: int = 0) -> np.ndarray:
+    """float32 C-order values of shape ``shape`` (x, y, z) from ``source``, anything indexed by
+    slices (a numpy view, a memmap, nibabel's array proxy), converted one slab of planes
+    across ``axis`` at a time (``convert(slab)`` -> float array; axis 2 suits data stored
+    x-fastest, as NIfTI is) and block-averaged by ``factor``: the full-resolution float32
+    array never exists when ``factor`` > 1."""
     shape = tuple(int(n) for n in shape)
-    step = factor if factor > 1 else max(1, (1 << 24) // max(1, shape[1] * shape[2]))
+    plane = max(1, int(np.prod(shape, dtype=np.int64)) // max(1, shape[axis]))
+    step = factor if factor > 1 else max(1, (1 << 22) // plane)
     down = tuple(-(-n // factor) for n in shape)
     out = np.empty(down, dtype=np.float32)
-    for x0 in range(0, shape[0], step):
-        x1 = min(shape[0], x0 + step)
-        slab = np.asarray(source[x0:x1])
+    for a0 in range(0, shape[axis], step):
+        a1 = min(shape[axis], a0 + step)
+        idx = [slice(None)] * 3
+        idx[axis] = slice(a0, a1)
+        slab = np.asarray(source[tuple(idx)])
         if convert is not None:
             slab = convert(slab)
         slab = np.asarray(slab, dtype=np.float32)
         if factor > 1:
-            out[x0 // factor] = _downsample(np.ascontiguousarray(slab), factor)[0]
+            idx[axis] = slice(a0 // factor, a0 // factor + 1)
+            out[tuple(idx)] = _downsample(np.ascontiguousarray(slab), factor)
         else:
-            out[x0:x1] = slab
+            out[tuple(idx)] = slab
     return out
 
 

@@ -82,19 +82,24 @@ def _number(ds, name, default, path):
 
 
 def _headers(pydicom, files, given):
-    """Every DICOM image header in ``files`` (no pixel data read), and what was skipped."""
+    """Every DICOM image header in ``files`` (no pixel data read), and how many files were
+    skipped. A file without the DICM preamble that pydicom cannot read either is not DICOM and
+    is skipped (unless it is the one given); one with the preamble that fails to parse is a
+    damaged slice: ``ReadError`` naming it, never a silent gap in the series."""
     out, skipped = [], 0
     for f in files:
         try:
-            ds = pydicom.dcmread(f, stop_before_pixels=True)
-        except pydicom.errors.InvalidDicomError:
-            if f == given:
-                raise ReadError("not a DICOM file (no DICM preamble)", f) from None
-            skipped += 1
-            continue
-        except common.DATA_ERRORS as e:
-            if f == given:
-                raise ReadError(f"not a readable DICOM file ({e})", f) from None
+            with open(f, "rb") as fh:
+                marked = looks_like(fh.read(132))
+        except OSError as e:
+            raise ReadError(f"cannot read the file: {e.strerror or e}", f) from None
+        try:
+            with common.reading(FMT, f, what="read the header of"):
+                ds = pydicom.dcmread(f, stop_before_pixels=True)
+                _ = "Rows" in ds
+        except ReadError:
+            if marked or f == given:
+                raise
             skipped += 1
             continue
         meta = getattr(ds, "file_meta", None)

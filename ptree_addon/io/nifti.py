@@ -123,17 +123,20 @@ def read_nifti(path, *, frame: Optional[int] = None, downsample: int = 1,
     proxy = img.dataobj
     ndim = len(img.shape)
 
-    class _Frame:      # x slabs of volume t, as (nx', ny, nz) arrays
-        def __getitem__(self, sl):
-            if ndim == 4 or ndim > 4:
-                idx = (sl, slice(None), slice(None), t) + (0,) * (ndim - 4)
-            else:
-                idx = (sl,) + (slice(None),) * (ndim - 1)
-            a = np.asarray(proxy[idx], dtype=np.float32)
-            return a.reshape((a.shape[0],) + spatial[1:])
+    class _Frame:      # z slabs of volume t (NIfTI stores x fastest: a z slab is one read)
+        def __getitem__(self, idx):
+            zs = idx[2]
+            if ndim >= 4:
+                key = (slice(None), slice(None), zs, t) + (0,) * (ndim - 4)
+            elif ndim == 3:
+                key = (slice(None), slice(None), zs)
+            else:           # a 2D image: one z plane
+                key = (slice(None),) * ndim
+            a = np.asarray(proxy[key], dtype=np.float32)
+            return a.reshape(spatial[:2] + (-1,))
 
     with common.reading(FMT, path, what="read the voxels of"):
-        values = common.dense_xyz(_Frame(), spatial, factor)
+        values = common.dense_xyz(_Frame(), spatial, factor, axis=2)
     meta = {"affine": _which_affine(hdr), "units": _units(hdr), "frames": frames,
             "dtype": str(dtype), "nifti_version": 2 if isinstance(
                 img, (nib.Nifti2Image, nib.Nifti2Pair)) else 1,

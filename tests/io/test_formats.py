@@ -287,6 +287,9 @@ def test_nifti_qform_only_nifti2_and_gzip(tmp_path):
     g2 = formats.read(p2)
     assert formats.detect(p2) == "nifti" and g2.meta["nifti_version"] == 2
     np.testing.assert_array_equal(g2.values, v)
+    from ptree_addon.io.grid import downsample
+    np.testing.assert_allclose(formats.read(p2, downsample=2).values, downsample(v, 2),
+                               rtol=1e-6)
     assert_scatter_in_data(g2)
 
 
@@ -806,28 +809,61 @@ def _mutate(data: bytes, rng) -> bytes:
     return bytes(b)
 
 
+FUZZ_CHILD = r"""
+import json, os, resource, sys
+import numpy as np
+sys.path.insert(0, {root!r}); sys.path.insert(0, {here!r})
+limit = {mem_mib} << 20
+resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+from test_formats import _mutate
+from ptree_addon.io import formats
+from ptree_addon.io.errors import ReadError
+src, n, seed = {src!r}, {n}, {seed}
+data = open(src, "rb").read()
+rng = np.random.RandomState(seed)
+out = {{"valid": 0, "ReadError": 0, "unnamed": 0, "other": []}}
+for case in range(n):
+    with open(src, "wb") as f:
+        f.write(_mutate(data, rng))
+    try:
+        g = formats.read(src, budget=256 << 20)
+        assert g.values.dtype == np.float32 and np.isfinite(g.values).all()
+        out["valid"] += 1
+    except ReadError as e:
+        out["ReadError"] += 1
+        if os.path.basename(src) not in str(e) and os.path.dirname(src) not in str(e):
+            out["unnamed"] += 1
+    except Exception as e:
+        out["other"].append(f"case {{case}}: {{type(e).__name__}}: {{e}}"[:300])
+with open(src, "wb") as f:
+    f.write(data)
+print("FUZZ " + json.dumps(out))
+"""
+
+
 @pytest.mark.parametrize("fmt", ["mrc", "nifti", "tiff", "vti", "dicom"])
 def test_fuzzed_files_read_or_raise_read_error(tmp_path, fmt):
-    """Damaged files of every format (bit flips, truncation, hostile header values, overwrites):
-    each reads or raises ReadError, under a small memory budget (no huge allocation)."""
+    """Damaged files of every format (bit flips, truncation, hostile header values, byte
+    overwrites), read in a child process under an address-space limit: each must read or raise
+    ReadError naming the file; never another exception, a crash (the child dying of a
+    signal) or a hang (the timeout). PTREE_FORMAT_FUZZ_CASES sets the cases per format (60);
+    PTREE_FUZZ_MEM_MIB the child's limit (2048)."""
     seeds = _seed_files(tmp_path)
-    src = seeds[fmt]
-    data = open(src, "rb").read()
-    rng = np.random.RandomState(sum(map(ord, fmt)))
-    outcomes = {"read": 0, "ReadError": 0}
     n = int(os.environ.get("PTREE_FORMAT_FUZZ_CASES", 60))
-    for case in range(n):
-        bad = _mutate(data, rng)
-        with open(src, "wb") as f:
-            f.write(bad)
-        try:
-            g = formats.read(src, budget=64 << 20)
-            assert np.all(np.isfinite(g.values)) and g.values.dtype == np.float32
-            outcomes["read"] += 1
-        except ReadError as e:
-            assert os.path.basename(src) in str(e) or os.path.dirname(src) in str(e), str(e)
-            outcomes["ReadError"] += 1
-    with open(src, "wb") as f:
-        f.write(data)
-    assert sum(outcomes.values()) == n
-    formats.read(src)                    # the seed itself still reads
+    code = FUZZ_CHILD.format(root=ROOT, here=os.path.dirname(os.path.abspath(__file__)),
+                             mem_mib=int(os.environ.get("PTREE_FUZZ_MEM_MIB", 2048)),
+                             src=seeds[fmt], n=n, seed=sum(map(ord, fmt)))
+    try:
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                           timeout=60 + 2 * n, env=dict(os.environ, PYTHONPATH=ROOT))
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"{fmt}: the fuzz child hung")
+    assert r.returncode == 0, f"{fmt}: the child died ({r.returncode}): {r.stderr[-2000:]}"
+    import json
+    out = json.loads(next(l for l in r.stdout.splitlines() if l.startswith("FUZZ "))[5:])
+    print(f"| {fmt} | {n} | {out['ReadError']} ReadError | {out['valid']} valid | "
+          f"{len(out['other'])} other | 0 crashes | 0 hangs |")
+    assert not out["other"], out["other"][:5]
+    assert out["unnamed"] == 0
+    assert out["valid"] + out["ReadError"] == n
+    formats.read(seeds[fmt])             # the seed itself still reads
