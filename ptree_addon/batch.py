@@ -168,22 +168,33 @@ def cli_values(args) -> dict:
     if v["frames"]:
         parse_frames(v["frames"])             # refused here (exit 2), before any work
         v["animate"] = True
+    from ptree_addon.farm import run as farm
+    farm.check(args, v)                       # --points, --workers, --dask ... (exit 2)
     # the checks that need two settings (a count over the memory budget): exit 2, before any work
     table.check({k: x for k, x in v.items() if table.BY_NAME[k].kind != "datablock"})
     return v
 
 
 def parse_frames(text: str) -> list:
-    """``A-B[:STEP]`` (or one frame ``A``) as the list of frames, in order."""
-    body, _, step = text.strip().partition(":")
+    """``A-B[:STEP]`` (or one frame ``A``) as the list of frames, in order; several such parts
+    separated by commas (``1-4,9,20-25``, as Flamenco's chunks are written; Blender's ``A..B``
+    too) give each of their frames once, in order."""
+    if "," in text or ".." in text:
+        parts = [_frame_range(p, text) for p in text.replace("..", "-").split(",")]
+        return sorted({f for part in parts for f in part})
+    return _frame_range(text, text)
+
+
+def _frame_range(part: str, text: str) -> list:
+    body, _, step = part.strip().partition(":")
     a, dash, b = body.partition("-")
     try:
         lo = int(a)
         hi = int(b) if dash else lo
         st = int(step) if step else 1
     except ValueError:
-        raise table.SettingsError(f"--frames takes A-B[:STEP] like 1-48 or 1-48:2, got "
-                                  f"{text!r}") from None
+        raise table.SettingsError(f"--frames takes A-B[:STEP] like 1-48 or 1-48:2 (or a "
+                                  f"comma list like 1-4,9), got {text!r}") from None
     if hi < lo or st < 1:
         raise table.SettingsError(f"--frames {text!r}: the range must run forward (A <= B) "
                                   "with a step >= 1")
@@ -255,6 +266,9 @@ def _main(argv=None) -> int:
     if why:
         print(f"ptree batch: error: {why}", file=sys.stderr)
         return EXIT_DATA
+    from ptree_addon.farm import run as farm
+    if farm.wanted(values):       # frames to files: this process, a local pool or Dask
+        return farm.run(args, values, parse_frames(values["frames"]))
     import bpy
     if not bpy.data.filepath:
         # no scene given: start from an empty one, not the startup file's cube and lamp

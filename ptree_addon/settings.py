@@ -21,7 +21,7 @@ from . import memory
 from .core.errors import PTreeError
 from .core.patterns import PATTERNS
 
-GROUPS = ("source", "importance", "sampling", "glyph", "slice", "animation", "output")
+GROUPS = ("source", "importance", "sampling", "glyph", "slice", "animation", "output", "farm")
 SOURCES = ("VOLUME", "IMAGE", "STACK", "FILE")
 ALL_SOURCES = SOURCES
 MAX_COUNT = 2**31 - 1       # Blender indexes a mesh's vertices with 32-bit ints; memory: budget
@@ -372,6 +372,27 @@ SETTINGS: tuple = (
     Setting("resolution", "output", "vector", (960, 720), "Resolution",
             "Render width and height in pixels", size=2, cast=int, min=1, max=16384,
             panel=False, operator=False),
+    # -- farm: a frame range on many processes or machines (ptree_addon/farm; CLI only)
+    Setting("points", "farm", "path", "", "Points", "Write each frame's points and point "
+            "attributes (positions, value, pdf, direction, scale, velocity, ptree_id) as named "
+            "arrays in this numpy .npz, # = the frame's digits (with --frames)",
+            panel=False, operator=False),
+    Setting("workers", "farm", "int", 0, "Workers", "Processes running the frames on this "
+            "machine (0 = one per core; 1 = in this process)", min=0, max=1024,
+            panel=False, operator=False),
+    Setting("dask", "farm", "str", "", "Dask", "Run the frames on a Dask cluster: its scheduler "
+            "tcp://HOST:PORT, or local:N to start N local Dask workers (needs distributed)",
+            panel=False, operator=False),
+    Setting("blender", "farm", "str", "", "Blender", "Run each worker as this Blender binary "
+            "(blender -b -P ptree_addon/farm/worker.py) instead of this Python's bpy",
+            panel=False, operator=False),
+    Setting("chunk", "farm", "int", 0, "Chunk", "Frames per task: a worker runs a chunk's "
+            "frames in a row (0 = about four chunks per worker)", min=0,
+            panel=False, operator=False),
+    Setting("retries", "farm", "int", 2, "Retries", "Times a frame is given to another worker "
+            "when its worker died", min=0, max=100, panel=False, operator=False),
+    Setting("redo", "farm", "bool", False, "Redo", "Redo every frame, even those the manifest "
+            "has complete", panel=False, operator=False),
 )
 
 BY_NAME = {s.name: s for s in SETTINGS}

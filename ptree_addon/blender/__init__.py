@@ -5,6 +5,8 @@ from . import follow              # slices that follow their plane objects
 
 _modules = (props, operators, panel, animation)
 _modules += (follow,)
+from . import points_import       # a farm's --points files loaded as glyph objects
+_modules += (points_import,)
 
 
 def register():
