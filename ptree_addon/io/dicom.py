@@ -96,18 +96,21 @@ def _headers(pydicom, files, given):
         try:
             with common.reading(FMT, f, what="read the header of"):
                 ds = pydicom.dcmread(f, stop_before_pixels=True)
-                _ = "Rows" in ds
+                # pydicom decodes elements when they are first used: use them here
+                meta = getattr(ds, "file_meta", None)
+                sop = str(getattr(meta, "MediaStorageSOPClassUID", "")) if meta is not None \
+                    else ""
+                image = "Rows" in ds and sop != DICOMDIR_UID
+                uid = str(ds.get("SeriesInstanceUID", "")) if image else ""
         except ReadError:
             if marked or f == given:
                 raise
             skipped += 1
             continue
-        meta = getattr(ds, "file_meta", None)
-        sop = str(getattr(meta, "MediaStorageSOPClassUID", "")) if meta is not None else ""
-        if sop == DICOMDIR_UID or "Rows" not in ds:
+        if not image:
             skipped += 1
             continue
-        out.append((f, ds))
+        out.append((f, ds, uid))
     return out, skipped
 
 
@@ -184,8 +187,8 @@ def _series(pydicom, path: str):
         raise ReadError(f"no DICOM images in the folder ({len(files)} files, none DICOM)",
                         folder)
     groups = {}
-    for f, ds in headers:
-        groups.setdefault(str(ds.get("SeriesInstanceUID", "")), []).append((f, ds))
+    for f, ds, uid in headers:
+        groups.setdefault(uid, []).append((f, ds))
     notes = []
     if given is not None:
         uid = next((u for u, v in groups.items() if any(f == given for f, _ in v)), None)
@@ -195,8 +198,8 @@ def _series(pydicom, path: str):
     else:
         uid = max(groups, key=lambda u: (len(groups[u]), u))
     chosen = []
-    with common.reading(FMT, folder, what="read the headers of the series in"):
-        for f, ds in groups[uid]:
+    for f, ds in groups[uid]:
+        with common.reading(FMT, f, what="read the slice header of"):
             chosen.extend(_slices_of(f, ds))
     if len(groups) > 1:
         sizes = sorted((len(v) for u, v in groups.items() if u != uid), reverse=True)
