@@ -177,7 +177,7 @@ def _file(context, v, settings_key, frame=None) -> Source:
     folder = path if os.path.isdir(path) else os.path.dirname(path)
     key = ("FILE", path, fmt, _stamp(path), _stamp(folder) if fmt == "dicom" else None,
            index) + settings_key
-    label = file_label(folder if fmt == "dicom" and os.path.isdir(path) else path)
+    label = file_label(folder if fmt == "dicom" else path)      # a series by its folder
     scale = float(v["unit_scale"])
 
     def read():

@@ -92,6 +92,30 @@ def test_file_source_scatters_a_map_and_a_new_unit_scale_keeps_the_tree(addon, p
     np.testing.assert_allclose(_glyph_positions(obj), 0.1 * world, rtol=1e-5, atol=1e-6)
 
 
+def test_panel_file_line_describes_the_file_or_says_why_not(addon, plume_map, tmp_path):
+    from ptree_addon.blender import panel
+    info, error = panel.file_info(plume_map)
+    assert error == "" and formats.describe(info).startswith("MRC/CCP4 map, 16x18x24")
+    junk = tmp_path / "junk.map"
+    junk.write_bytes(b"x" * 3000)
+    info, error = panel.file_info(str(junk))
+    assert info is None and "not a readable MRC/CCP4 map" in error
+    assert panel.file_info(str(tmp_path / "gone.map"))[0] is None
+
+
+def test_dicom_file_source_is_named_after_its_series_folder(addon, tmp_path):
+    px = (tf.blob((6, 7, 5)).transpose(2, 1, 0) * 1000).astype(np.uint16)
+    tf.write_series(str(tmp_path / "CT_head"), px, [1, 0, 0], [0, 1, 0], [0, 0, 2], [0, 0, 0],
+                    1, 1)
+    p = addon.scene.ptree
+    p.source = "FILE"
+    p.file_path = str(tmp_path / "CT_head" / "IM0002")        # one file of the series
+    assert bpy.ops.ptree.scatter_glyphs(count=300, orient="NONE") == {'FINISHED'}
+    (obj,) = _outputs()
+    assert obj.get("ptree_source") == "FILE:CT_head"
+    assert np.all(_in_data(formats.read(str(tmp_path / "CT_head")), _glyph_positions(obj)))
+
+
 def test_file_source_bad_file_leaves_the_scene_as_it_was(addon, tmp_path):
     bad = tmp_path / "broken.map"
     bad.write_bytes(b"not a map at all" * 100)
