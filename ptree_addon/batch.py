@@ -163,6 +163,14 @@ def cli_values(args) -> dict:
         v["region"] = "OBJECT"                # --region-object NAME: inside its box
     if args.slice:
         v["slice_axis"], v["slice_position"] = args.slice
+    if (args.slice or v.get("plane_object")) and args.scale_by_value is None:
+        v["scale_by_value"] = 0.0             # a slice's glyphs all one size: readable
+    if v["legend"] and not v["render"]:
+        raise table.SettingsError("--legend is drawn beside the picture: give --render FILE.png")
+    if v["legend"] and v["engine"] != "CYCLES":
+        raise table.SettingsError("--legend needs --engine CYCLES: Workbench draws every "
+                                  "glyph in one colour, so a colour legend would not match "
+                                  "the picture")
     if args.glyph_size is not None:
         v["glyph_size_auto"] = False          # --size is kept as given; otherwise auto
     if v["frames"]:
@@ -299,7 +307,8 @@ def _main(argv=None) -> int:
         try:
             path = render.workbench(bpy.context, obj, os.path.abspath(values["render"]),
                                     resolution=tuple(values["resolution"]),
-                                    engine=values["engine"], view=values["view"])
+                                    engine=values["engine"], view=values["view"],
+                                    legend=values["legend"])
         except PTreeError as e:
             print(f"ptree batch: error: {e}", file=sys.stderr)
             return EXIT_DATA
@@ -335,7 +344,8 @@ def _run_frames(bpy, scene, obj, values, frames) -> int:
                 path = render.workbench(bpy.context, obj,
                                         os.path.abspath(frame_path(values["render"], fr)),
                                         resolution=tuple(values["resolution"]),
-                                        engine=values["engine"], view=values["view"])
+                                        engine=values["engine"], view=values["view"],
+                                        legend=values["legend"])
             except PTreeError as e:
                 failed[fr] = str(e)
                 continue

@@ -329,7 +329,8 @@ SETTINGS: tuple = (
             "it turns Auto size off)", min=0.0, soft_max=1.0, subtype="DISTANCE", precision=4,
             cli=("--size", "--glyph-size")),
     Setting("scale_by_value", "glyph", "float", 1.0, "Scale by value",
-            "How much the size follows the Scale by attribute (0 = all glyphs the same size)",
+            "How much the size follows the Scale by attribute (0 = all glyphs the same size; "
+            "the batch's --slice takes 0 unless given)",
             min=0.0, max=1.0, subtype="FACTOR"),
     Setting("align_axis", "glyph", "enum", "Z", "Align axis",
             "The glyph's own axis that points along the orientation", items=AXIS_ITEMS),
@@ -371,6 +372,10 @@ SETTINGS: tuple = (
             panel=False, operator=False),
     Setting("resolution", "output", "vector", (960, 720), "Resolution",
             "Render width and height in pixels", size=2, cast=int, min=1, max=16384,
+            panel=False, operator=False),
+    Setting("legend", "output", "bool", False, "Legend",
+            "Draw the colour legend beside the render: the colour map glyphs get by value, its "
+            "value range and the grid's name (needs --engine CYCLES)",
             panel=False, operator=False),
     # -- farm: a frame range on many processes or machines (ptree_addon/farm; CLI only)
     Setting("points", "farm", "path", "", "Points", "Write each frame's points and point "

@@ -195,6 +195,7 @@ class PTREE_PT_glyph(_Sidebar, bpy.types.Panel):
             col.prop(p, "align_axis")
         col.prop(p, "scale_by")
         col.prop(p, "scale_by_value")
+        layout.operator("ptree.add_legend", icon='COLOR')
 
 
 class PTREE_PT_slice(_Sidebar, bpy.types.Panel):

@@ -16,7 +16,7 @@ import bpy
 
 from .. import memory, pipeline, settings as table
 from ..core.errors import PTreeError
-from . import glyphs, material, nodes, output, sources
+from . import glyphs, material, nodes, output, render, sources
 from . import follow, geometry      # plane objects and regions
 
 
@@ -244,6 +244,8 @@ def write(context, s: Sampled, store: bool = True):
                    values=pl.values)
     _remember(obj, pl)
     follow.remember(obj, pl)
+    # the source's box, so a picture frames the whole volume (render.framing)
+    obj[render.BOX_PROP] = render.source_box(built.tree.shape, _placement(pl, built))
     store_figures(context.scene.ptree, figures)
     if store:
         store_values(context.scene, pl.values)
