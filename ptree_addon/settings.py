@@ -352,7 +352,8 @@ SETTINGS: tuple = (
     # -- animation: glyphs that follow the timeline through a volume sequence
     Setting("animate", "animation", "bool", False, "Follow the timeline",
             "The output follows the scene frame through the volume's sequence (each glyph "
-            "keeps its own uniform point: it moves little between frames)", cli=None),
+            "keeps its own uniform point: it moves little between frames)", cli=None,
+            build=True, sources=("VOLUME", "FILE")),   # frames read on one lattice (frames.py)
     Setting("frames", "animation", "str", "", "Frames", "Frames A-B[:STEP] to scatter (and "
             "render or bake), e.g. 1-48 or 1-48:2", panel=False, operator=False),
     Setting("sequence", "animation", "bool", False, "Sequence", "--volume is one file of a "

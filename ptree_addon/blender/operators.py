@@ -56,6 +56,23 @@ def _poll_source(cls, context) -> bool:
     return True
 
 
+def _start_modal(op, context, interval: float, what: str):
+    """A timer, the progress bar and a status line for a modal operator that Esc cancels."""
+    wm = context.window_manager
+    op._timer = wm.event_timer_add(interval, window=context.window)
+    wm.progress_begin(0, 100)
+    wm.modal_handler_add(op)
+    context.workspace.status_text_set(f"{what} (Esc to cancel)")
+    return {'RUNNING_MODAL'}
+
+
+def _end_modal(op, context):
+    wm = context.window_manager
+    wm.event_timer_remove(op._timer)
+    wm.progress_end()
+    context.workspace.status_text_set(None)
+
+
 class _ScatterBase:
     role = "SCATTER"
 
@@ -116,18 +133,10 @@ class _ScatterBase:
             return {'CANCELLED'}
         self._job = BuildJob(grid, pl.build, pl.key, pl.budget)
         self._job.start()
-        wm = context.window_manager
-        self._timer = wm.event_timer_add(0.1, window=context.window)
-        wm.progress_begin(0, 100)
-        wm.modal_handler_add(self)
-        context.workspace.status_text_set("Building the probability tree... (Esc to cancel)")
-        return {'RUNNING_MODAL'}
+        return _start_modal(self, context, 0.1, "Building the probability tree...")
 
     def _end_modal(self, context):
-        wm = context.window_manager
-        wm.event_timer_remove(self._timer)
-        wm.progress_end()
-        context.workspace.status_text_set(None)
+        _end_modal(self, context)
 
     def modal(self, context, event):
         job = self._job
@@ -252,10 +261,12 @@ def _animated_target(context):
     if obj is not None and obj.get(scatter.ANIMATE_PROP):
         return obj
     src = sources.source_object(context)
-    for o in animation.animated_outputs(context.scene):
+    outs = animation.animated_outputs(context.scene)
+    for o in outs:
         if src is not None and o.get("ptree_source_object") == src:
             return o
-    return None
+    # a file source (a 4D NIfTI...) has no object: the scene's one animated output, if one
+    return outs[0] if len(outs) == 1 else None
 
 
 class PTREE_OT_bake_glyph_animation(bpy.types.Operator):
@@ -312,18 +323,10 @@ class PTREE_OT_bake_glyph_animation(bpy.types.Operator):
         except PTreeError as e:
             self.report({'ERROR'}, str(e))
             return {'CANCELLED'}
-        wm = context.window_manager
-        self._timer = wm.event_timer_add(0.01, window=context.window)
-        wm.progress_begin(0, 100)
-        wm.modal_handler_add(self)
-        context.workspace.status_text_set("Baking glyph animation... (Esc to cancel)")
-        return {'RUNNING_MODAL'}
+        return _start_modal(self, context, 0.01, "Baking glyph animation...")
 
     def _end(self, context):
-        wm = context.window_manager
-        wm.event_timer_remove(self._timer)
-        wm.progress_end()
-        context.workspace.status_text_set(None)
+        _end_modal(self, context)
 
     def modal(self, context, event):
         bake = self._job

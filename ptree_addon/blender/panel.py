@@ -134,14 +134,14 @@ class PTREE_PT_scatter_glyphs(_Sidebar, bpy.types.Panel):
         col.prop(p, "seed")
         col.prop(p, "pattern")
         col.prop(p, "order")
-        if p.source == "VOLUME":
+        if p.source in ("VOLUME", "FILE"):
             col.prop(p, "animate")
 
         row = layout.row(align=True)
         row.scale_y = 1.4
         row.operator("ptree.scatter_glyphs", icon='OUTLINER_OB_POINTCLOUD')
         row.operator("ptree.clear_glyphs", text="", icon='TRASH')
-        if p.source == "VOLUME" and p.animate:
+        if p.source in ("VOLUME", "FILE") and p.animate:
             layout.operator("ptree.bake_glyph_animation", icon='REC')
 
 

@@ -137,6 +137,7 @@ def _stack(v, settings_key) -> Source:
     # still replaces its own output after a move
     return Source("STACK", label, f"STACK:{label}", key, read, None)
 
+
 def file_label(path: str) -> str:
     """What a FILE source's output is named after: the file without its extension(s), or the
     DICOM series' folder."""

@@ -174,3 +174,25 @@ def test_an_animated_slice_follows_the_frames(scene, tmp_path):
         assert np.ptp(p[:, 2]) < 1e-6                     # still on the plane
         xs[f] = p[:, 0].mean()
     assert xs[5] - xs[2] == pytest.approx(0.3, abs=0.03)  # the blob drifted 3 voxels of 0.1
+
+
+def test_a_4d_nifti_animates_frame_by_frame(scene, tmp_path):
+    nib = pytest.importorskip("nibabel")
+    n = 16
+    data = np.stack([blob(n, 0.3 * n + f) for f in range(1, FRAMES + 1)], axis=-1)
+    path = str(tmp_path / "drift.nii.gz")
+    nib.save(nib.Nifti1Image(data, np.diag([0.1, 0.1, 0.1, 1.0])), path)
+    p = scene.ptree
+    p.source = "FILE"
+    p.file_path = path
+    assert bpy.ops.ptree.scatter_glyphs(count=300, animate=True) == {'FINISHED'}
+    out = _glyphs()
+    xs = {}
+    for f in (2, 5):
+        scene.frame_set(f)
+        xs[f] = positions(out)[:, 0].mean()
+    assert xs[5] - xs[2] == pytest.approx(0.3, abs=0.03)   # the blob drifts 0.1 per frame
+    assert bpy.ops.ptree.bake_glyph_animation() == {'FINISHED'}
+    os.remove(path)
+    scene.frame_set(5)
+    assert positions(out)[:, 0].mean() == pytest.approx(xs[5], abs=1e-6)
