@@ -1,4 +1,4 @@
-"""Bottom-up construction of a probability tree from a regular grid (paper, sections 4 and 5.2).
+"""Construction of a probability tree from a regular grid (paper, sections 4 and 5.2).
 
 The tree is a k-D tree over the grid's index space with midpoint splits cycling through the axes.
 An axis of n voxels takes m = ceil(log2 n) splits; the cycle skips an axis once its splits are
@@ -7,17 +7,19 @@ a 1x1x1000 grid 10). Cells are aligned to powers of two, as if the grid were zer
 next power of two per axis: splits fall on voxel boundaries, the grid is represented exactly and
 never resampled, and the padded part is zero mass that collapses into a single leaf per level.
 
-Nodes are stored breadth first in flat arrays (structure of arrays), the two children of a node
-next to each other:
+Each internal node stores one threshold in the coordinate of the *original* uniform number of its
+split axis, ``T = lo + (hi - lo) * p0`` where [lo, hi) is the interval of that uniform that reaches
+the node. This folds the paper's renormalisation ``y' = (y - p0) / (1 - p0)`` into the stored
+values (its section 6 remarks on this), so a descent compares and never divides: nothing drifts,
+however deep the tree. The layout (a compact implicit heap) is ``levels``; the top-down pass that
+writes it is ``heap``.
 
-``threshold[i]``  internal node: the split threshold in the coordinate of the *original* uniform
-                  number of the node's split axis, ``T = lo + (hi - lo) * p0`` where [lo, hi) is the
-                  interval of that uniform that reaches the node. This folds the paper's
-                  renormalisation ``y' = (y - p0) / (1 - p0)`` into the stored values (its section 6
-                  remarks on this), so a descent compares and never divides: nothing drifts,
-                  however deep the tree. NaN marks a leaf.
-``child[i]``      the lower child (the upper one is ``child[i] + 1``); a leaf points to itself.
-``value[i]``      the normalised density (per unit world volume) of the node's cell.
+The grid is read in *chunks*: the subtrees of one level (about 2^20 voxels each), gathered into
+heap order (a node's voxels contiguous), summed pairwise into their masses and written one after
+the other, so the build holds the tree being written plus one chunk, never a per-level copy of the
+grid. A first pass gives each chunk's mass; the levels above the chunks come from those. Chunks
+without mass are skipped after one read. The masses are the same pairwise sums in the same order
+whatever the chunking, so the thresholds are too.
 
 The adaptive criterion (``tolerance`` = eps > 0): a full cell (inside the grid) with mass M and
 volume fraction v (its voxels over the grid's) collapses into one leaf when
@@ -35,7 +37,10 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import PTreeError
+from .heap import BAND0, HeapWriter, split_thresholds  # noqa: F401 (build.split_thresholds)
 from .levels import Levels
+
+CHUNK_BITS = 20       # voxels per chunk: 2^20 (8 MB of float64 masses)
 
 
 def split_schedule(shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
@@ -57,269 +62,269 @@ def split_schedule(shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
     return np.array(axes, dtype=np.intp), sizes
 
 
-def _pair_sum(m: np.ndarray, axis: int) -> np.ndarray:
-    """Sum neighbouring pairs (2j, 2j+1) along ``axis``; an odd last cell pairs with padding."""
-    n = m.shape[axis]
-    lo = [slice(None)] * m.ndim
-    hi = [slice(None)] * m.ndim
-    lo[axis] = slice(0, n, 2)
-    hi[axis] = slice(1, n, 2)
-    out = np.array(m[tuple(lo)], dtype=np.float64)        # copy, ceil(n/2) cells
-    dst = [slice(None)] * m.ndim
-    dst[axis] = slice(0, n // 2)
-    out[tuple(dst)] += m[tuple(hi)]
-    return out
+class _Chunks:
+    """The grid cut into the subtrees of level ``top`` and read in heap order."""
+
+    def __init__(self, grid: np.ndarray, axes, sizes, scale: int):
+        self.grid = grid
+        self.flat = grid.reshape(-1)
+        self.shape = np.array(grid.shape, dtype=np.int64)
+        self.axes, self.sizes, self.scale = axes, sizes, scale
+        depth = len(axes)
+        self.top = min(max(0, depth - CHUNK_BITS), min(depth, BAND0))   # within band 0
+        self.strides = np.array([int(np.prod(grid.shape[a + 1:])) for a in range(grid.ndim)],
+                                dtype=np.int64)
+        self.extent = sizes[self.top]
+        # flat offsets and per-axis coordinates of a chunk's voxels, in heap order
+        off = np.zeros(1, dtype=np.int64)
+        coords = np.zeros((grid.ndim, 1), dtype=np.int64)
+        for level in range(self.top, depth):
+            a = int(axes[level])
+            h = int(sizes[level + 1, a])
+            off = np.stack([off, off + h * self.strides[a]], 1).reshape(-1)
+            up = coords.copy()
+            up[a] += h
+            coords = np.stack([coords, up], 2).reshape(grid.ndim, -1)
+        self.offsets, self.coords = off, coords
+
+    @property
+    def count(self) -> int:
+        return 1 << self.top
+
+    def corner(self, p: int) -> np.ndarray:
+        c = np.zeros(self.grid.ndim, dtype=np.int64)
+        for i in range(self.top):
+            if (p >> (self.top - 1 - i)) & 1:
+                a = int(self.axes[i])
+                c[a] += self.sizes[i + 1, a]
+        return c
+
+    def voxels(self, p: int):
+        """Chunk p's voxels in heap order (float64, scaled; padding 0), and which lie in the
+        grid (None: all of them), or None when the chunk lies wholly outside the grid."""
+        c = self.corner(p)
+        if np.any(c >= self.shape):
+            return None, None
+        if np.all(c + self.extent <= self.shape):
+            v = self.flat.take(self.strides @ c + self.offsets).astype(np.float64)
+            valid = None
+        else:
+            valid = np.all(self.coords + c[:, None] < self.shape[:, None], axis=0)
+            idx = np.where(valid, self.strides @ c + self.offsets, 0)
+            v = np.where(valid, self.flat.take(idx), 0).astype(np.float64)
+        if self.scale:
+            v = np.ldexp(v, self.scale)
+        return v, valid
+
+    def inside(self, p: int) -> bool:
+        return bool(np.all(self.corner(p) + self.extent <= self.shape))
+
+    def any_mass(self, p: int) -> bool:
+        c = self.corner(p)
+        box = tuple(slice(int(c0), int(c0 + e)) for c0, e in zip(c, self.extent))
+        return bool(np.any(self.grid[box]))
 
 
-def _pair_views(m: np.ndarray, axis: int):
-    """The even and odd cells along ``axis`` (the odd view is one shorter when n is odd)."""
-    n = m.shape[axis]
-    lo = [slice(None)] * m.ndim
-    hi = [slice(None)] * m.ndim
-    lo[axis] = slice(0, n - (n % 2), 2)
-    hi[axis] = slice(1, n, 2)
-    return m[tuple(lo)], m[tuple(hi)]
-
-
-def split_thresholds(lo, hi, m0, m1) -> np.ndarray:
-    """Thresholds T = lo + (hi - lo) * m0 / (m0 + m1) in the uniform's own coordinate.
-
-    Exact endpoints where a half is empty, so a zero-mass half is never reached; a node with no
-    mass at all (possible on a slice plane) gets T = lo and is never reached either.
-    """
-    with np.errstate(invalid="ignore", divide="ignore"):
-        t = lo + (hi - lo) * (m0 / (m0 + m1))
-    t = np.where(m1 == 0, hi, np.where(m0 == 0, lo, np.clip(t, lo, hi)))
-    return np.where((m0 + m1) > 0, t, lo)
-
-
-def _full_mask(res: tuple[int, ...], size: np.ndarray, shape: tuple[int, ...]) -> np.ndarray | None:
-    """Boolean grid at resolution ``res``: True where the cell lies wholly inside the grid."""
-    partial = [(int(r) * int(s)) > int(n) for r, s, n in zip(res, size, shape)]
-    if not any(partial):
-        return None
-    mask = np.ones(res, dtype=bool)
-    for a, p in enumerate(partial):
-        if p:
-            idx = [slice(None)] * len(res)
-            idx[a] = slice(res[a] - 1, res[a])
-            mask[tuple(idx)] = False
-    return mask
-
-
-def build(grid: np.ndarray, voxel_volume: float, tolerance: float) -> tuple[Levels, float]:
+def build(grid: np.ndarray, voxel_volume: float, tolerance: float,
+          shared: bool = False) -> tuple[Levels, float]:
     """Build the tree for a validated, non-negative, finite grid with positive total mass.
 
     ``voxel_volume`` is the world volume of one voxel, so leaf values are densities that integrate
-    to one over the box. Returns the tree's ``Levels`` and its exact relative L1 error.
+    to one over the box. The tree keeps ``grid`` as the source of its voxel densities: pass a
+    copy it may own, or ``shared=True`` for an array nobody writes (read-only), which is then not
+    counted in its bytes. Returns the ``Levels`` and the exact relative L1 error.
     """
     axes, sizes = split_schedule(grid.shape)
+    if not grid.flags.c_contiguous:
+        grid = np.ascontiguousarray(grid)
+        shared = False
     # Exact power-of-two rescale into the middle of the float64 range, so sums neither overflow
     # (1e308 + 1e308) nor lose bits among denormals. Multiplying by 2**e is exact.
-    peak = float(grid.max())
-    e = -int(np.frexp(peak)[1])
-    work = grid
+    e = -int(np.frexp(float(grid.max()))[1])
+    scale = 0
     if e > 500 or e < -500:
-        work = np.ldexp(grid.astype(np.float64), e)      # exact, no overflowing 2**e
-    levels, collapse = _bottom_up(work, axes, sizes, tolerance)
-    total = float(levels[0].reshape(-1)[0])
+        scale = e
+    chunks = _Chunks(grid, axes, sizes, scale)
+    crit = _Criterion(grid, sizes, tolerance, scale)
+    if chunks.top == 0:
+        v, valid = chunks.voxels(0)
+        m_top, coll_top, _ = _pyramid(v, crit, 0, valid, None)
+    else:
+        mass, full, state = _chunk_roots(chunks, crit)
+        m_top, coll_top, _ = _pyramid(mass, crit, 0, full, state)
+    total = float(m_top[0][0])
     if not total > 0:
         raise PTreeError("the grid has no positive mass after scaling (all values underflow)")
-    del work
-    arrays, offsets, error_sum = _top_down(levels, collapse, axes, sizes, voxel_volume, total,
-                                           tolerance)
-    threshold, child, value = arrays
-    return Levels(threshold=threshold, child=child, value=value,
-                  offsets=np.array(offsets, dtype=np.int64), axes=axes, sizes=sizes), \
-        error_sum / total
+    denom = [total * (voxel_volume * float(np.prod(sizes[level])))
+             for level in range(len(axes) + 1)]
+    writer = HeapWriter(grid.shape, axes, sizes, chunks.strides, denom=denom.__getitem__)
+    report = [] if tolerance > 0 else None
+    error_sum = _write(writer, chunks, crit, m_top, coll_top, report)
+    if report:
+        error_sum += _top_error(writer, grid, sizes, scale, m_top, report)
+    def vox_values(flat):
+        return Levels.formula(chunks.flat, scale, denom[-1], flat)
+    exact = tolerance == 0 and _grid_exact(writer, vox_values)
+    lv = writer.finish(vox=chunks.flat, vox_scale=scale, vox_denom=denom[-1],
+                       vox_owned=not shared, grid_exact=exact)
+    return lv, error_sum / total
 
 
-def _bottom_up(work: np.ndarray, axes, sizes, tolerance: float):
-    """Masses per level (levels[L] at resolution ceil(n / sizes[L]); levels[depth] is the grid)
-    and the "collapsible" flags per level: only the boolean is kept, the float bound B (or, with
-    eps = 0, "all voxels below are equal") lives for one level."""
-    shape = work.shape
-    depth = len(axes)
-    total_mass = float(np.sum(work, dtype=np.float64))
-    n_voxels = float(work.size)
-    levels: list[np.ndarray] = [None] * (depth + 1)
-    levels[depth] = work
-    collapse: list[np.ndarray | None] = [None] * (depth + 1)
-    below = None                           # at level L + 1 (None: the voxel level)
-    for level in range(depth - 1, -1, -1):
-        a = int(axes[level])
-        child_level = levels[level + 1]
-        levels[level] = _pair_sum(child_level, a)
-        res = levels[level].shape
-        full = _full_mask(res, sizes[level], shape)
-        m0, m1 = _pair_views(child_level, a)
-        # Even and odd views hold n // 2 pairs; a last cell whose odd child is padding is never
-        # full, so only the first n // 2 cells of the level get a bound.
-        sl = [slice(None)] * work.ndim
-        sl[a] = slice(0, m1.shape[a])
-        sl = tuple(sl)
+class _Criterion:
+    """When a cell with mass becomes a leaf. Its state per node, built bottom-up: with eps = 0
+    "all voxels below are equal", else the bound B; cells not wholly inside the grid never
+    collapse."""
+
+    def __init__(self, grid, sizes, tolerance: float, scale: int):
+        self.tol = tolerance
+        self.sizes = sizes
         if tolerance > 0:
-            below = _error_bound(m0, m1, below, a, res, sl, full)
-            share = total_mass * (float(np.prod(sizes[level])) / n_voxels)
-            collapse[level] = below <= (0.5 * tolerance) * (levels[level] + share)
-        else:
-            below = _all_equal(m0, m1, below, a, res, sl, full)
-            collapse[level] = below
-    return levels, collapse
+            work = np.ldexp(grid.astype(np.float64), scale) if scale else grid
+            self.total_mass = float(np.sum(work, dtype=np.float64))
+            self.n_voxels = float(grid.size)
+
+    def voxel(self, n: int) -> np.ndarray:
+        return np.zeros(n) if self.tol > 0 else np.ones(n, dtype=bool)
+
+    def zero(self, full: bool):
+        """The state of a cell of zeros."""
+        if self.tol > 0:
+            return 0.0 if full else np.inf
+        return bool(full)
+
+    def combine(self, m0, m1, s0, s1, full) -> np.ndarray:
+        if self.tol > 0:
+            s = np.abs(np.subtract(m0, m1, dtype=np.float64))
+            s += s0
+            s += s1
+            if full is not None:
+                s[~full] = np.inf
+            return s
+        s = m0 == m1
+        s &= s0
+        s &= s1
+        if full is not None:
+            s &= full
+        return s
+
+    def collapse(self, s, m, level: int) -> np.ndarray:
+        tolerance = self.tol
+        if tolerance > 0:
+            share = self.total_mass * (float(np.prod(self.sizes[level])) / self.n_voxels)
+            return s <= (0.5 * tolerance) * (m + share)
+        return s
 
 
-def _error_bound(m0, m1, bound_next, a: int, res, sl, full) -> np.ndarray:
-    """B = B0 + B1 + |M0 - M1| per cell of the level (inf where the cell is not full)."""
-    bound = np.full(res, np.inf)
-    diff = np.abs(np.subtract(m0, m1, dtype=np.float64))
-    if bound_next is not None:
-        b0, b1 = _pair_views(bound_next, a)
-        diff += b0
-        diff += b1
-    bound[sl] = diff
-    if full is not None:
-        bound[~full] = np.inf
-    return bound
+def _pyramid(bottom, crit, level0: int, full=None, state=None):
+    """Masses m[l] (l = 0 .. H, m[H] = ``bottom``, heap order: pairs sum to their parent) and
+    collapse flags coll[l] of a subtree whose level l is global level ``level0 + l``. ``full``:
+    bottom nodes wholly inside the grid (None: all); ``state``: the criterion's state at the
+    bottom (None: voxels). Returns (m, coll, the root's state); coll[H] is None for voxels."""
+    H = int(bottom.size).bit_length() - 1
+    m = [None] * (H + 1)
+    coll = [None] * (H + 1)
+    m[H] = bottom
+    s = crit.voxel(bottom.size) if state is None else state
+    if state is not None:
+        coll[H] = crit.collapse(s, bottom, level0 + H)
+    for l in range(H - 1, -1, -1):
+        child = m[l + 1]
+        m0, m1 = child[0::2], child[1::2]
+        m[l] = m0 + m1
+        if full is not None:
+            full = full[0::2] & full[1::2]
+            if full.all():
+                full = None
+        s = crit.combine(m0, m1, s[0::2], s[1::2], full)
+        coll[l] = crit.collapse(s, m[l], level0 + l)
+    return m, coll, s[0]
 
 
-def _all_equal(m0, m1, exact_next, a: int, res, sl, full) -> np.ndarray:
-    """Per full cell of the level: are all the voxels below it equal."""
-    exact = np.zeros(res, dtype=bool)
-    same = m0 == m1
-    if exact_next is not None:
-        e0, e1 = _pair_views(exact_next, a)
-        same &= e0
-        same &= e1
-    exact[sl] = same
-    if full is not None:
-        exact &= full
-    return exact
+def _chunk_roots(chunks: _Chunks, crit):
+    """Per chunk (heap order): mass, whether it lies wholly inside the grid, criterion state."""
+    n = chunks.count
+    mass = np.zeros(n)
+    full = np.zeros(n, dtype=bool)
+    state = np.zeros(n) if crit.tol > 0 else np.zeros(n, dtype=bool)
+    for p in range(n):
+        full[p] = chunks.inside(p)
+        if not chunks.any_mass(p):
+            state[p] = crit.zero(full[p])
+            continue
+        v, valid = chunks.voxels(p)
+        m, _, state[p] = _pyramid(v, crit, chunks.top, valid)
+        mass[p] = m[0][0]
+    return mass, full, state
 
 
-# ~60 lines: one loop whose state (cells, uniform intervals) passes from level to level
-def _top_down(levels, collapse, axes, sizes, voxel_volume: float, total: float,
-              tolerance: float):
-    """Emit the nodes of each level breadth first; returns the (threshold, child, value) arrays,
-    the level offsets and the adaptive leaves' L1 error (scaled units). ``cells`` are flat indices
-    into the level's grid; ``lo_u``/``hi_u`` the interval of each axis's original uniform reaching
-    them, for the internal nodes of the level only, in order. Frees ``levels`` as it goes."""
-    depth = len(axes)
-    grid = levels[depth]
-    k = grid.ndim
-    thresholds, childs, values = [], [], []
-    offsets = [0]
-    cells = np.zeros(1, dtype=np.int64)
-    valid = np.ones(1, dtype=bool)          # False for cells that lie wholly in the padding
-    # Every internal node has positive mass, so there are at most 2 * (2 n_voxels) + 1 nodes.
-    index_dtype = np.int32 if 4 * grid.size + 1 < 2**31 else np.int64
-    lo_u = np.zeros((k, 1))
-    hi_u = np.ones((k, 1))
-    n_before = 0
-    error_sum = 0.0
-    for level in range(depth + 1):
-        res = levels[level].shape
-        flat_mass = levels[level].reshape(-1)
-        safe = np.where(valid, cells, 0)
-        mass = np.where(valid, flat_mass[safe], 0.0).astype(np.float64)
-        cell_volume = voxel_volume * float(np.prod(sizes[level]))
-        if level == depth:
-            internal = np.zeros(cells.size, dtype=bool)
-        else:
-            coll = collapse[level].reshape(-1)[safe]
-            internal = valid & (mass > 0) & ~coll
-        n = cells.size
-        thr = np.full(n, np.nan)
-        chi = np.arange(n_before, n_before + n, dtype=index_dtype)
-        if level < depth and internal.any():
-            t, first_child, below = _split_level(levels, collapse, level, int(axes[level]),
-                                                 cells[internal], lo_u, hi_u, n_before + n)
-            thr[internal] = t
-            chi[internal] = first_child
-        else:
-            below = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool), np.zeros((k, 0)),
-                     np.zeros((k, 0)))
-        if tolerance > 0 and level < depth:
-            # Exact L1 error of the adaptive leaves (collapsed cells with mass).
-            adaptive = valid & (mass > 0) & ~internal
-            if adaptive.any():
-                error_sum += _leaf_l1_error(grid, cells[adaptive], res, sizes[level],
-                                            mass[adaptive])
-        thresholds.append(thr)
-        childs.append(chi)
-        values.append(mass / (total * cell_volume))
-        n_before += n
-        offsets.append(n_before)
-        levels[level] = None                 # no longer needed: free it as we go
-        cells, valid, lo_u, hi_u = below
-    del grid
-    # One array at a time, dropping its per-level pieces, so the copy never doubles the tree.
-    arrays = []
-    for pieces in (thresholds, childs, values):
-        arrays.append(np.concatenate(pieces))
-        pieces.clear()
-    return arrays, offsets, error_sum
+def _write(writer, chunks, crit, m_top, coll_top, report) -> float:
+    """Write the levels above the chunks, then every chunk with an internal root; returns the
+    adaptive leaves' L1 error inside the chunks (scaled units)."""
+    k = chunks.grid.ndim
+    lo0, hi0 = np.zeros(k), np.ones(k)
+    if chunks.top == 0:
+        writer.subtree(0, 0, m_top, coll_top, lo0, hi0, report=report)
+        return _chunk_error(m_top, report)
+    top_report = [] if report is not None else None
+    internal, owner, lo, hi = writer.subtree(0, 0, m_top, coll_top, lo0, hi0,
+                                             bottom_leaf=False, report=top_report)
+    error = 0.0
+    for p in range(chunks.count):
+        if not internal[p]:
+            writer.fill(chunks.top, p, int(owner[p]))
+            continue
+        v, valid = chunks.voxels(p)
+        m, coll, _ = _pyramid(v, crit, chunks.top, valid)
+        mine = [] if report is not None else None
+        writer.subtree(chunks.top, p, m, coll, lo[:, p], hi[:, p], report=mine)
+        error += _chunk_error(m, mine)
+    if report is not None:
+        report[:] = top_report
+    return error
 
 
-def _split_level(levels, collapse, level: int, a: int, icells, lo_u, hi_u, first: int):
-    """The internal cells ``icells`` of a level, split on axis a: their thresholds, their first
-    children's node indices (from ``first``) and the next level's (cells, valid, lo_u, hi_u)."""
-    depth = len(levels) - 1
-    k = lo_u.shape[0]
-    res = levels[level].shape
-    child_res = levels[level + 1].shape
-    n_internal = icells.size
-    multi = np.array(np.unravel_index(icells, res))
-    multi[a] *= 2
-    c0 = np.ravel_multi_index(tuple(multi), child_res)
-    has_c1 = multi[a] + 1 < child_res[a]
-    stride = int(np.prod(child_res[a + 1:], dtype=np.int64))
-    c1 = np.where(has_c1, c0 + stride, 0)
-    child_flat = levels[level + 1].reshape(-1)
-    mm0 = child_flat[c0].astype(np.float64)
-    mm1 = np.where(has_c1, child_flat[c1], 0.0).astype(np.float64)
-    t = split_thresholds(lo_u[a], hi_u[a], mm0, mm1)
-    first_child = first + 2 * np.arange(n_internal, dtype=np.int64)
-    # Children, interleaved (lower, upper) per parent.
-    new_cells = np.empty(2 * n_internal, dtype=np.int64)
-    new_cells[0::2] = c0
-    new_cells[1::2] = c1
-    new_valid = np.ones(2 * n_internal, dtype=bool)
-    new_valid[1::2] = has_c1
-    # Uniform intervals only for children that will be internal themselves: the deepest
-    # (and largest) levels are mostly leaves, which need none.
-    if level + 1 < depth:
-        coll1 = collapse[level + 1].reshape(-1)
-        child_mass = np.empty(2 * n_internal)
-        child_mass[0::2] = mm0
-        child_mass[1::2] = mm1
-        grows = new_valid & (child_mass > 0)
-        grows[grows] = ~coll1[new_cells[grows]]
-        pick = np.flatnonzero(grows)
-        parent = pick >> 1
-        upper = (pick & 1).astype(bool)
-        new_lo = lo_u[:, parent]
-        new_hi = hi_u[:, parent]
-        new_hi[a, ~upper] = t[parent[~upper]]
-        new_lo[a, upper] = t[parent[upper]]
-    else:
-        new_lo = np.zeros((k, 0))
-        new_hi = np.zeros((k, 0))
-    return t, first_child, (new_cells, new_valid, new_lo, new_hi)
-
-
-def _leaf_l1_error(grid, cells, res, size, masses, chunk_voxels=1 << 22) -> float:
-    """sum over the given full cells of sum |f - mean| over their voxels (in scaled units)."""
-    k = grid.ndim
-    size = [int(s) for s in size]
-    multi = np.array(np.unravel_index(cells, res))
-    mean = masses / float(np.prod(size))
-    per_cell = int(np.prod(size))
-    step = max(1, chunk_voxels // per_cell)
-    offs = np.stack(np.meshgrid(*[np.arange(s) for s in size], indexing="ij"), 0).reshape(k, -1)
+def _chunk_error(m, report) -> float:
+    """sum over the reported leaves with mass of sum |f - mean| over their voxels: a leaf's
+    voxels are a contiguous run of the chunk's bottom level."""
+    if not report:
+        return 0.0
+    H = len(m) - 1
     total = 0.0
-    for start in range(0, cells.size, step):
-        sub = multi[:, start:start + step]
-        idx = tuple(sub[a][:, None] * size[a] + offs[a][None, :] for a in range(k))
-        block = grid[idx].astype(np.float64)
-        total += float(np.abs(block - mean[start:start + step, None]).sum())
+    for l, q in report:
+        if l == H or not q.size:
+            continue
+        rows = m[H].reshape(1 << l, -1)[q]
+        mean = m[l][q] / float(rows.shape[1])
+        total += float(np.abs(rows - mean[:, None]).sum())
+    report.clear()
     return total
+
+
+def _top_error(writer, grid, sizes, scale: int, m_top, report) -> float:
+    """The L1 error of adaptive leaves above the chunks (large cells), read from the grid."""
+    total = 0.0
+    for l, q in report:
+        corners = writer.corners(0, 0, l, q)
+        size = sizes[l]
+        for i in range(q.size):
+            box = tuple(slice(int(c), int(c + s)) for c, s in zip(corners[:, i], size))
+            block = grid[box].astype(np.float64)
+            if scale:
+                block = np.ldexp(block, scale)
+            mean = m_top[l][q[i]] / float(np.prod(size))
+            total += float(np.abs(block - mean).sum())
+    return total
+
+
+def _grid_exact(writer, vox_values) -> bool:
+    """An exact tree's collapsed leaves are constant cells, whose stored density is the voxel
+    formula's to the bit unless the sums left the normal range: checked, so that density
+    lookups may read the grid directly (``Levels.grid_exact``) only where that holds."""
+    if not writer.leaves[2]:
+        return True
+    value = np.concatenate(writer.leaves[2])
+    keep = value > 0
+    if not keep.any():
+        return True
+    flat = writer.strides @ np.concatenate(writer.leaves[1], axis=1)[:, keep]
+    return bool(np.array_equal(vox_values(flat), value[keep]))

@@ -68,11 +68,16 @@ def uniforms(u, width: int, what: str = "u") -> np.ndarray:
         arr = arr[:, None]
     if arr.ndim != 2 or arr.shape[1] != width:
         raise PTreeError(f"{what} must have shape (N, {width}), got {arr.shape}")
-    if arr.size and not (np.all(arr >= 0.0) and np.all(arr <= 1.0)):
+    if not arr.size:
+        return arr
+    low, high = arr.min(), arr.max()             # NaN makes both comparisons false
+    if not (low >= 0.0 and high <= 1.0):
         bad = ~((arr >= 0.0) & (arr <= 1.0))
         first = int(np.flatnonzero(bad.reshape(-1))[0])
         raise PTreeError(f"{what} must lie in [0, 1]; {int(bad.sum())} entries do not, the "
                          f"first is {float(arr.reshape(-1)[first])!r} at row {first // width}")
+    if high < 1.0:
+        return arr                               # read only by the callers: no copy
     # 1.0 is allowed and means the top of the interval: clamp to the largest double below 1.
     return np.minimum(arr, ONE_MINUS_EPSILON)
 

@@ -1,14 +1,16 @@
-"""The vectorised descents: by uniforms (``generate``, ``unify``, ``density``) and by position.
+"""The vectorised descents: by uniforms (``descend``: generate, unify, slab) and by position
+(``lookup``: density, the smoothed density's taps, plane restriction).
 
-A descent walks all N samples down one level at a time. At a level splitting axis ``a`` with
-half-size ``h`` voxels, each sample compares its original uniform ``u[a]`` with the node's stored
-threshold (renormalisation is folded into the thresholds, see ``build``), narrows its interval
-[lo_u, hi_u) of that uniform, and moves its cell corner by ``h`` if it went up. A leaf's threshold
-is NaN, so both comparisons are false there and a finished sample stays put: no compaction and
-no branch per sample. Forced axes (fixed coordinates, or a lookup by position) compare +-inf
-instead of a uniform, which picks a child by position. ``lookup`` is the position-only walk of
-the smoothed density's taps: it follows the voxel index's bits and needs no uniforms at all.
-Both take a ``Levels`` record, the whole tree's or a plane's.
+``descend`` walks a chunk of samples down the heap of ``levels`` one level at a time, and per level
+does only four whole-array operations: gather the threshold of each sample's node (``np.take``
+with int64 indices into a contiguous history row), compare it with the sample's uniform on that
+level's axis, and j <- 2j + bit. No masks, no intervals: renormalisation is folded into the
+thresholds (see ``build``), a leaf's +inf thresholds keep a finished sample going low, and every
+sample ends at the last level. Then, once per sample, the end point gives the leaf (see
+``levels``) and each axis's interval [lo, hi) is read back from the history: y = (u - lo) /
+(hi - lo) is the position inside the leaf. Chunks of 2^14 samples keep the history in cache.
+Forced axes (the paper's one-pass ``unify``) compare a huge or tiny constant instead of a
+uniform, which picks a child by the fixed voxel index and still goes low under a leaf.
 """
 from __future__ import annotations
 
@@ -17,78 +19,258 @@ import numpy as np
 from .levels import Levels
 from .patterns import ONE_MINUS_EPSILON
 
-_CHUNK = 1 << 16          # samples per pass: keeps the per-sample arrays in cache
+_CHUNK = 1 << 14          # samples per pass: the history (depth x 2^14 float64) stays in cache
+_FORCE = 1e300            # a "uniform" above every threshold and below the +inf of a leaf
 
 
-def descend(lv: Levels, u: np.ndarray, forced: dict | None = None):
-    """Descend with uniforms ``u`` (k, N) in [0, 1). ``forced[a]``: voxel index per sample (or a
-    scalar) deciding axis ``a`` by position. Returns (leaf node, cell corner (k, N) in voxels,
-    in-leaf position y (k, N) in [0, 1))."""
-    k, n = u.shape
-    node = np.empty(n, dtype=np.int64)
-    corner = np.empty((k, n), dtype=np.int64)
-    y = np.empty((k, n))
+class _Work:
+    """Buffers and tables reused by every chunk of one call: fresh 128 KB arrays per operation
+    would cost more than the operations (each a new mapping to fault in), and handling all the
+    placed axes in one (d, n) array per step keeps the Python calls per chunk few."""
+
+    def __init__(self, lv: Levels, n: int, box, axes):
+        depth = lv.depth
+        self.n = n
+        self.hist = np.empty((depth + 2, n))
+        self.hist[depth] = 0.0               # the row of "no lower bound"
+        self.hist[depth + 1] = 1.0           # the row of "no upper bound"
+        self.flat_hist = self.hist.reshape(-1)
+        self.i64 = np.empty((3, n), dtype=np.int64)
+        self.bit = np.empty(n, dtype=bool)
+        self.col = np.arange(n, dtype=np.int64)
+        self.bands = {int(s): (b, int(s) - int(lv.starts[b - 1]))
+                      for b, s in enumerate(lv.starts) if b}
+        self.axes = list(axes)
+        d = len(self.axes)
+        self.ax = np.array(self.axes, dtype=np.intp)
+        self.all_axes = self.axes == list(range(lv.k))
+        self.blk_corner = lv.blk_corner[self.ax]
+        self.low_corner = lv.low_corner[self.ax]
+        self.width = box.width[self.ax][:, None]
+        self.low = box.bounds[self.ax, 0][:, None]
+        # the voxel level's history rows (as offsets row * n into the flat history) and the
+        # voxel ends of all placed axes, as one table each, where the axes are short enough
+        rows = [lv.vox_rows[a] for a in self.axes]
+        ends = [box.end_table(a) for a in self.axes]
+        self.tabled = all(r is not None for r in rows) and all(e is not None for e in ends)
+        if self.tabled:
+            sizes = [r[0].size for r in rows]
+            self.row_off = np.cumsum([0] + sizes[:-1])[:, None]
+            self.rows_lo = np.concatenate([r[0] for r in rows]) * n
+            self.rows_hi = np.concatenate([r[1] for r in rows]) * n
+            self.end_off = np.cumsum([0] + [e.size for e in ends[:-1]])[:, None]
+            self.ends = np.concatenate(ends)
+        self.di64 = np.empty((4, d * n), dtype=np.int64)
+        self.df64 = np.empty((3, d * n))
+
+    def int_buffers(self, m: int):
+        d = len(self.axes)
+        return [self.di64[i, :d * m].reshape(d, m) for i in range(4)]
+
+    def float_buffers(self, m: int):
+        d = len(self.axes)
+        return [self.df64[i, :d * m].reshape(d, m) for i in range(3)]
+
+
+def descend(lv: Levels, u: np.ndarray, box, axes, forced: dict | None = None):
+    """Descend with uniforms ``u`` (N, >= k) in [0, 1), column a for axis a, and place the
+    samples on ``axes`` of ``box``. ``forced[a]``: a voxel index (an int) deciding axis ``a`` by
+    position. Returns (x (N, k), the other columns unset; the leaf density (N,))."""
+    n = u.shape[0]
+    k = lv.k
+    x = np.empty((n, k))
+    pdf = np.empty(n)
+    if n == 0:
+        return x, pdf
+    work = _Work(lv, min(n, _CHUNK), box, axes)
+    force = _forced_values(lv, forced)
+    axes = list(axes)
+    rows = u.T[:k]
+    if not rows.flags.c_contiguous:          # (N, k) rows: transposed one chunk at a time
+        rows = None
+        buf = np.empty((k, work.n))
     for s in range(0, n, _CHUNK):
         e = min(n, s + _CHUNK)
-        sub_forced = None
-        if forced:
-            sub_forced = {a: (j if np.ndim(j) == 0 else j[s:e]) for a, j in forced.items()}
-        node[s:e], corner[:, s:e], y[:, s:e] = _descend_chunk(lv, u[:, s:e], sub_forced)
-    return node, corner, y
-
-
-def _descend_chunk(lv: Levels, u: np.ndarray, forced):
-    k, n = u.shape
-    threshold, child = lv.threshold, lv.child
-    node = np.zeros(n, dtype=np.intp)
-    lo_u = np.zeros((k, n))
-    hi_u = np.ones((k, n))
-    corner = np.zeros((k, n), dtype=np.int64)
-    up = np.empty(n, dtype=bool)
-    lower = np.empty(n, dtype=bool)
-    for level in range(len(lv.axes)):
-        a = int(lv.axes[level])
-        h = int(lv.half[level])
-        t = threshold[node]
-        if forced is not None and a in forced:
-            j = forced[a]
-            ua = np.where((j & h) != 0, np.inf, -np.inf) if np.ndim(j) else \
-                (np.inf if int(j) & h else -np.inf)
+        if rows is None:
+            ub = buf[:, :e - s]
+            np.copyto(ub.T, u[s:e, :k])
         else:
-            ua = u[a]
-        np.greater_equal(ua, t, out=up)
-        np.less(ua, t, out=lower)
-        np.copyto(lo_u[a], t, where=up)
-        np.copyto(hi_u[a], t, where=lower)
-        np.add(corner[a], h, out=corner[a], where=up)
-        node = child[node]
-        node += up
-    width = hi_u - lo_u
-    with np.errstate(invalid="ignore", divide="ignore"):
-        y = (u - lo_u) / width
-    # Guards: y in [0, 1) even where rounding says 1.0 (pbrt's OneMinusEpsilon clamp).
-    np.clip(y, 0.0, ONE_MINUS_EPSILON, out=y)
-    y[~np.isfinite(y)] = 0.5            # forced axes (and unused rows): overwritten by callers
-    return node, corner, y
+            ub = rows[:, s:e]
+        j = _walk(lv, ub, force, work)
+        _place(lv, j, ub, box, axes, work, x[s:e], pdf[s:e])
+        if forced:
+            _zero_leaves(lv, ub, force, work, box, axes, x[s:e], pdf[s:e])
+    return x, pdf
 
 
-def lookup(lv: Levels, inner: np.ndarray, idx: np.ndarray) -> np.ndarray:
-    """Leaf densities at voxel indices ``idx`` (k, N), all inside the grid; ``inner`` per node:
-    is it internal.
-
-    A descent by position only: no uniforms, no intervals, just the index's bit at each level.
-    """
-    n = idx.shape[1]
-    out = np.empty(n)
-    child, value = lv.child, lv.value
-    schedule = list(zip(lv.axes.tolist(), lv.half.tolist()))
-    for s in range(0, n, _CHUNK):
-        e = min(n, s + _CHUNK)
-        sub = idx[:, s:e]
-        node = np.zeros(e - s, dtype=np.intp)
-        for a, h in schedule:
-            up = (sub[a] & h) != 0
-            up &= inner[node]                     # a leaf points to itself and stays put
-            node = child[node] + up
-        out[s:e] = value[node]
+def _forced_values(lv: Levels, forced):
+    """Per level: the constant compared instead of a uniform (None: the level's own uniform)."""
+    out = [None] * lv.depth
+    for a, j in (forced or {}).items():
+        for level in np.flatnonzero(lv.axes == a):
+            out[level] = _FORCE if int(j) & int(lv.half[level]) else -_FORCE
     return out
+
+
+def _walk(lv: Levels, u: np.ndarray, force, work: _Work) -> np.ndarray:
+    """The end index of each sample at the last level (negative: a leaf's id, see levels)."""
+    m = u.shape[1]
+    j, up = work.i64[0, :m], work.bit[:m]
+    shift, j2 = work.i64[1, :m], work.i64[2, :m]
+    j.fill(1)
+    thr, axes, hist = lv.thr, lv.axes.tolist(), work.hist
+    for level in range(lv.depth):
+        t = hist[level, :m]                  # this level's thresholds: the history's row
+        np.take(thr[level], j, out=t, mode="clip")
+        ua = u[axes[level]] if force[level] is None else force[level]
+        np.greater_equal(ua, t, out=up)
+        np.add(j, j, out=j)
+        np.add(j, up, out=j)
+        band = work.bands.get(level + 1)
+        if band is not None:
+            # into the band's blocks; a negative index (a leaf) passes through unchanged
+            b, height = band
+            np.right_shift(j, height, out=shift)
+            np.minimum(shift, 0, out=shift)
+            np.take(lv.remap[b], j, out=j2, mode="clip")
+            np.add(j2, shift, out=j)
+    return j
+
+
+def leaf_ids(lv: Levels, j: np.ndarray):
+    """From end indices: (block of the last band, path bits within it, leaf id or None). A leaf
+    id is 0 for a voxel leaf."""
+    height = lv.last_height
+    block = j >> height
+    bits = j & ((1 << height) - 1)
+    lid = None
+    if block.size and block.min() < 0:
+        lid = np.where(block < 0, -block, 0)
+        np.maximum(block, 0, out=block)
+    if lv.fin_off is not None:
+        off = lv.fin_off.take(block)
+        sel = np.flatnonzero(off >= 0)          # the few samples in a block with a final table
+        if sel.size:
+            code = lv.fin_code.take((off[sel] << height) + bits[sel])
+            if lid is None:
+                lid = np.zeros(j.size, dtype=np.int64)
+            lid[sel] = -code
+    return block, bits, lid
+
+
+def _place(lv: Levels, j, u, box, axes, work: _Work, x, pdf) -> None:
+    """Positions and densities at the end of a walk: every sample as if in a voxel leaf (one
+    gather per table for all the placed axes at once), then the samples in larger leaves again
+    from the leaf table."""
+    m = j.size
+    block, bits, lid = leaf_ids(lv, j)
+    corner, lo_at, hi_at, idx = work.int_buffers(m)
+    lo, hi, xa = work.float_buffers(m)
+    np.take(work.blk_corner, block, axis=1, out=corner)
+    corner += np.take(work.low_corner, bits, axis=1, out=idx)
+    if work.tabled:
+        np.add(corner, work.row_off, out=idx)
+        np.take(work.rows_lo, idx, out=lo_at)
+        np.take(work.rows_hi, idx, out=hi_at)
+    else:
+        for i, a in enumerate(work.axes):
+            lo_row, hi_row = lv.history_rows(a, corner[i])
+            np.multiply(lo_row, work.n, out=lo_at[i])
+            np.multiply(hi_row, work.n, out=hi_at[i])
+    col = work.col[:m]
+    lo_at += col
+    hi_at += col
+    np.take(work.flat_hist, lo_at, out=lo)
+    np.take(work.flat_hist, hi_at, out=hi)
+    hi -= lo
+    y = np.subtract(u if work.all_axes else u[work.ax], lo, out=lo)   # u >= lo: y >= 0
+    y /= hi
+    np.minimum(y, ONE_MINUS_EPSILON, out=y)      # y < 1 even where rounding says 1.0
+    # a voxel leaf's position: in its voxel, below the voxel's end (rounding is monotone, so
+    # never below its start); ``box.place`` is this for a leaf of any size
+    np.add(corner, y, out=xa)
+    xa *= work.width
+    xa += work.low
+    if work.tabled:
+        end = np.take(work.ends, np.add(corner, work.end_off, out=idx), out=hi)
+    for i, a in enumerate(work.axes):
+        np.minimum(xa[i], end[i] if work.tabled else box.voxel_below_end(a, corner[i]),
+                   out=x[:, a])
+    flat = np.take(lv.blk_flat, block, out=lo_at[0])
+    flat += np.take(lv.low_flat, bits, out=hi_at[0])
+    lv.voxel_values(flat, out=pdf)
+    if lid is not None:
+        _large_leaves(lv, lid, u, box, work, x, pdf)
+
+
+def _large_leaves(lv: Levels, lid, u, box, work: _Work, x, pdf) -> None:
+    """The samples whose leaf is above the last level: placed again from the leaf table."""
+    sel = np.flatnonzero(lid)
+    if not sel.size:
+        return
+    leaf = lid[sel]
+    level = lv.leaf_level.take(leaf)
+    nh = work.n
+    for a in work.axes:
+        corner = lv.leaf_corner[a].take(leaf)
+        lo_row, hi_row = lv.history_rows(a, corner, level)
+        y = _inside(u[a, sel], work.flat_hist, lo_row * nh + sel, hi_row * nh + sel)
+        x[sel, a] = box.place(a, corner, y, lv.sizes[level, a])
+    pdf[sel] = lv.leaf_value.take(leaf)
+
+
+def _zero_leaves(lv: Levels, u, force, work: _Work, box, axes, x, pdf) -> None:
+    """Forced axes can lead a sample into a leaf without mass (the paper's one-pass unify),
+    which shares one leaf-table entry: its level and corner are read off the sample's history
+    (the first +inf met is the leaf's level, the bits above it its corner)."""
+    sel = np.flatnonzero(pdf == 0)
+    if not sel.size:
+        return
+    hist = work.hist[:lv.depth, sel]
+    level = np.where(np.isinf(hist).any(axis=0), np.argmax(np.isinf(hist), axis=0), lv.depth)
+    corner = np.zeros((lv.k, sel.size), dtype=np.int64)
+    for L in range(lv.depth):
+        a = int(lv.axes[L])
+        ua = u[a, sel] if force[L] is None else force[L]
+        corner[a] += ((ua >= hist[L]) & (L < level)) * int(lv.half[L])
+    nh = work.n
+    for a in axes:
+        lo_row, hi_row = lv.history_rows(a, corner[a], level)
+        y = _inside(u[a, sel], work.flat_hist, lo_row * nh + sel, hi_row * nh + sel)
+        x[sel, a] = box.place(a, corner[a], y, lv.sizes[level, a])
+
+
+def _inside(ua, flat_hist, lo_at, hi_at) -> np.ndarray:
+    """y = (u - lo) / (hi - lo) in [0, 1), lo and hi read from the history. (u >= lo: the
+    descent compared them, so y >= 0 without a clamp.)"""
+    lo = flat_hist.take(lo_at)
+    width = flat_hist.take(hi_at)
+    width -= lo
+    y = np.subtract(ua, lo, out=lo)
+    y /= width
+    # Guard: y < 1 even where rounding says 1.0 (pbrt's OneMinusEpsilon clamp).
+    return np.minimum(y, ONE_MINUS_EPSILON, out=y)
+
+
+def lookup(lv: Levels, idx: np.ndarray, levels: bool = False):
+    """Leaf densities at voxel indices ``idx`` (k, N), all inside the grid; with ``levels``, also
+    each leaf's level. A descent by position only, band by band: the index's bits give the path,
+    so only the band crossings need a gather. An exact tree's densities are the grid's own
+    (``Levels.grid_exact``): then one gather, no walk."""
+    flat = lv.vox_strides @ idx if idx.size else np.zeros(0, dtype=np.int64)
+    if lv.grid_exact and not levels:
+        return lv.voxel_values(flat)
+    j = np.full(idx.shape[1], 1, dtype=np.int64)
+    for b, (start, end) in enumerate(zip(lv.starts, list(lv.starts[1:]) + [lv.depth])):
+        if b:
+            height = int(start) - int(lv.starts[b - 1])
+            j = lv.remap[b].take(j, mode="clip") + np.minimum(j >> height, 0)
+        j = (j << (int(end) - int(start))) + lv.path_code(b, idx)
+    _, _, lid = leaf_ids(lv, j)
+    value = lv.voxel_values(flat)
+    level = np.full(idx.shape[1], lv.depth, dtype=np.int64)
+    if lid is not None:
+        sel = np.flatnonzero(lid)
+        value[sel] = lv.leaf_value.take(lid[sel])
+        level[sel] = lv.leaf_level.take(lid[sel])
+    return (value, level) if levels else value

@@ -25,13 +25,12 @@ def draw(box, plane, pick: np.ndarray, u: np.ndarray, free, x: np.ndarray, joint
     and land in the leaf's voxel of ``box``. ``joint`` (N,), when given, gets the leaf densities."""
     for i in np.unique(pick):
         rows = np.flatnonzero(pick == i)
-        lv = plane(int(i))
         urows = np.full((box.k, rows.size), 0.5)
         urows[free] = u[rows].T
-        node, corner, y = descend(lv, urows)
-        x[rows[:, None], free] = box.positions(lv, node, corner, y, free)[:, free]
+        xs, pdf = descend(plane(int(i)), urows.T, box, free)
+        x[rows[:, None], free] = xs[:, free]
         if joint is not None:
-            joint[rows] = lv.value[node]
+            joint[rows] = pdf
 
 
 def slab_arguments(box, u, axis, lo, hi, order: int):

@@ -7,6 +7,7 @@ a seed gives the same points on every machine and every numpy line.
 from __future__ import annotations
 
 import functools
+import functools
 import os
 
 import numpy as np
@@ -79,12 +80,7 @@ def _check_n_d(n, d) -> tuple[int, int]:
 
 def random_points(n: int, d: int, seed=None) -> np.ndarray:
     """Independent uniform points, (n, d). Nested: the first rows do not depend on ``n``."""
-    n, d = _check_n_d(n, d)
-    seed = resolve_seed(seed)
-    out = np.empty((n, d))
-    for j in range(d):
-        out[:, j] = uniform_bits(n, seed, stream=j)
-    return out
+    return np.ascontiguousarray(random_rows(n, d, seed).T)
 
 
 def jitter_points(n: int, d: int, seed=None) -> np.ndarray:
@@ -215,34 +211,87 @@ def sobol_points(n: int, d: int, seed=None, scramble: bool = True, skip: int = 0
     for every m > n, so adding glyphs keeps the old ones (the paper's section 9 limitation).
     Every power-of-two prefix is a (t, m, d)-net, as in natural order.
     """
+    return np.ascontiguousarray(sobol_rows(n, d, seed, scramble, skip).T)
+
+
+def sobol_rows(n: int, d: int, seed=None, scramble: bool = True, skip: int = 0) -> np.ndarray:
+    """``sobol_points`` as (d, n): one contiguous row per dimension (what a descent reads)."""
     n, d = _check_n_d(n, d)
     if skip < 0 or skip + n > SOBOL_MAX_POINTS:
         raise PTreeError(f"sobol gives at most 2**32 points, asked for {skip + n}")
     seed = resolve_seed(seed) if scramble else 0
-    cols, shifts = sobol_direction_numbers(d, seed, scramble)
-    out = np.empty((n, d))
+    cols, shifts = _direction_numbers(d, seed, scramble)
+    out = np.empty((d, n))
     if n == 0:
         return out
-    idx = np.arange(skip, skip + n, dtype=np.uint64)
-    gray = idx ^ (idx >> np.uint64(1))
+    scale = 2.0 ** -_SOBOL_BITS
+    seq = np.empty(n, dtype=np.uint64)
+    if skip == 0:
+        # gray(2^p + r) = gray(2^p - 1 - r) ^ 2^p: each next power-of-two block of points is the
+        # block before it reversed, XORed with one column (one pass over the points in all)
+        for j in range(d):
+            seq[0] = shifts[j]
+            size = 1
+            while size < n:
+                end = min(2 * size, n)
+                np.bitwise_xor(seq[2 * size - end:size][::-1], cols[j, size.bit_length() - 1],
+                               out=seq[size:end])
+                size *= 2
+            np.multiply(seq, scale, out=out[j], casting="unsafe")   # exact: seq < 2**52
+        return out
     # Point i in Gray-code order is the XOR of the columns of the set bits of gray(i). Start from
     # the first point directly, then XOR-accumulate the one column that changes at each step
     # (the lowest set bit of i): one pass per dimension instead of 32.
-    first = int(gray[0])
-    steps = np.arange(skip + 1, skip + n, dtype=np.uint64)
-    low_bit = np.log2((steps & (~steps + np.uint64(1))).astype(np.float64)).astype(np.intp)
-    scale = 2.0 ** -_SOBOL_BITS
+    first = skip ^ (skip >> 1)
+    low_bit = _trailing_zeros(np.arange(skip + 1, skip + n, dtype=np.int64))
     for j in range(d):
         start = np.uint64(shifts[j])
         for b in range(_SOBOL_COLUMNS):
             if (first >> b) & 1:
                 start ^= cols[j, b]
-        seq = np.empty(n, dtype=np.uint64)
         seq[0] = start
-        seq[1:] = cols[j][low_bit]
+        np.take(cols[j], low_bit, out=seq[1:])
         np.bitwise_xor.accumulate(seq, out=seq)
-        out[:, j] = seq.astype(np.float64) * scale
+        np.multiply(seq, scale, out=out[j], casting="unsafe")
     return out
+
+
+def _trailing_zeros(i: np.ndarray) -> np.ndarray:
+    """Trailing zero bits of positive int64 ``i`` (< 2**53): the exponent of the lowest set
+    bit, read from its float64 representation."""
+    low = (i & -i).astype(np.float64)
+    return (low.view(np.int64) >> 52) - 1023
+
+
+@functools.lru_cache(maxsize=64)
+def _direction_numbers(d: int, seed: int, scramble: bool):
+    """``sobol_direction_numbers``, kept for the seeds used last (they cost ~1 ms a dimension
+    in Python), read-only."""
+    cols, shifts = sobol_direction_numbers(d, seed, scramble)
+    cols.setflags(write=False)
+    shifts.setflags(write=False)
+    return cols, shifts
+
+
+def random_rows(n: int, d: int, seed=None) -> np.ndarray:
+    """``random_points`` as (d, n)."""
+    n, d = _check_n_d(n, d)
+    seed = resolve_seed(seed)
+    out = np.empty((d, n))
+    for j in range(d):
+        out[j] = uniform_bits(n, seed, stream=j)
+    return out
+
+
+def rows(pattern: str, n: int, d: int, seed=None) -> np.ndarray:
+    """``points`` as (d, n): one contiguous row per dimension."""
+    if pattern == "random":
+        return random_rows(n, d, seed)
+    if pattern == "sobol":
+        return sobol_rows(n, d, seed)
+    if pattern == "jitter":
+        return np.ascontiguousarray(jitter_points(n, d, seed).T)
+    raise PTreeError(f"unknown pattern {pattern!r}: it must be one of {PATTERNS}")
 
 
 def points(pattern: str, n: int, d: int, seed=None) -> np.ndarray:

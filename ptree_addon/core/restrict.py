@@ -4,10 +4,12 @@
 recomputed on the plane: it samples the true conditional of the tree's density (the paper's
 one-pass Figure 5 uses the whole node's p0 instead, exact only where every node is separable).
 Splits of fixed axes become pass-throughs (the child containing the plane); the restricted tree
-keeps only the free splits. A leaf's mass on the plane is its joint density times its extent on
-the free axes; internal masses are sums, and thresholds are rebuilt from them as in ``build``.
-The descent is then the ordinary one, over free axes only. ``PlaneCache`` keeps the restricted
-trees of the planes used last, one per plane (voxel layer).
+keeps only the free splits, so it is the tree of the plane's voxels with the free axes' schedule,
+and its leaves are the tree's leaves that meet the plane (found by one ``lookup`` per plane
+voxel). A leaf's mass on the plane is its joint density times its extent on the free axes;
+internal masses are sums, and thresholds are rebuilt from them as in ``build`` (by the same
+``HeapWriter``). The descent is then the ordinary one, over free axes only. ``PlaneCache`` keeps
+the restricted trees of the planes used last, one per plane (voxel layer).
 """
 from __future__ import annotations
 
@@ -15,7 +17,8 @@ from collections import OrderedDict
 
 import numpy as np
 
-from .build import split_thresholds
+from .descend import lookup
+from .heap import HeapWriter
 from .levels import Levels
 
 PLANES_KEPT = 32      # restricted trees kept per tree (one per plane, i.e. per voxel layer)
@@ -24,102 +27,64 @@ PLANES_KEPT = 32      # restricted trees kept per tree (one per plane, i.e. per 
 def restrict(lv: Levels, fixed_idx: dict, width: np.ndarray):
     """The tree ``lv`` restricted to the plane {axis: voxel index} ``fixed_idx``, and the plane's
     marginal density. ``width``: the (k,) voxel widths (for the free extents of the leaves)."""
-    k = lv.sizes.shape[1]
+    k = lv.k
     free = [a for a in range(k) if a not in fixed_idx]
-    r_nodes, r_axes, r_half, r_sizes = _plane_nodes(lv, fixed_idx)
-    R = len(r_axes)
-    inner = [~np.isnan(lv.threshold[m]) for m in r_nodes]
-    inner[R] = np.zeros(r_nodes[R].size, dtype=bool)
-    masses = _plane_masses(lv.value, r_nodes, r_sizes, inner, free, width)
-    threshold, child, offsets = _plane_thresholds(r_nodes, r_axes, inner, masses, k)
-    restricted = Levels(
-        threshold=threshold,
-        child=child,
-        value=lv.value[np.concatenate(r_nodes)],
-        offsets=offsets,
-        axes=np.array(r_axes, dtype=np.intp),
-        sizes=np.array(r_sizes, dtype=np.int64).reshape(R + 1, k),
-        half=np.array(r_half, dtype=np.int64),
-    )
-    return restricted, float(masses[0][0])
+    levels = [L for L in range(lv.depth) if int(lv.axes[L]) not in fixed_idx]
+    r_axes = lv.axes[levels]
+    r_sizes = lv.sizes[levels + [lv.depth]]
+    R = len(levels)
+    strides = np.zeros(k, dtype=np.int64)
+    step = 1
+    for a in reversed(free):                   # the plane's own C order
+        strides[a] = step
+        step *= lv.shape[a]
+    idx, valid = _plane_voxels(lv, r_axes, r_sizes, fixed_idx)
+    value, level = lookup(lv, np.where(valid, idx, 0), levels=True)
+    value = np.where(valid, value, 0.0)
+    rlevel = np.searchsorted(np.array(levels, dtype=np.int64), level)   # free splits above
+    extent = [float(np.prod([r_sizes[r][a] * width[a] for a in free])) for r in range(R + 1)]
+    m, coll = _plane_masses(value, rlevel, extent)
+    writer = HeapWriter(lv.shape, r_axes, r_sizes, strides)
+    writer.subtree(0, 0, m, coll, np.zeros(k), np.ones(k), values=value)
+    vox = np.zeros(step)
+    flat = strides @ idx
+    vox[flat[valid]] = value[valid]
+    restricted = writer.finish(vox=vox, vox_scale=0, vox_denom=1.0, vox_owned=True,
+                               grid_exact=lv.grid_exact)
+    return restricted, float(m[0][0])
 
 
-def _plane_nodes(lv: Levels, fixed_idx: dict):
-    """Per free level: the nodes meeting the plane (breadth first), its axis, half and sizes; the
-    last entry of the nodes and sizes is the level below the last free split."""
-    T, child = lv.threshold, lv.child
-    cur = np.zeros(1, dtype=np.int64)
-    r_nodes, r_axes, r_half, r_sizes = [], [], [], []
-    for level in range(lv.depth):
-        a = int(lv.axes[level])
-        h = int(lv.half[level])
-        inner = ~np.isnan(T[cur])
-        if a in fixed_idx:
-            bit = 1 if fixed_idx[a] & h else 0
-            cur = cur.copy()
-            cur[inner] = child[cur[inner]] + bit
-            continue
-        r_nodes.append(cur)
-        r_axes.append(a)
-        r_half.append(h)
-        r_sizes.append(lv.sizes[level])
-        ci = child[cur[inner]].astype(np.int64)
-        nxt = np.empty(2 * ci.size, dtype=np.int64)
-        nxt[0::2] = ci
-        nxt[1::2] = ci + 1
-        cur = nxt
-    r_nodes.append(cur)
-    r_sizes.append(lv.sizes[lv.depth])
-    return r_nodes, r_axes, r_half, r_sizes
+def _plane_voxels(lv: Levels, r_axes, r_sizes, fixed_idx: dict):
+    """(k, 2^R) voxel indices of the plane's voxels in the restricted tree's heap order (the
+    fixed axes at their index), and which lie inside the grid (the rest is padding)."""
+    k = lv.k
+    idx = np.zeros((k, 1), dtype=np.int64)
+    for r, a in enumerate(r_axes.tolist()):
+        up = idx.copy()
+        up[a] += r_sizes[r + 1][a]
+        idx = np.stack([idx, up], 2).reshape(k, -1)
+    for a, j in fixed_idx.items():
+        idx[a] = j
+    valid = np.all(idx < np.array(lv.shape)[:, None], axis=0)
+    return idx, valid
 
 
-def _plane_masses(value, r_nodes, r_sizes, inner, free, width):
-    """Bottom-up masses on the plane, per restricted level."""
-    R = len(r_nodes) - 1
-    masses = [None] * (R + 1)
-    for r in range(R, -1, -1):
-        m = r_nodes[r]
-        extent = float(np.prod([r_sizes[r][a] * width[a] for a in free]))
-        mass = value[m] * extent
-        if r < R and inner[r].any():
-            below = masses[r + 1]
-            mass[inner[r]] = below[0::2] + below[1::2]
-        masses[r] = mass
-    return masses
-
-
-def _plane_thresholds(r_nodes, r_axes, inner, masses, k: int):
-    """Top-down thresholds and child pointers of the restricted tree, and its level offsets."""
-    R = len(r_axes)
-    thr_levels, child_levels = [], []
-    offsets = [0]
-    lo_u = np.zeros((k, 1))
-    hi_u = np.ones((k, 1))
-    start = 0
-    for r in range(R + 1):
-        n = r_nodes[r].size
-        thr = np.full(n, np.nan)
-        chi = start + np.arange(n, dtype=np.int64)
-        if r < R and inner[r].any():
-            a = r_axes[r]
-            idx = np.flatnonzero(inner[r])
-            m0 = masses[r + 1][0::2]
-            m1 = masses[r + 1][1::2]
-            lo, hi = lo_u[a, idx], hi_u[a, idx]
-            t = split_thresholds(lo, hi, m0, m1)
-            thr[idx] = t
-            chi[idx] = start + n + 2 * np.arange(idx.size)
-            new_lo = np.repeat(lo_u[:, idx], 2, axis=1)
-            new_hi = np.repeat(hi_u[:, idx], 2, axis=1)
-            new_hi[a, 0::2] = t
-            new_lo[a, 1::2] = t
-            lo_u, hi_u = new_lo, new_hi
-        thr_levels.append(thr)
-        child_levels.append(chi)
-        start += n
-        offsets.append(start)
-    return (np.concatenate(thr_levels), np.concatenate(child_levels),
-            np.array(offsets, dtype=np.int64))
+def _plane_masses(value, rlevel, extent):
+    """Bottom-up masses on the plane per restricted level (heap order) and the nodes that are
+    leaves of the tree: a leaf's mass is its density times its free extent, an internal node's
+    the sum of its children's (the order of ``build``'s sums)."""
+    R = len(extent) - 1
+    m = [None] * (R + 1)
+    coll = [None] * (R + 1)
+    m[R] = value * extent[R]
+    for r in range(R - 1, -1, -1):
+        mass = m[r + 1][0::2] + m[r + 1][1::2]
+        first = value[::1 << (R - r)], rlevel[::1 << (R - r)]    # each node's first voxel
+        leaf = first[1] == r
+        mass[leaf] = first[0][leaf] * extent[r]
+        m[r] = mass
+        coll[r] = leaf
+    return m, coll
 
 
 class PlaneCache:

@@ -55,7 +55,6 @@ from .patterns import ONE_MINUS_EPSILON
 from .voxel_box import fold  # noqa: F401 (smooth.fold)
 
 ORDERS = (0, 1, 2)
-DENSE_MAX_BYTES = 256 << 20      # the largest per-voxel table ``voxel_densities`` builds
 _CHUNK = 1 << 16
 
 
@@ -69,37 +68,17 @@ def check_order(order) -> int:
 
 
 # ------------------------------------------------------------------------------- densities
-def _inner(tree) -> np.ndarray:
-    """Per node: is it internal (kept on the tree, made on first use)."""
-    return tree.table("inner", lambda: ~np.isnan(tree.levels.threshold))
-
-
 def voxel_densities(tree):
-    """The tree's density per voxel as a flat array, or None where that would cost too much.
+    """The tree's density at flat voxel indices, as a function, or None where that needs the
+    tree's descent.
 
-    ``density`` needs (order + 1)^k voxel densities per point. A descent costs one random gather
-    per level (21 levels for 128^3: ~0.18 s per million lookups here), a flat table one gather.
-    An exact tree holds about 40 bytes per voxel (two nodes of threshold, child and value), so an
-    8-byte table adds ~20%; it is built (once, by ``lookup``) only while it is at most half the
-    tree's own bytes and under DENSE_MAX_BYTES, so a compressed adaptive tree or a huge grid keeps
-    the descent. Same leaf values either way: the result does not depend on the choice.
+    ``density`` needs (order + 1)^k voxel densities per point. An exact tree's density at a
+    voxel is the grid's value over the build's normaliser (``Levels.grid_exact``), one gather;
+    an adaptive tree's comes from its leaves (``lookup``, a walk through the bands). Same leaf
+    values either way: the result does not depend on the choice.
     """
-    return tree.table("dense", lambda: _dense_table(tree))
-
-
-def _dense_table(tree):
-    size = tree.box.size
     lv = tree.levels
-    if not 8 * size <= min(lv.nbytes // 2, DENSE_MAX_BYTES):
-        return None
-    inner = ~np.isnan(lv.threshold)                # only while the table is made
-    dense = np.empty(size)
-    step = 1 << 20
-    for s in range(0, size, step):
-        flat = np.arange(s, min(size, s + step), dtype=np.int64)
-        idx = np.array(np.unravel_index(flat, tree.shape), dtype=np.int64)
-        dense[s:s + flat.size] = lookup(lv, inner, idx)
-    return dense
+    return lv.voxel_values if lv.grid_exact else None
 
 
 def density(tree, x: np.ndarray, order: int) -> np.ndarray:
@@ -127,14 +106,20 @@ def _density_chunk(tree, x: np.ndarray, order: int) -> np.ndarray:
         strides = np.cumprod((list(box.shape[1:]) + [1])[::-1])[::-1]
         per_axis = [[(j * int(strides[a]), wgt) for j, wgt in taps_a]
                     for a, taps_a in enumerate(per_axis)]
-        for combo in itertools.product(range(order + 1), repeat=k):
-            flat, weight = per_axis[0][combo[0]]
-            weight = weight.copy()
-            for a in range(1, k):
-                j, wgt = per_axis[a][combo[a]]
-                flat = flat + j
-                weight *= wgt
-            total += weight * dense[flat]
+        value = np.empty(n_pts)
+        # the weight of a tap is ((w_0 * w_1) * ...) * w_{k-1}, its voxel the sum of the axes'
+        # offsets: the products and sums over the first k - 1 axes are shared by the last
+        # axis's taps
+        for flat0, weight0 in _prefixes(per_axis[:-1], n_pts):
+            for j, wgt in per_axis[-1]:
+                if weight0 is None:
+                    flat, weight = j, wgt.copy()
+                else:
+                    flat = flat0 + j
+                    weight = np.multiply(weight0, wgt)
+                dense(flat, out=value)
+                weight *= value
+                total += weight
         return np.where(inside, total, 0.0)
     idx = np.empty((k, n_pts), dtype=np.int64)
     for combo in itertools.product(range(order + 1), repeat=k):
@@ -142,8 +127,22 @@ def _density_chunk(tree, x: np.ndarray, order: int) -> np.ndarray:
         for a, c in enumerate(combo):
             idx[a] = per_axis[a][c][0]
             weight *= per_axis[a][c][1]
-        total += weight * lookup(tree.levels, _inner(tree), idx)
+        total += weight * lookup(tree.levels, idx)
     return np.where(inside, total, 0.0)
+
+
+def _prefixes(per_axis, n_pts):
+    """(flat offset, weight) over the combinations of the given axes' taps, in
+    ``itertools.product`` order; the weight a product in axis order (None for no axis)."""
+    if not per_axis:
+        yield 0, None
+        return
+    for combo in itertools.product(*per_axis):
+        flat, weight = combo[0][0], combo[0][1].copy()
+        for j, wgt in combo[1:]:
+            flat = flat + j
+            weight *= wgt
+        yield flat, weight
 
 
 def layer_mixture(tree, coords: dict, order: int):
@@ -209,7 +208,7 @@ def split_uniform(u0: np.ndarray, probs: np.ndarray):
     return pick, rest
 
 
-def unify(tree, u, fixed, exact: bool, order: int):
+def unify(tree, u, fixed, exact: bool, order: int, with_pdf: bool = True):
     """``ProbabilityTree.unify`` for ``order`` 1 or 2 (the contract is documented there)."""
     fixed_idx, f = checks.fixed(fixed, tree.box)
     k = tree.k
@@ -252,7 +251,7 @@ def unify(tree, u, fixed, exact: bool, order: int):
     for a in fixed_idx:
         x[:, a] = f[a]
     offset(tree, x, uf[:, d:], free, order)
-    return x, density(tree, x, order)
+    return x, density(tree, x, order) if with_pdf else None
 
 
 def slab(tree, u, axis: int, lo: float, hi: float, order: int):

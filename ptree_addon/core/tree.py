@@ -27,7 +27,7 @@ from . import layers as _layers
 from . import patterns as _patterns
 from . import smooth as _smooth
 from .build import build
-from .descend import descend
+from .descend import descend, lookup
 from .errors import PTreeError
 from .levels import Levels
 from .restrict import PlaneCache
@@ -55,8 +55,17 @@ class ProbabilityTree:
         when a bottom-up bound on its own L1 error is at most ``tolerance`` times its mass
         (details in ``ptree_addon.core.build``), hence ``tree.error <= tolerance``; cells of zero
         mass and exactly constant cells always collapse, so ``tolerance=0`` is exact.
+
+        The tree reads its voxels' densities from the grid itself: a read-only ``values``
+        (float32 or float64, C order) is kept as it is, without a copy (so do not write to its
+        base afterwards); a writeable one is copied once.
         """
         grid = checks.grid_values(values)
+        # The tree reads its voxel densities from the grid: it keeps a read-only array as it is
+        # (nobody writes it) and copies one that could change under it.
+        shared = isinstance(values, np.ndarray) and grid is values and not values.flags.writeable
+        if grid is values and not shared:
+            grid = grid.copy()
         box = VoxelBox.from_bounds(bounds, grid.shape)
         tol = checks.tolerance(tolerance)
         self = object.__new__(cls)
@@ -65,7 +74,7 @@ class ProbabilityTree:
         self.shape = box.shape
         self.bounds = box.bounds
         self.tolerance = tol
-        self._levels, error = build(grid, box.voxel_volume, tol)
+        self._levels, error = build(grid, box.voxel_volume, tol, shared=shared)
         self.error = float(error)
         self._planes = PlaneCache(self._levels, box.width)
         self._smooth_cache: dict = {}      # lookup tables of ``smooth`` (made on first use)
@@ -79,12 +88,12 @@ class ProbabilityTree:
 
     @property
     def n_nodes(self) -> int:
-        return int(self._levels.threshold.size)
+        return self._levels.n_nodes
 
     @property
     def n_leaves(self) -> int:
         """Leaves of the tree, including the collapsed zero-mass ones."""
-        return int(np.isnan(self._levels.threshold).sum())
+        return self._levels.n_leaves
 
     @property
     def nbytes(self) -> int:
@@ -135,17 +144,21 @@ class ProbabilityTree:
         per offset (see ``smooth``), and ``pdf`` is the smoothed density, reflection included,
         which ``density(x, order)`` gives too.
         """
-        order = _smooth.check_order(order)
-        if order:
+        return self._generate(u, _smooth.check_order(order), True)
+
+    def _generate(self, u, order: int, with_pdf: bool, checked: bool = False):
+        if checked:
+            pass                  # our own pattern: in [0, 1), the right width
+        elif order:
             u = checks.uniforms_for_order(u, self.k, order)
         else:
             u = checks.uniforms(u, self.k)
-        node, corner, y = descend(self._levels, np.ascontiguousarray(u[:, :self.k].T))
-        x = self._box.positions(self._levels, node, corner, y, range(self.k))
+        x, pdf = descend(self._levels, u, self._box, range(self.k))
         if order:
             _smooth.offset(self, x, u[:, self.k:], range(self.k), order)
-            return x, _smooth.density(self, x, order)
-        return x, self._levels.value[node].copy()
+            # the smoothed density costs (order + 1)^k voxel densities a point: only on request
+            return x, _smooth.density(self, x, order) if with_pdf else None
+        return x, pdf
 
     def unify(self, u, fixed, exact: bool = True, order: int = 0):
         """Sample the free axes from the conditional density given the fixed ones (Figure 5).
@@ -178,6 +191,11 @@ class ProbabilityTree:
             return _smooth.unify(self, u, fixed, exact, order)
         return self._unify_constant(u, fixed, exact)
 
+    def _unify(self, u, fixed, exact: bool, order: int, with_pdf: bool):
+        if order:
+            return _smooth.unify(self, u, fixed, exact, order, with_pdf)
+        return self._unify_constant(u, fixed, exact)
+
     def _unify_constant(self, u, fixed, exact: bool):
         fixed_idx, f = checks.fixed(fixed, self._box)
         free = [a for a in range(self.k) if a not in fixed_idx]
@@ -200,16 +218,14 @@ class ProbabilityTree:
             lv, marg = self.plane(fixed_idx)
             if not marg > 0:
                 raise PTreeError(checks.zero_plane_message(f))
-            node, corner, y = descend(lv, urows)
+            x, pdf = descend(lv, urows.T, self._box, free)
         else:
-            lv = self._levels
-            node, corner, y = descend(lv, urows, forced=fixed_idx)
-            if node.size and not lv.value[node].any():
+            x, pdf = descend(self._levels, urows.T, self._box, free, forced=fixed_idx)
+            if pdf.size and not pdf.any():
                 raise PTreeError(checks.zero_plane_message(f))
-        x = self._box.positions(lv, node, corner, y, free)
         for a in fixed_idx:
             x[:, a] = f[a]
-        return x, lv.value[node].copy()
+        return x, pdf
 
     def slab(self, u, axis: int, lo: float, hi: float, order: int = 0):
         """Sample the density restricted to the slab ``lo <= x[axis] <= hi`` (world coordinates
@@ -243,9 +259,7 @@ class ProbabilityTree:
             return _smooth.density(self, x, order)
         inside = self._box.inside(x)
         j = self._box.voxel_index(x)
-        forced = {a: np.ascontiguousarray(j[:, a]) for a in range(self.k)}
-        node, _, _ = descend(self._levels, np.zeros((self.k, x.shape[0])), forced=forced)
-        return np.where(inside, self._levels.value[node], 0.0)
+        return np.where(inside, lookup(self._levels, np.ascontiguousarray(j.T)), 0.0)
 
     def marginal(self, fixed, order: int = 0) -> float:
         """Marginal density of the fixed coordinates: the joint density integrated over the free
@@ -279,11 +293,11 @@ class ProbabilityTree:
                              f"{_patterns.PATTERNS}")
         seed = _patterns.resolve_seed(seed)
         if fixed is None:
-            u = _patterns.points(pattern, n, self.k * (1 + order), seed)
-            x, pdf = self.generate(u, order=order)
+            u = _patterns.rows(pattern, n, self.k * (1 + order), seed).T   # columns contiguous
+            x, pdf = self._generate(u, order, return_pdf, checked=True)
         else:
             fixed_idx, _ = checks.fixed(fixed, self._box)
             d = (self.k - len(fixed_idx)) * (1 + order)
-            u = _patterns.points(pattern, n, max(d, 1), seed)[:, :d]
-            x, pdf = self.unify(u, fixed, exact=exact, order=order)
+            u = _patterns.rows(pattern, n, max(d, 1), seed)[:d].T
+            x, pdf = self._unify(u, fixed, exact, order, return_pdf)
         return (x, pdf) if return_pdf else x

@@ -16,9 +16,16 @@ import numpy as np
 
 from .errors import PTreeError
 
+_TABLE_MAX = 1 << 16      # axes up to this many voxels keep their voxel ends as a table
+
 
 def fold(j, n: int) -> np.ndarray:
     """Voxel index j of the grid mirrored at both faces (period 2n) back to 0 .. n-1."""
+    j = np.asarray(j)
+    if j.size and n >= 2 and j.min() >= -n and j.max() < 2 * n:
+        # within one mirror of the grid (the taps of a point in the box): no division
+        m = np.where(j < 0, -1 - j, j)
+        return np.where(m >= n, 2 * n - 1 - m, m)
     m = np.mod(j, 2 * n)
     return np.where(m < n, m, 2 * n - 1 - m)
 
@@ -30,7 +37,7 @@ class VoxelBox:
     read-only), ``width`` (k,) voxel widths. Build it with :meth:`from_bounds`, which checks.
     """
 
-    __slots__ = ("k", "shape", "n", "bounds", "width")
+    __slots__ = ("k", "shape", "n", "bounds", "width", "_tables")
 
     def __init__(self, bounds: np.ndarray, shape):
         self.shape = tuple(int(n) for n in shape)
@@ -39,6 +46,7 @@ class VoxelBox:
         self.bounds = bounds
         self.bounds.setflags(write=False)
         self.width = (bounds[:, 1] - bounds[:, 0]) / self.n
+        self._tables = [None] * self.k         # per axis: voxel ends, made on first use
 
     @classmethod
     def from_bounds(cls, bounds, shape) -> "VoxelBox":
@@ -129,19 +137,38 @@ class VoxelBox:
         xa = np.where(xa > high, high - (xa - high), xa)
         return np.clip(xa, low, np.nextafter(high, -np.inf))
 
-    def positions(self, lv, node, corner, y, axes) -> np.ndarray:
-        """(N, k) world positions, on ``axes`` only, of a descent's result: leaf ``node``, cell
-        ``corner`` (k, N) in voxels and in-leaf coordinates ``y`` (k, N) in [0, 1). Each lands in
-        the leaf's voxel to the bit (clipped to its boundaries); the other columns are unset."""
-        level = lv.level_of(node)
-        x = np.empty((node.size, self.k))
-        for a in axes:
-            size = lv.sizes[level, a]
-            xi = corner[a] + y[a] * size
-            target = np.clip(np.floor(xi).astype(np.int64), corner[a], corner[a] + size - 1)
+    def end_table(self, a: int):
+        """``voxel_below_end`` of every voxel of axis a, or None for an axis too long for it."""
+        if self._tables[a] is None and self.n[a] <= _TABLE_MAX:
+            self._tables[a] = self._below_end(a, np.arange(self.n[a]))
+        return self._tables[a]
+
+    def voxel_below_end(self, a: int, target):
+        """The last coordinate of voxels ``target`` on axis a (a sample in voxel j is clipped
+        to it, so it is in voxel j when looked up again); a table for short axes."""
+        table = self._tables[a]
+        if table is None and self.n[a] <= _TABLE_MAX:
+            table = self._tables[a] = self._below_end(a, np.arange(self.n[a]))
+        if table is not None:
+            return table.take(target)
+        return self._below_end(a, target)
+
+    def place(self, a: int, corner, y, size=None) -> np.ndarray:
+        """World coordinates on axis a of the in-leaf positions ``y`` in [0, 1) of leaves whose
+        corner is voxel ``corner`` and that are ``size`` voxels wide (None: 1). Each lands in the
+        leaf's voxel to the bit (clipped to its boundaries)."""
+        if size is None:
+            xi = corner + y
+            target = corner
+        else:
+            xi = corner + y * size
+            target = np.clip(np.floor(xi).astype(np.int64), corner, corner + size - 1)
             target = np.minimum(target, self.n[a] - 1)
-            xa = self.bounds[a, 0] + xi * self.width[a]
-            lo = self.boundary(a, target)
-            hi = np.nextafter(self.boundary(a, target + 1), -np.inf)
-            x[:, a] = np.clip(xa, lo, hi)
-        return x
+        xa = self.bounds[a, 0] + xi * self.width[a]
+        # xi >= target, so xa >= the voxel's lower boundary already (rounding is monotone):
+        # only the upper one can be crossed, when rounding carries y to 1
+        return np.minimum(xa, self.voxel_below_end(a, target), out=xa)
+
+    def _below_end(self, a: int, target):
+        hi = np.nextafter(self.boundary(a, target + 1), -np.inf)
+        return hi

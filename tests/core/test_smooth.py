@@ -472,22 +472,27 @@ def test_u_width_messages_say_how_many_columns():
         tree.generate(np.full((2, 6), 1.5), order=1)
 
 
-def test_lookup_and_table_agree():
-    """density uses a per-voxel table when it is cheap and the tree descent otherwise: the same
-    leaf values either way, so the same bits."""
+def test_lookup_and_table_agree(monkeypatch):
+    """density reads an exact tree's voxel densities from the grid and walks the tree otherwise:
+    the same leaf values either way, so the same bits."""
     g = random_grid((7, 6, 5), seed=12)
+    g[2:4, 2:4, 0:2] = 0.5                               # a constant cell: a leaf above voxels
     a = ProbabilityTree.from_grid(g)
-    b = ProbabilityTree.from_grid(g)
-    b._smooth_cache["dense"] = None                   # force the descent
     x = a.sample(3000, seed=2, pattern="random", order=2)
     assert smooth.voxel_densities(a) is not None
-    np.testing.assert_array_equal(a.density(x, order=2), b.density(x, order=2))
-    np.testing.assert_array_equal(a.density(x, order=1), b.density(x, order=1))
-    sparse = np.zeros((64, 64, 64))
-    sparse[3, 60, 7] = 1.0
-    t = ProbabilityTree.from_grid(sparse)            # a handful of nodes: no table
-    t.sample(10, seed=1, order=1)
-    assert smooth.voxel_densities(t) is None
+    from ptree_addon.core.descend import lookup
+    j = np.ascontiguousarray(a.voxel_index(x).T)
+    value, level = lookup(a.levels, j, levels=True)      # levels=True always walks the tree
+    np.testing.assert_array_equal(value, a.density(x))
+    assert (level < a.depth).any()                       # the constant cell's leaf was met
+    # the smoothed density from walked voxel densities: the same bits
+    direct = a.density(x, order=2), a.density(x, order=1)
+    monkeypatch.setattr(smooth, "voxel_densities", lambda tree: None)
+    monkeypatch.setattr(smooth, "lookup", lambda lv, idx: lookup(lv, idx, levels=True)[0])
+    for order, d in zip((2, 1), direct):
+        np.testing.assert_array_equal(d, a.density(x, order=order))
+    adaptive = ProbabilityTree.from_grid(g, tolerance=0.3)
+    assert smooth.voxel_densities(adaptive) is None      # its leaves are not the voxels
 
 
 def test_empty_requests():
