@@ -19,7 +19,7 @@ for env in $envs; do
     np1)   spec=("numpy==1.26.4") ;;
     np2)   spec=("numpy>=2.1,<3") ;;
     bpy45) spec=("bpy==4.5.*" "numpy==1.26.4") ;;
-    bpy50) spec=("bpy==5.0.1" "numpy==1.26.4") ;;
+    bpy50) spec=("bpy==5.0.1" "numpy==1.26.4" "distributed>=2024.1") ;;   # the Dask farm tests
     *) echo "unknown test environment $env" >&2; exit 2 ;;
   esac
   venv=".venv-test-$env"

@@ -59,14 +59,16 @@ def threads(client) -> int:
     return max(1, sum(int(w.get("nthreads", 1)) for w in info.get("workers", {}).values()))
 
 
-def run(job: Job, chunked, spec: str, on_result, retries: int = 2) -> None:
+def run(job: Job, chunked, spec: str, on_result, retries: int = 2):
     """Submit one task per chunk (``chunked(worker threads)`` makes them) and hand every
     frame's result to ``on_result`` as the tasks finish. A task that fails for good fails its
-    frames, with the reason."""
+    frames, with the reason. Returns (frame processes' start-up seconds, each task's seconds
+    in its Dask worker besides its frames and that start-up)."""
     distributed = _distributed()
     client, cluster = connect(spec)
     try:
         chunks = chunked(threads(client))
+        stats = []
         text = job.to_json()
         token = job.settings_hash[:12]
         futures = {}
@@ -77,15 +79,20 @@ def run(job: Job, chunked, spec: str, on_result, retries: int = 2) -> None:
         for fut in distributed.as_completed(list(futures)):
             chunk = futures[fut]
             try:
-                results = fut.result()
+                got = fut.result()
             except Exception as e:   # noqa: BLE001 - KilledWorker, our FarmError, anything
                 why = _task_failure(e)
                 for f in chunk:
                     on_result({"frame": f, "ok": False, "outputs": {}, "inputs": {},
                                "error": why})
                 continue
-            for res in results:
+            stats.append(got)
+            for res in got["results"]:
                 on_result(res)
+        return ([g["startup"] for g in stats if g["startup"] is not None],
+                [g["seconds"] - (g["startup"] or 0.0) - sum(r.get("seconds", 0.0)
+                                                             for r in g["results"])
+                 for g in stats])
     finally:
         try:
             client.run(stop_frame_processes, job.settings_hash)
@@ -104,10 +111,14 @@ def _task_failure(e: BaseException) -> str:
 
 
 # --------------------------------------------------------------- in the Dask worker process
-def run_chunk(job_text: str, frames) -> list:
+def run_chunk(job_text: str, frames) -> dict:
     """A Dask task: run ``frames`` of the job in this Dask worker's frame process (started on
-    the job's first task, kept for the next). Returns the frames' results."""
+    the job's first task, kept for the next). Returns the frames' results and the task's
+    seconds (and the frame process's start-up when this task started it)."""
+    import time
     from .pool import WorkerDied, WorkerProcess
+    t0 = time.perf_counter()
+    startup = None
     job = Job.from_json(job_text)
     key = job.settings_hash
     with _LOCK:
@@ -116,7 +127,7 @@ def run_chunk(job_text: str, frames) -> list:
     if proc is None:
         proc = WorkerProcess(job)
         try:
-            proc.start()
+            startup = proc.start()
         except WorkerDied as e:
             proc.kill()
             raise FarmError(f"the frame process did not start: {e}") from None
@@ -134,7 +145,7 @@ def run_chunk(job_text: str, frames) -> list:
         raise
     with _LOCK:
         _IDLE.setdefault(key, []).append(proc)
-    return results
+    return {"results": results, "seconds": time.perf_counter() - t0, "startup": startup}
 
 
 def stop_frame_processes(key: str = None) -> int:

@@ -66,6 +66,20 @@ def worker_env(threads: int = 0) -> dict:
     return env
 
 
+def no_delay(conn) -> None:
+    """Send small messages at once (TCP_NODELAY): a frame's result would otherwise wait ~40 ms
+    for Nagle's algorithm and the peer's delayed acknowledgement."""
+    import socket
+    try:
+        s = socket.socket(fileno=os.dup(conn.fileno()))
+        try:
+            s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        finally:
+            s.close()
+    except OSError:
+        pass
+
+
 class WorkerProcess:
     """One worker process, its connection and its log."""
 
@@ -108,6 +122,7 @@ class WorkerProcess:
             self.kill()
             raise WorkerDied(f"the worker did not connect: {self._why()}")
         self.conn = got["conn"]
+        no_delay(self.conn)
         self.listener.close()
 
     def start(self, timeout: float = STARTUP) -> float:
@@ -202,7 +217,8 @@ class Pool:
         self.busy = 0
         self.attempts = {}
         self.fatal = None
-        self.setup_seconds = []
+        self.setup_seconds = []           # each worker's start-up
+        self.task_overheads = []          # each chunk's seconds besides its frames' own
 
     def run(self, chunks, on_result) -> None:
         self.on_result = on_result
@@ -239,11 +255,16 @@ class Pool:
                         worker = WorkerProcess(self.job, self.threads)
                         self.setup_seconds.append(worker.start())
 
-                    def got(res, done=done):
+                    own = []
+
+                    def got(res, done=done, own=own):
                         done.add(int(res["frame"]))
+                        own.append(res.get("seconds", 0.0))
                         with self.lock:
                             self.on_result(res)
+                    t = time.perf_counter()
                     worker.run(chunk, got)
+                    self.task_overheads.append(time.perf_counter() - t - sum(own))
                 except WorkerDied as e:
                     pid = worker.pid if worker is not None else None
                     never = worker is not None and worker.setup_seconds is None

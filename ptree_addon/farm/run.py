@@ -133,13 +133,16 @@ def _run(args, values, frames, out, err) -> int:
             failed[f] = res["error"]
         progress.update(bool(res["ok"]))
 
-    setup = _dispatch(job, todo, values, slots, on_result, out)
+    setup, overheads = _dispatch(job, todo, values, slots, on_result, out)
     progress.close()
     outputs.clear_temps(finals)
     wall = time.perf_counter() - t0
     ran = progress.done + progress.failed
     extra = f"; worker start-up {sum(setup) / len(setup):.2f} s each ({len(setup)})" \
         if setup else ""
+    if overheads:
+        extra += (f"; a task's overhead besides its frames {1000 * _median(overheads):.0f} ms "
+                  f"(median of {len(overheads)})")
     print(f"ptree farm: {ran} frame(s) in {wall:.1f} s "
           f"({60.0 * ran / wall if wall > 0 else 0.0:.1f} frames/min){extra}", file=out)
     for f in sorted(failed):
@@ -161,10 +164,17 @@ def _backend(values):
     return f"a pool of {n} {what} worker(s)", n
 
 
-def _dispatch(job, todo, values, slots, on_result, out) -> list:
-    """Run the frames ``todo``; the workers' start-up seconds."""
+def _median(xs) -> float:
+    xs = sorted(xs)
+    n = len(xs)
+    return 0.5 * (xs[(n - 1) // 2] + xs[n // 2])
+
+
+def _dispatch(job, todo, values, slots, on_result, out):
+    """Run the frames ``todo``; (the workers' start-up seconds, each task's seconds besides
+    its frames)."""
     if not todo:
-        return []
+        return [], []
 
     def chunked(n):
         chunks = chunks_of(todo, values["chunk"], n)
@@ -173,8 +183,8 @@ def _dispatch(job, todo, values, slots, on_result, out) -> list:
         return chunks
     if values["dask"]:
         from . import dask_backend
-        dask_backend.run(job, chunked, values["dask"], on_result, int(values["retries"]))
-        return []
+        return dask_backend.run(job, chunked, values["dask"], on_result,
+                                int(values["retries"]))
     chunks = chunked(slots)
     if slots == 1 and not values["blender"]:
         from .frames import FrameRunner
@@ -184,9 +194,9 @@ def _dispatch(job, todo, values, slots, on_result, out) -> list:
         for c in chunks:
             for f in c:
                 on_result(runner.run(f))
-        return setup
+        return setup, []
     from .pool import Pool
     pool = Pool(job, slots, retries=int(values["retries"]),
                 threads=max(1, cores() // slots))
     pool.run(chunks, on_result)
-    return pool.setup_seconds
+    return pool.setup_seconds, pool.task_overheads

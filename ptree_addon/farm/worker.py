@@ -87,6 +87,8 @@ def main(argv=None) -> int:
         _watch_parent(a.parent)
     host, _, port = a.connect.rpartition(":")
     conn = Client((host, int(port)), authkey=bytes.fromhex(a.key))
+    from ptree_addon.farm.pool import no_delay
+    no_delay(conn)
     try:
         return serve(conn)
     except (EOFError, OSError):     # the coordinator went away
