@@ -37,10 +37,11 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import PTreeError
-from .heap import BAND0, HeapWriter, split_thresholds  # noqa: F401 (build.split_thresholds)
+from .chunks import Chunks
+from .heap import HeapWriter, band_starts, split_thresholds  # noqa: F401 (build.split_thresholds)
 from .levels import Levels
 
-CHUNK_BITS = 20       # voxels per chunk: 2^20 (8 MB of float64 masses)
+CHUNK_BITS = 18       # voxels per chunk: 2^18 (2 MB of float64 masses; the temporaries ~10x)
 
 
 def split_schedule(shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
@@ -62,69 +63,6 @@ def split_schedule(shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
     return np.array(axes, dtype=np.intp), sizes
 
 
-class _Chunks:
-    """The grid cut into the subtrees of level ``top`` and read in heap order."""
-
-    def __init__(self, grid: np.ndarray, axes, sizes, scale: int):
-        self.grid = grid
-        self.flat = grid.reshape(-1)
-        self.shape = np.array(grid.shape, dtype=np.int64)
-        self.axes, self.sizes, self.scale = axes, sizes, scale
-        depth = len(axes)
-        self.top = min(max(0, depth - CHUNK_BITS), min(depth, BAND0))   # within band 0
-        self.strides = np.array([int(np.prod(grid.shape[a + 1:])) for a in range(grid.ndim)],
-                                dtype=np.int64)
-        self.extent = sizes[self.top]
-        # flat offsets and per-axis coordinates of a chunk's voxels, in heap order
-        off = np.zeros(1, dtype=np.int64)
-        coords = np.zeros((grid.ndim, 1), dtype=np.int64)
-        for level in range(self.top, depth):
-            a = int(axes[level])
-            h = int(sizes[level + 1, a])
-            off = np.stack([off, off + h * self.strides[a]], 1).reshape(-1)
-            up = coords.copy()
-            up[a] += h
-            coords = np.stack([coords, up], 2).reshape(grid.ndim, -1)
-        self.offsets, self.coords = off, coords
-
-    @property
-    def count(self) -> int:
-        return 1 << self.top
-
-    def corner(self, p: int) -> np.ndarray:
-        c = np.zeros(self.grid.ndim, dtype=np.int64)
-        for i in range(self.top):
-            if (p >> (self.top - 1 - i)) & 1:
-                a = int(self.axes[i])
-                c[a] += self.sizes[i + 1, a]
-        return c
-
-    def voxels(self, p: int):
-        """Chunk p's voxels in heap order (float64, scaled; padding 0), and which lie in the
-        grid (None: all of them), or None when the chunk lies wholly outside the grid."""
-        c = self.corner(p)
-        if np.any(c >= self.shape):
-            return None, None
-        if np.all(c + self.extent <= self.shape):
-            v = self.flat.take(self.strides @ c + self.offsets).astype(np.float64)
-            valid = None
-        else:
-            valid = np.all(self.coords + c[:, None] < self.shape[:, None], axis=0)
-            idx = np.where(valid, self.strides @ c + self.offsets, 0)
-            v = np.where(valid, self.flat.take(idx), 0).astype(np.float64)
-        if self.scale:
-            v = np.ldexp(v, self.scale)
-        return v, valid
-
-    def inside(self, p: int) -> bool:
-        return bool(np.all(self.corner(p) + self.extent <= self.shape))
-
-    def any_mass(self, p: int) -> bool:
-        c = self.corner(p)
-        box = tuple(slice(int(c0), int(c0 + e)) for c0, e in zip(c, self.extent))
-        return bool(np.any(self.grid[box]))
-
-
 def build(grid: np.ndarray, voxel_volume: float, tolerance: float,
           shared: bool = False) -> tuple[Levels, float]:
     """Build the tree for a validated, non-negative, finite grid with positive total mass.
@@ -144,11 +82,18 @@ def build(grid: np.ndarray, voxel_volume: float, tolerance: float,
     scale = 0
     if e > 500 or e < -500:
         scale = e
-    chunks = _Chunks(grid, axes, sizes, scale)
+    starts = band_starts(len(axes))
+    # chunks are subtrees below the dense top (one chunk when the whole tree is dense)
+    top = min(max(0, len(axes) - CHUNK_BITS), starts[1]) if len(starts) > 1 else 0
+    chunks = Chunks(grid, axes, sizes, scale, top)
     crit = _Criterion(grid, sizes, tolerance, scale)
+    counts = None
     if chunks.top == 0:
         v, valid = chunks.voxels(0)
         m_top, coll_top, _ = _pyramid(v, crit, 0, valid, None)
+    elif tolerance == 0:
+        mass, full, state, counts = _box_roots(chunks, starts[1:])
+        m_top, coll_top, _ = _pyramid(mass, crit, 0, full, state)
     else:
         mass, full, state = _chunk_roots(chunks, crit)
         m_top, coll_top, _ = _pyramid(mass, crit, 0, full, state)
@@ -158,6 +103,8 @@ def build(grid: np.ndarray, voxel_volume: float, tolerance: float,
     denom = [total * (voxel_volume * float(np.prod(sizes[level])))
              for level in range(len(axes) + 1)]
     writer = HeapWriter(grid.shape, axes, sizes, chunks.strides, denom=denom.__getitem__)
+    if counts is not None:
+        writer.reserve({b: counts[start] for b, start in enumerate(starts) if b})
     report = [] if tolerance > 0 else None
     error_sum = _write(writer, chunks, crit, m_top, coll_top, report)
     if report:
@@ -240,7 +187,7 @@ def _pyramid(bottom, crit, level0: int, full=None, state=None):
     return m, coll, s[0]
 
 
-def _chunk_roots(chunks: _Chunks, crit):
+def _chunk_roots(chunks: Chunks, crit):
     """Per chunk (heap order): mass, whether it lies wholly inside the grid, criterion state."""
     n = chunks.count
     mass = np.zeros(n)
@@ -255,6 +202,26 @@ def _chunk_roots(chunks: _Chunks, crit):
         m, _, state[p] = _pyramid(v, crit, chunks.top, valid)
         mass[p] = m[0][0]
     return mass, full, state
+
+
+def _box_roots(chunks: Chunks, count_at):
+    """An exact build's first pass, in the grid's own layout: per chunk its mass, whether it
+    lies wholly inside the grid, whether all its voxels are equal; and the internal nodes at
+    the levels ``count_at`` over all chunks (so the band arrays can be made at their size)."""
+    n = chunks.count
+    mass = np.zeros(n)
+    full = np.zeros(n, dtype=bool)
+    equal = np.zeros(n, dtype=bool)
+    counts = {level: 0 for level in count_at}
+    for p in range(n):
+        full[p] = chunks.inside(p)
+        if not chunks.any_mass(p):
+            equal[p] = full[p]                 # all zeros
+            continue
+        mass[p], equal[p], got = chunks.box_pass(p, counts)
+        for level, c in got.items():
+            counts[level] += c
+    return mass, full, equal, counts
 
 
 def _write(writer, chunks, crit, m_top, coll_top, report) -> float:

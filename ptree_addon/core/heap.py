@@ -34,12 +34,19 @@ def split_thresholds(lo, hi, m0, m1) -> np.ndarray:
     """Thresholds T = lo + (hi - lo) * m0 / (m0 + m1) in the uniform's own coordinate.
 
     Exact endpoints where a half is empty, so a zero-mass half is never reached; a node with no
-    mass at all (possible on a slice plane) gets T = lo and is never reached either.
+    mass at all (possible on a slice plane) gets T = lo and is never reached either. (In place
+    on one array: this runs over every node of the tree.)
     """
     with np.errstate(invalid="ignore", divide="ignore"):
-        t = lo + (hi - lo) * (m0 / (m0 + m1))
-        t = np.where(m1 == 0, hi, np.where(m0 == 0, lo, np.clip(t, lo, hi)))
-    return np.where((m0 + m1) > 0, t, lo)
+        t = np.add(m0, m1)
+        np.divide(m0, t, out=t)                  # p0; NaN without mass, replaced below
+        t *= hi - lo
+        t += lo                                  # lo + (hi - lo) * p0
+    np.maximum(t, lo, out=t)                     # clipped to [lo, hi]
+    np.minimum(t, hi, out=t)
+    np.copyto(t, hi, where=m1 == 0)              # an empty upper half: T = hi, never reached
+    np.copyto(t, lo, where=m0 == 0)              # an empty lower half, or none with mass: lo
+    return t
 
 
 class HeapWriter:
@@ -71,9 +78,22 @@ class HeapWriter:
         self.fin = ([], [])                        # per block: offset or -1; codes
         self.n_fin = 0
         self.n_internal = 0
+        self.fixed = None                          # band arrays made in place (``reserve``)
 
     def band(self, level: int) -> int:
         return int(np.searchsorted(self.starts, level, side="right")) - 1
+
+    def reserve(self, ids: dict) -> None:
+        """The number of blocks of each band b >= 1 is known (``ids[b]``, from a first pass):
+        the band arrays are made at their final size and written in place, no pieces to join
+        (half the memory traffic, and no second copy at the end)."""
+        self.fixed = {}
+        for level in range(self.ends[0], self.depth):
+            b = self.band(level)
+            self.fixed[level] = np.full((ids[b] + 1) << (level - self.starts[b]), INF)
+        for b in range(2, len(self.starts)):
+            height = self.starts[b] - self.starts[b - 1]
+            self.fixed[("remap", b)] = np.zeros((ids[b - 1] + 1) << height, dtype=np.int64)
 
     # ----------------------------------------------------------------------------- decoding
     def corners(self, level0: int, p: int, level: int, q: np.ndarray) -> np.ndarray:
@@ -102,14 +122,16 @@ class HeapWriter:
         H = len(m) - 1
         state = {}                          # axis -> (level, lo, hi, T) at its last split here
         live = np.ones(1, dtype=bool)
-        owner = np.zeros(1, dtype=np.int64)
-        band_inner = {}                     # band -> internal mask at its first level (local)
+        owner = None                        # leaf id per node (made when a leaf appears)
+        band_inner, first = {}, {}          # band -> internal mask at its first level, first id
+        last = self.starts[-1]
+        mark = self.n_leaf if last == 0 else None    # leaves from here on go to final tables
         internal = None
         for l in range(H + 1):
             L = level0 + l
             if l:
                 live = np.repeat(internal, 2)
-                owner = np.repeat(owner, 2)
+                owner = None if owner is None else np.repeat(owner, 2)
             if L < self.depth and (l < H or not bottom_leaf):
                 internal = live & (m[l] > 0)
                 if coll[l] is not None:
@@ -118,33 +140,36 @@ class HeapWriter:
                 internal = np.zeros(live.size, dtype=bool)
             if l or not level0:                # a subtree's root is its parent's bottom node
                 self.n_internal += int(np.count_nonzero(internal))
-            if L < self.depth and (l or not level0):
-                self._leaves(level0, p, l, live & ~internal, m, owner, values, report)
+                if L < self.depth:
+                    owner = self._leaves(level0, p, l, live & ~internal, m, owner, values,
+                                         report)
             b = self.band(L)
             if b and L == self.starts[b] and (l < H or bottom_leaf):
-                self._remap(b, level0, p, l, internal, owner, band_inner)
+                self._remap(b, level0, p, l, internal, owner, band_inner, first)
                 band_inner[b] = internal
+            if L == last and mark is None:
+                mark = self.n_leaf
             if l < H and L < self.depth:
                 t = self._thresholds(L, l, m, state, root_lo, root_hi)
                 np.copyto(t, INF, where=~internal)
-                self._emit(L, level0, p, l, t, band_inner)
+                self._emit(L, level0, p, l, t, band_inner, first)
         if bottom_leaf:
-            self._final(level0, p, H, owner, band_inner)
+            self._final(level0, p, owner if self.n_leaf > mark else None, band_inner)
             return None
         lo, hi = self._bottom_intervals(H, state, root_lo, root_hi)
+        if owner is None:
+            owner = np.zeros(internal.size, dtype=np.int32)
         return internal, owner, lo, hi
 
     def _thresholds(self, L, l, m, state, root_lo, root_hi) -> np.ndarray:
         """Level L's thresholds (flat, 2^l), and the axis's interval state moved to level l."""
         a = int(self.axes[L])
-        n = m[l].size
-        lo, hi, shape = _interval(state.get(a), n, root_lo[a], root_hi[a])
-        m0 = m[l + 1][0::2].reshape(shape)
-        m1 = m[l + 1][1::2].reshape(shape)
+        lo, hi = _interval(state.get(a), m[l].size, root_lo[a], root_hi[a])
         with np.errstate(invalid="ignore"):
-            t = split_thresholds(lo, hi, m0, m1).reshape(-1)
-        state[a] = (l, np.broadcast_to(lo, shape).reshape(-1),
-                    np.broadcast_to(hi, shape).reshape(-1), t)
+            t = split_thresholds(lo, hi, m[l + 1][0::2], m[l + 1][1::2])
+        if np.ndim(lo) == 0:
+            lo, hi = np.full(t.size, lo), np.full(t.size, hi)
+        state[a] = (l, lo, hi, t)
         return t
 
     def _bottom_intervals(self, H, state, root_lo, root_hi):
@@ -152,26 +177,26 @@ class HeapWriter:
         lo = np.empty((self.k, n))
         hi = np.empty((self.k, n))
         for a in range(self.k):
-            lo_b, hi_b, shape = _interval(state.get(a), n, root_lo[a], root_hi[a])
-            with np.errstate(invalid="ignore"):
-                lo[a] = np.broadcast_to(lo_b, shape).reshape(-1)
-                hi[a] = np.broadcast_to(hi_b, shape).reshape(-1)
+            lo[a], hi[a] = _interval(state.get(a), n, root_lo[a], root_hi[a])
         return lo, hi
 
     def _leaves(self, level0, p, l, leaf, m, owner, values, report):
-        """Leaf-table entries for the leaves with mass of local level l (above the last level);
-        every leaf without mass is the one shared entry ``ZERO``: a descent by uniforms never
-        reaches one (its thresholds make it unreachable) and a lookup needs only its 0."""
+        """Leaf-table entries for the leaves with mass of local level l (above the last level),
+        and ``owner`` (made here when the first leaf appears) marking each leaf's id. Every
+        leaf without mass is the one shared entry ``ZERO``: a descent by uniforms never reaches
+        one (its thresholds make it unreachable) and a lookup needs only its 0."""
         q = np.flatnonzero(leaf)
         if not q.size:
-            return
+            return owner
+        if owner is None:
+            owner = np.zeros(leaf.size, dtype=np.int32)
         heavy = m[l][q] > 0
         owner[q] = ZERO
         q = q[heavy]
         if report is not None:
             report.append((l, q))
         if not q.size:
-            return
+            return owner
         L = level0 + l
         ids = self.n_leaf + 1 + np.arange(q.size, dtype=np.int64)
         self.n_leaf += q.size
@@ -183,51 +208,69 @@ class HeapWriter:
         self.leaves[0].append(np.full(q.size, L, dtype=np.int64))
         self.leaves[1].append(self.corners(level0, p, l, q))
         self.leaves[2].append(np.asarray(value, dtype=np.float64))
+        return owner
 
-    def _remap(self, b, level0, p, l, internal, owner, band_inner):
-        """Entering band b at local level l: block ids for the internal nodes, -leaf otherwise."""
+    def _remap(self, b, level0, p, l, internal, owner, band_inner, first):
+        """Entering band b at local level l: block ids for the internal nodes, -leaf otherwise.
+        ``first[b]`` gets the subtree's first block id in band b."""
         ids = np.flatnonzero(internal)
-        code = -owner
-        code[ids] = self.n_ids[b] + 1 + np.arange(ids.size, dtype=np.int64)
+        code = np.zeros(internal.size, dtype=np.int64) if owner is None else -owner.astype(
+            np.int64)
+        first[b] = self.n_ids[b] + 1
+        code[ids] = first[b] + np.arange(ids.size, dtype=np.int64)
         self.n_ids[b] += ids.size
         if b == 1:
             start = (1 << self.starts[1]) + (p << l)
             self.remap1[start:start + code.size] = code
+            return
+        height = self.starts[b] - self.starts[b - 1]
+        rows = code.reshape(-1, 1 << height)
+        if self.fixed is None:
+            self.remap_pieces[b].append(rows[band_inner[b - 1]].reshape(-1))
         else:
-            height = self.starts[b] - self.starts[b - 1]
-            rows = code.reshape(-1, 1 << height)[band_inner[b - 1]]
-            self.remap_pieces[b].append(rows.reshape(-1))
+            out = self.fixed[("remap", b)].reshape(-1, 1 << height)
+            start = first[b - 1]
+            np.compress(band_inner[b - 1], rows, axis=0,
+                        out=out[start:start + int(np.count_nonzero(band_inner[b - 1]))])
 
-    def _emit(self, L, level0, p, l, t, band_inner):
+    def _emit(self, L, level0, p, l, t, band_inner, first):
         b = self.band(L)
         if b == 0:
             start = (1 << L) + (p << l)
             self.thr0[L][start:start + t.size] = t
             return
         i = L - self.starts[b]
-        self.pieces[L].append(t.reshape(-1, 1 << i)[band_inner[b]].reshape(-1))
+        rows = t.reshape(-1, 1 << i)
+        if self.fixed is None:
+            self.pieces[L].append(rows[band_inner[b]].reshape(-1))
+            return
+        out = self.fixed[L].reshape(-1, 1 << i)
+        count = int(np.count_nonzero(band_inner[b]))
+        np.compress(band_inner[b], rows, axis=0, out=out[first[b]:first[b] + count])
 
-    def _final(self, level0, p, H, owner, band_inner):
-        """The last band's blocks of this subtree: first voxels, and final tables where a leaf
-        above the last level lies in the block."""
+    def _final(self, level0, p, owner, band_inner):
+        """The last band's blocks of this subtree: their first voxels, and a final table for
+        each block holding a leaf with mass above the last level (``owner`` None: none)."""
         b = len(self.starts) - 1
         height = self.depth - self.starts[b]
-        # a voxel of a zero-mass leaf reads its 0 from the grid like any voxel: code 0
-        code = np.where(owner == ZERO, 0, -owner)
-        if b == 0:                         # one dense band: the whole tree is block 1
-            rows = code.reshape(1, -1)
-        else:
+        if b:
             inner = band_inner[b]
-            rows = code.reshape(-1, 1 << height)[inner]
-            l = self.starts[b] - level0
-            corner = self.corners(level0, p, l, np.flatnonzero(inner))
+            corner = self.corners(level0, p, self.starts[b] - level0, np.flatnonzero(inner))
             self.blk[0].append(corner)
             self.blk[1].append(self.strides @ corner)
+            blocks = corner.shape[1]
+        else:
+            blocks = 1                     # one dense band: the whole tree is block 1
+        off = np.full(blocks, -1, dtype=np.int64)
+        self.fin[0].append(off)
+        if owner is None:
+            return
+        # a voxel of a zero-mass leaf reads its 0 from the grid like any voxel: code 0
+        code = np.where(owner == ZERO, 0, -owner.astype(np.int64))
+        rows = code.reshape(1, -1) if b == 0 else code.reshape(-1, 1 << height)[inner]
         has = rows.any(axis=1)
-        off = np.full(rows.shape[0], -1, dtype=np.int64)
         off[has] = self.n_fin + np.arange(int(has.sum()))
         self.n_fin += int(has.sum())
-        self.fin[0].append(off)
         self.fin[1].append(rows[has].reshape(-1))
 
     def fill(self, level0: int, p: int, leaf: int):
@@ -241,16 +284,20 @@ class HeapWriter:
     def finish(self, vox, vox_scale: int, vox_denom: float, vox_owned: bool,
                grid_exact: bool) -> Levels:
         thr = list(self.thr0)
-        for level in range(self.ends[0], self.depth):
-            i = level - self.starts[self.band(level)]
-            thr.append(np.concatenate([np.full(1 << i, INF)] + self.pieces.pop(level)))
         remap = [None] * len(self.starts)
         if self.remap1 is not None:
             remap[1] = self.remap1
-        for b in range(2, len(self.starts)):
-            height = self.starts[b] - self.starts[b - 1]
-            remap[b] = np.concatenate([np.zeros(1 << height, dtype=np.int64)]
-                                      + self.remap_pieces.pop(b))
+        if self.fixed is not None:
+            thr += [self.fixed[level] for level in range(self.ends[0], self.depth)]
+            remap[2:] = [self.fixed[("remap", b)] for b in range(2, len(self.starts))]
+        else:
+            for level in range(self.ends[0], self.depth):
+                i = level - self.starts[self.band(level)]
+                thr.append(np.concatenate([np.full(1 << i, INF)] + self.pieces.pop(level)))
+            for b in range(2, len(self.starts)):
+                height = self.starts[b] - self.starts[b - 1]
+                remap[b] = np.concatenate([np.zeros(1 << height, dtype=np.int64)]
+                                          + self.remap_pieces.pop(b))
         return Levels(axes=self.axes, half=self.half, sizes=self.sizes, thr=thr,
                       starts=np.array(self.starts, dtype=np.int64), remap=remap,
                       **self._last_band(), **self._leaf_table(), vox=vox, vox_scale=vox_scale,
@@ -286,13 +333,13 @@ class HeapWriter:
 
 
 def _interval(prev, n: int, root_lo: float, root_hi: float):
-    """Broadcastable (lo, hi) of one axis's uniform over the n nodes of a level, and the shape
-    to view the level in: from the axis's last split in this subtree (each node there sends its
-    lower half [lo, T) and upper half [T, hi) down), or the root's interval."""
+    """(lo, hi) of one axis's uniform over the n nodes of a level (arrays, or the root's
+    scalars): from the axis's last split in this subtree, each node there sends its lower half
+    [lo, T) and upper half [T, hi) down to its descendants (contiguous runs in heap order)."""
     if prev is None:
-        return root_lo, root_hi, (n,)
+        return root_lo, root_hi
     _, lo, hi, t = prev
-    shape = (lo.size, 2, n // (2 * lo.size))
-    lo_b = np.stack([lo, t], axis=1)[:, :, None]
-    hi_b = np.stack([t, hi], axis=1)[:, :, None]
-    return lo_b, hi_b, shape
+    run = n // (2 * lo.size)
+    lo_n = np.repeat(np.stack([lo, t], axis=1).reshape(-1), run)
+    hi_n = np.repeat(np.stack([t, hi], axis=1).reshape(-1), run)
+    return lo_n, hi_n

@@ -158,17 +158,25 @@ def dense(n: int, seed: int = 0) -> np.ndarray:
     return v.astype(np.float32)
 
 
-def build_row(values: np.ndarray, shared: bool) -> tuple:
-    grid = values if shared else values.copy()
-    grid.setflags(write=not shared)
-    gc.collect()
-    tracemalloc.start()
-    t0 = time.perf_counter()
-    tree = ProbabilityTree.from_grid(grid)
-    sec = time.perf_counter() - t0
-    peak = tracemalloc.get_traced_memory()[1]
-    tracemalloc.stop()
-    return sec, peak / values.nbytes, tree.nbytes / values.size, tree.n_leaves
+def build_row(values: np.ndarray, shared: bool, runs: int) -> tuple:
+    """(median seconds, tracemalloc peak / grid bytes, tree bytes per voxel, leaves): timed
+    without tracemalloc (it slows every allocation), the peak from one more traced build."""
+    def one(trace: bool):
+        grid = values if shared else values.copy()
+        grid.setflags(write=not shared)
+        gc.collect()
+        if trace:
+            tracemalloc.start()
+        t0 = time.perf_counter()
+        tree = ProbabilityTree.from_grid(grid)
+        sec = time.perf_counter() - t0
+        peak = tracemalloc.get_traced_memory()[1] if trace else 0
+        if trace:
+            tracemalloc.stop()
+        return sec, peak, tree.nbytes, tree.n_leaves
+    secs = [one(False)[0] for _ in range(runs)]
+    _, peak, nbytes, leaves = one(True)
+    return statistics.median(secs), peak / values.nbytes, nbytes / values.size, leaves
 
 
 def building(large: bool) -> None:
@@ -180,7 +188,7 @@ def building(large: bool) -> None:
         assert values.min() > 0
         values.setflags(write=False)
         for shared in (True, False):
-            sec, peak, per_voxel, leaves = build_row(values, shared)
+            sec, peak, per_voxel, leaves = build_row(values, shared, 3 if n <= 256 else 1)
             what = "shared" if shared else "copied"
             print(f"  {n}^3 {what:>8} {sec:8.2f} {peak:9.2f} {per_voxel:10.2f} {leaves:10d}",
                   flush=True)

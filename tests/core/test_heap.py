@@ -1,0 +1,128 @@
+"""The compact heap (core/levels.py, heap.py, build.py): the layout does not depend on how the
+grid is read, bands and leaves at every depth descend like the breadth-first tree they encode,
+and the tree reads its voxels from the grid without being changed by later writes to it."""
+import numpy as np
+import pytest
+
+from ptree_addon.core import ProbabilityTree, build, heap
+
+from .stats import assert_chi_square
+
+
+def grid_with_everything(shape, seed=0):
+    """Zeros, exactly constant blocks, smooth and noisy parts."""
+    rng = np.random.default_rng(seed)
+    g = rng.random(shape) ** 3
+    g[rng.random(shape) < 0.2] = 0.0
+    sl = tuple(slice(0, max(1, n // 2)) for n in shape)
+    g[sl] = 0.75                                    # a constant block: leaves above voxels
+    g[tuple(slice(n // 2, n) for n in shape)] = 0.0  # an empty corner
+    return g
+
+
+def heap_arrays(tree):
+    """The thresholds, the blocks of the last band, and the leaf table as a set (leaf ids are
+    handed out in the order the chunks are written, so they may be numbered differently)."""
+    lv = tree.levels
+    out = list(lv.thr) + [lv.blk_corner, lv.blk_flat]
+    order = np.lexsort(np.vstack([lv.leaf_corner, lv.leaf_level]))
+    out += [lv.leaf_level[order], lv.leaf_corner[:, order], lv.leaf_value[order]]
+    return out
+
+
+@pytest.mark.parametrize("tol", [0.0, 0.1])
+@pytest.mark.parametrize("shape", [(37, 29, 41), (300, 7), (70001,)])
+def test_chunking_does_not_change_the_tree(monkeypatch, shape, tol):
+    g = grid_with_everything(shape)
+    one = ProbabilityTree.from_grid(g, tolerance=tol)
+    monkeypatch.setattr(build, "CHUNK_BITS", 5)      # hundreds of chunks, most at a face
+    many = ProbabilityTree.from_grid(g, tolerance=tol)
+    assert one.n_leaves == many.n_leaves and one.error == pytest.approx(many.error, abs=1e-15)
+    for a, b in zip(heap_arrays(one), heap_arrays(many), strict=True):
+        np.testing.assert_array_equal(a, b)
+    u = np.random.default_rng(1).random((20_000, g.ndim))
+    for x, y in zip(one.generate(u), many.generate(u)):
+        np.testing.assert_array_equal(x, y)
+
+
+@pytest.mark.parametrize("dense,height", [(16, 8), (4, 3), (2, 1)])
+def test_band_layouts_give_the_same_samples(monkeypatch, dense, height):
+    """However the levels are cut into bands (and so however many remaps a descent crosses,
+    with leaves captured above each band start), the same uniforms give the same bits."""
+    g = grid_with_everything((23, 18, 11), seed=2)
+    ref = ProbabilityTree.from_grid(g)
+    u = np.random.default_rng(3).random((30_000, 3))
+    x0, p0 = ref.generate(u)
+    monkeypatch.setattr(heap, "BAND0", dense)
+    monkeypatch.setattr(heap, "BAND", height)
+    for tol in (0.0, 0.05):
+        t = ProbabilityTree.from_grid(g, tolerance=tol)
+        assert len(t.levels.starts) > 1 or dense >= t.depth
+        x, p = t.generate(u)
+        np.testing.assert_array_equal(t.density(x), p)
+        if tol == 0:
+            np.testing.assert_array_equal(x, x0)
+            np.testing.assert_array_equal(p, p0)
+        fixed = [np.nan, 0.4, np.nan]
+        xs, ps = t.unify(u[:, :2], fixed)
+        np.testing.assert_array_equal(t.density(xs), ps)
+        xp, pp = t.unify(u[:, :2], fixed, exact=False)       # forced through the bands
+        assert np.all(np.isfinite(xp)) and np.all(xp[:, 1] == 0.4)
+
+
+def test_breadth_first_view_matches_the_descent():
+    """The legacy view (threshold NaN at a leaf, child pointers) walked by the old masked
+    descent reaches the same leaf density as the heap's descent."""
+    g = grid_with_everything((13, 9, 6), seed=4)
+    tree = ProbabilityTree.from_grid(g, tolerance=0.02)
+    lv = tree.levels
+    thr, child = lv.threshold, lv.child
+    assert np.isnan(thr).sum() == tree.n_leaves and thr.size == tree.n_nodes
+    u = np.random.default_rng(5).random((5000, 3))
+    node = np.zeros(u.shape[0], dtype=np.int64)
+    for a in lv.axes:
+        t = thr[node]
+        up = u[:, a] >= t
+        node = np.where(np.isnan(t), node, child[node] + up)
+    assert np.isnan(thr[node]).all()
+    x, pdf = tree.generate(u)
+    # the leaf reached holds x: its density is the sample's
+    np.testing.assert_array_equal(pdf, tree.density(x))
+
+
+def test_a_read_only_grid_is_shared_and_a_writeable_one_copied():
+    g = grid_with_everything((20, 20, 20), seed=6).astype(np.float32)
+    ro = g.copy()
+    ro.setflags(write=False)
+    shared = ProbabilityTree.from_grid(ro)
+    copied = ProbabilityTree.from_grid(g)
+    assert shared.levels.vox.base is ro or shared.levels.vox.base is ro.base or \
+        np.shares_memory(shared.levels.vox, ro)
+    assert copied.nbytes - shared.nbytes == g.nbytes       # the copy is counted, the share not
+    x, pdf = copied.sample(5000, seed=1, return_pdf=True)
+    g[:] = 1.0                                              # the caller writes its array
+    np.testing.assert_array_equal(copied.density(x), pdf)
+    np.testing.assert_array_equal(copied.sample(5000, seed=1), x)
+
+
+def test_dense_grid_costs_about_one_threshold_per_voxel():
+    g = np.random.default_rng(7).random((64, 64, 32)).astype(np.float32) + 0.5
+    g.setflags(write=False)
+    tree = ProbabilityTree.from_grid(g)
+    assert tree.n_leaves == g.size
+    assert tree.nbytes / g.size < 10
+
+
+def test_sparse_grid_costs_little():
+    g = np.zeros((128, 128, 128), dtype=np.float32)
+    g[100, 3, 77] = 1.0
+    g[5, 60, 64] = 2.0
+    g.setflags(write=False)
+    tree = ProbabilityTree.from_grid(g)
+    assert tree.nbytes < 2 << 20
+    x, pdf = tree.generate(np.random.default_rng(8).random((30_000, 3)))
+    j = tree.voxel_index(x)
+    counts = np.array([np.all(j == (100, 3, 77), axis=1).sum(), np.all(j == (5, 60, 64),
+                                                                        axis=1).sum()])
+    assert counts.sum() == x.shape[0]
+    assert_chi_square(counts, np.array([1.0, 2.0]) / 3)
