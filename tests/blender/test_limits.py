@@ -20,6 +20,8 @@ def addon():
     if not hasattr(bpy.types.Scene, "ptree"):
         ptree_addon.register()
     yield
+    if hasattr(bpy.types.Scene, "ptree"):
+        ptree_addon.unregister()
 
 
 @pytest.fixture
