@@ -260,7 +260,7 @@ def workbench(context, obj, path, resolution=(960, 720), engine="WORKBENCH", sam
     the picture so the glyphs show; the scene keeps its own settings otherwise. ``legend``
     (Cycles only: Workbench draws every glyph in one colour) draws the colour map, its value
     range and the grid's name in a column at the right of the picture."""
-    from . import legend as _legend
+    from . import legend as _legend, legend_picture
     scene = context.scene
     r = scene.render
     r.resolution_x, r.resolution_y = resolution
@@ -271,7 +271,7 @@ def workbench(context, obj, path, resolution=(960, 720), engine="WORKBENCH", sam
         if engine != "CYCLES":
             raise RenderError(_legend.WORKBENCH_REFUSAL)
         spec = _legend.spec(obj)
-        reserve = _legend.column_width(spec, resolution) / float(resolution[0])
+        reserve = legend_picture.column_width(spec, resolution) / float(resolution[0])
     frame(context, obj, view=view, reserve_right=reserve)
     if engine == "CYCLES":
         r.engine = 'CYCLES'
@@ -304,5 +304,5 @@ def workbench(context, obj, path, resolution=(960, 720), engine="WORKBENCH", sam
         for o in hidden:
             o.hide_render = False
     if spec is not None:
-        _legend.composite(path, scene, spec)
+        legend_picture.composite(path, scene, spec)
     return path
