@@ -371,12 +371,5 @@ class PTREE_OT_add_legend(bpy.types.Operator):
 
 classes = (PTREE_OT_add_legend,)
 
-
-def register():
-    for c in classes:
-        bpy.utils.register_class(c)
-
-
-def unregister():
-    for c in reversed(classes):
-        bpy.utils.unregister_class(c)
+# Blender's own idiom: register in order, unregister in reverse
+register, unregister = bpy.utils.register_classes_factory(classes)

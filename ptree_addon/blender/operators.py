@@ -355,12 +355,5 @@ class PTREE_OT_bake_glyph_animation(bpy.types.Operator):
 classes = (PTREE_OT_scatter_glyphs, PTREE_OT_glyph_slice, PTREE_OT_clear_glyphs,
            PTREE_OT_bake_glyph_animation)
 
-
-def register():
-    for c in classes:
-        bpy.utils.register_class(c)
-
-
-def unregister():
-    for c in reversed(classes):
-        bpy.utils.unregister_class(c)
+# Blender's own idiom: register in order, unregister in reverse
+register, unregister = bpy.utils.register_classes_factory(classes)

@@ -77,15 +77,20 @@ class _Sidebar:
     bl_region_type = 'UI'
     bl_category = "Glyphs"
 
+    def split_layout(self):
+        """The layout with labels on the left, values on the right, no animation dots."""
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        return layout
+
 
 class PTREE_PT_scatter_glyphs(_Sidebar, bpy.types.Panel):
     bl_label = "Scatter glyphs"
     bl_idname = "PTREE_PT_scatter_glyphs"
 
     def draw(self, context):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = self.split_layout()
         p = context.scene.ptree
 
         col = layout.column()
@@ -151,9 +156,7 @@ class PTREE_PT_importance(_Sidebar, bpy.types.Panel):
     bl_options = {'DEFAULT_CLOSED'}
 
     def draw(self, context):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = self.split_layout()
         p = context.scene.ptree
         col = layout.column()
         col.prop(p, "negatives")
@@ -176,9 +179,7 @@ class PTREE_PT_glyph(_Sidebar, bpy.types.Panel):
     bl_parent_id = "PTREE_PT_scatter_glyphs"
 
     def draw(self, context):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = self.split_layout()
         p = context.scene.ptree
         col = layout.column()
         col.prop(p, "glyph")
@@ -207,9 +208,7 @@ class PTREE_PT_slice(_Sidebar, bpy.types.Panel):
         return context.scene.ptree.source != "IMAGE"
 
     def draw(self, context):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = self.split_layout()
         p = context.scene.ptree
         col = layout.column()
         col.prop(p, "plane_object")
@@ -236,9 +235,7 @@ class PTREE_PT_region(_Sidebar, bpy.types.Panel):
         return context.scene.ptree.source != "IMAGE"
 
     def draw(self, context):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = self.split_layout()
         p = context.scene.ptree
         col = layout.column()
         col.prop(p, "region")
@@ -286,12 +283,5 @@ class PTREE_PT_figures(_Sidebar, bpy.types.Panel):
 classes = (PTREE_PT_scatter_glyphs, PTREE_PT_importance, PTREE_PT_glyph, PTREE_PT_slice,
            PTREE_PT_region, PTREE_PT_figures)
 
-
-def register():
-    for c in classes:
-        bpy.utils.register_class(c)
-
-
-def unregister():
-    for c in reversed(classes):
-        bpy.utils.unregister_class(c)
+# Blender's own idiom: register in order, unregister in reverse
+register, unregister = bpy.utils.register_classes_factory(classes)
