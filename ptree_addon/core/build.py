@@ -14,30 +14,23 @@ values (its section 6 remarks on this), so a descent compares and never divides:
 however deep the tree. The layout (a compact implicit heap) is ``levels``; the top-down pass that
 writes it is ``heap``.
 
-The grid is read in *chunks*: the subtrees of one level (about 2^20 voxels each), gathered into
-heap order (a node's voxels contiguous), summed pairwise into their masses and written one after
-the other, so the build holds the tree being written plus one chunk, never a per-level copy of the
-grid. A first pass gives each chunk's mass; the levels above the chunks come from those. Chunks
-without mass are skipped after one read. The masses are the same pairwise sums in the same order
-whatever the chunking, so the thresholds are too.
+The grid is read in *chunks* (``chunks``: the subtrees of one level, 2^18 voxels each), so the
+build holds the tree being written plus one chunk, never a per-level copy of the grid. A first
+pass gives each chunk's mass (and, for an exact tree, the size of every band array); the levels
+above the chunks come from those; a second pass writes the chunks one after the other. The masses
+are the same pairwise sums in the same order whatever the chunking, so the thresholds are too.
 
-The adaptive criterion (``tolerance`` = eps > 0): a full cell (inside the grid) with mass M and
-volume fraction v (its voxels over the grid's) collapses into one leaf when
-``B <= eps/2 * (M + v * M_total)``, where B is built bottom-up as ``B = B0 + B1 + |M0 - M1|``
-from its children (B = 0 for a voxel). By the triangle inequality the L1 error of the cell's
-constant approximation, sum |f - M/V| over its voxels, is at most B (the two halves' means differ
-from the cell mean by |M0 - M1| / (2 V_half) each). The leaves partition the grid, so summing over
-them, the total L1 error is at most eps/2 * (M_total + M_total) = eps * M_total: the relative error
-bound. The first term spends the budget where the mass is, the second where the volume is, so
-faint smooth regions (tails, fog) collapse as well as dense flat ones. With eps = 0
-only exactly constant cells (B = 0) and zero-mass cells collapse, so the tree is exact.
+Leaves: a cell without mass, and (``tolerance`` = 0) a cell whose voxels are all equal, so the
+tree is exact; with ``tolerance`` = eps > 0 the cells whose constant costs least error per weight,
+as many as an exact total error of at most eps allows (``adaptive``).
 """
 from __future__ import annotations
 
 import numpy as np
 
-from .errors import PTreeError
+from . import adaptive
 from .chunks import Chunks
+from .errors import PTreeError
 from .heap import HeapWriter, band_starts, split_thresholds  # noqa: F401 (build.split_thresholds)
 from .levels import Levels
 
@@ -86,29 +79,21 @@ def build(grid: np.ndarray, voxel_volume: float, tolerance: float,
     # chunks are subtrees below the dense top (one chunk when the whole tree is dense)
     top = min(max(0, len(axes) - CHUNK_BITS), starts[1]) if len(starts) > 1 else 0
     chunks = Chunks(grid, axes, sizes, scale, top)
-    crit = _Criterion(grid, sizes, tolerance, scale)
-    counts = None
-    if chunks.top == 0:
-        v, valid = chunks.voxels(0)
-        m_top, coll_top, _ = _pyramid(v, crit, 0, valid, None)
-    elif tolerance == 0:
-        mass, full, state, counts = _box_roots(chunks, starts[1:])
-        m_top, coll_top, _ = _pyramid(mass, crit, 0, full, state)
-    else:
-        mass, full, state = _chunk_roots(chunks, crit)
-        m_top, coll_top, _ = _pyramid(mass, crit, 0, full, state)
-    total = float(m_top[0][0])
+    first = _first_pass(chunks, starts[1:])
+    total = float(first.m[0][0])
     if not total > 0:
         raise PTreeError("the grid has no positive mass after scaling (all values underflow)")
     denom = [total * (voxel_volume * float(np.prod(sizes[level])))
              for level in range(len(axes) + 1)]
     writer = HeapWriter(grid.shape, axes, sizes, chunks.strides, denom=denom.__getitem__)
-    if counts is not None:
-        writer.reserve({b: counts[start] for b, start in enumerate(starts) if b})
-    report = [] if tolerance > 0 else None
-    error_sum = _write(writer, chunks, crit, m_top, coll_top, report)
-    if report:
-        error_sum += _top_error(writer, grid, sizes, scale, m_top, report)
+    if tolerance > 0:
+        error_sum = _write_adaptive(writer, chunks, first, tolerance, total)
+    else:
+        if first.counts is not None:
+            writer.reserve({b: first.counts[start] for b, start in enumerate(starts) if b})
+        _write_exact(writer, chunks, first)
+        error_sum = 0.0
+
     def vox_values(flat):
         return Levels.formula(chunks.flat, scale, denom[-1], flat)
     exact = tolerance == 0 and _grid_exact(writer, vox_values)
@@ -117,97 +102,21 @@ def build(grid: np.ndarray, voxel_volume: float, tolerance: float,
     return lv, error_sum / total
 
 
-class _Criterion:
-    """When a cell with mass becomes a leaf. Its state per node, built bottom-up: with eps = 0
-    "all voxels below are equal", else the bound B; cells not wholly inside the grid never
-    collapse."""
+class _First:
+    """What the first pass gives: the masses (m), "wholly inside" (full) and "all voxels equal"
+    (equal) flags of the levels above the chunks (heap order, the chunks' roots last), and the
+    number of internal nodes at each band start of an exact tree (None: one chunk)."""
 
-    def __init__(self, grid, sizes, tolerance: float, scale: int):
-        self.tol = tolerance
-        self.sizes = sizes
-        if tolerance > 0:
-            work = np.ldexp(grid.astype(np.float64), scale) if scale else grid
-            self.total_mass = float(np.sum(work, dtype=np.float64))
-            self.n_voxels = float(grid.size)
-
-    def voxel(self, n: int) -> np.ndarray:
-        return np.zeros(n) if self.tol > 0 else np.ones(n, dtype=bool)
-
-    def zero(self, full: bool):
-        """The state of a cell of zeros."""
-        if self.tol > 0:
-            return 0.0 if full else np.inf
-        return bool(full)
-
-    def combine(self, m0, m1, s0, s1, full) -> np.ndarray:
-        if self.tol > 0:
-            s = np.abs(np.subtract(m0, m1, dtype=np.float64))
-            s += s0
-            s += s1
-            if full is not None:
-                s[~full] = np.inf
-            return s
-        s = m0 == m1
-        s &= s0
-        s &= s1
-        if full is not None:
-            s &= full
-        return s
-
-    def collapse(self, s, m, level: int) -> np.ndarray:
-        tolerance = self.tol
-        if tolerance > 0:
-            share = self.total_mass * (float(np.prod(self.sizes[level])) / self.n_voxels)
-            return s <= (0.5 * tolerance) * (m + share)
-        return s
+    def __init__(self, bottom, full, equal, counts):
+        self.m, self.full = adaptive.masses(bottom, full)
+        self.equal = _equal_pyramid(self.m, self.full, equal)
+        self.counts = counts
 
 
-def _pyramid(bottom, crit, level0: int, full=None, state=None):
-    """Masses m[l] (l = 0 .. H, m[H] = ``bottom``, heap order: pairs sum to their parent) and
-    collapse flags coll[l] of a subtree whose level l is global level ``level0 + l``. ``full``:
-    bottom nodes wholly inside the grid (None: all); ``state``: the criterion's state at the
-    bottom (None: voxels). Returns (m, coll, the root's state); coll[H] is None for voxels."""
-    H = int(bottom.size).bit_length() - 1
-    m = [None] * (H + 1)
-    coll = [None] * (H + 1)
-    m[H] = bottom
-    s = crit.voxel(bottom.size) if state is None else state
-    if state is not None:
-        coll[H] = crit.collapse(s, bottom, level0 + H)
-    for l in range(H - 1, -1, -1):
-        child = m[l + 1]
-        m0, m1 = child[0::2], child[1::2]
-        m[l] = m0 + m1
-        if full is not None:
-            full = full[0::2] & full[1::2]
-            if full.all():
-                full = None
-        s = crit.combine(m0, m1, s[0::2], s[1::2], full)
-        coll[l] = crit.collapse(s, m[l], level0 + l)
-    return m, coll, s[0]
-
-
-def _chunk_roots(chunks: Chunks, crit):
-    """Per chunk (heap order): mass, whether it lies wholly inside the grid, criterion state."""
-    n = chunks.count
-    mass = np.zeros(n)
-    full = np.zeros(n, dtype=bool)
-    state = np.zeros(n) if crit.tol > 0 else np.zeros(n, dtype=bool)
-    for p in range(n):
-        full[p] = chunks.inside(p)
-        if not chunks.any_mass(p):
-            state[p] = crit.zero(full[p])
-            continue
-        v, valid = chunks.voxels(p)
-        m, _, state[p] = _pyramid(v, crit, chunks.top, valid)
-        mass[p] = m[0][0]
-    return mass, full, state
-
-
-def _box_roots(chunks: Chunks, count_at):
-    """An exact build's first pass, in the grid's own layout: per chunk its mass, whether it
-    lies wholly inside the grid, whether all its voxels are equal; and the internal nodes at
-    the levels ``count_at`` over all chunks (so the band arrays can be made at their size)."""
+def _first_pass(chunks: Chunks, count_at) -> _First:
+    if chunks.top == 0:                  # one chunk: its own voxels are the bottom level
+        v, valid = chunks.voxels(0)
+        return _First(v, valid, None, None)
     n = chunks.count
     mass = np.zeros(n)
     full = np.zeros(n, dtype=bool)
@@ -221,66 +130,166 @@ def _box_roots(chunks: Chunks, count_at):
         mass[p], equal[p], got = chunks.box_pass(p, counts)
         for level, c in got.items():
             counts[level] += c
-    return mass, full, equal, counts
+    return _First(mass, full, equal, counts)
 
 
-def _write(writer, chunks, crit, m_top, coll_top, report) -> float:
-    """Write the levels above the chunks, then every chunk with an internal root; returns the
-    adaptive leaves' L1 error inside the chunks (scaled units)."""
+def _equal_pyramid(m, full, bottom):
+    """Per level: the nodes whose voxels are all equal (and which lie wholly in the grid); the
+    bottom's flags given (None: voxels, each equal to itself)."""
+    H = len(m) - 1
+    eq = [None] * (H + 1)
+    eq[H] = bottom
+    for l in range(H - 1, -1, -1):
+        same = m[l + 1][0::2] == m[l + 1][1::2]
+        if eq[l + 1] is not None:
+            same &= eq[l + 1][0::2]
+            same &= eq[l + 1][1::2]
+        if full[l] is not None:
+            same &= full[l]
+        eq[l] = same
+    return eq
+
+
+def _write_exact(writer, chunks: Chunks, first: _First) -> None:
+    """An exact tree: a cell with mass is a leaf when its voxels are all equal."""
     k = chunks.grid.ndim
     lo0, hi0 = np.zeros(k), np.ones(k)
     if chunks.top == 0:
-        writer.subtree(0, 0, m_top, coll_top, lo0, hi0, report=report)
-        return _chunk_error(m_top, report)
-    top_report = [] if report is not None else None
-    internal, owner, lo, hi = writer.subtree(0, 0, m_top, coll_top, lo0, hi0,
-                                             bottom_leaf=False, report=top_report)
-    error = 0.0
+        writer.subtree(0, 0, first.m, first.equal, lo0, hi0)
+        return
+    internal, owner, lo, hi = writer.subtree(0, 0, first.m, first.equal, lo0, hi0,
+                                             bottom_leaf=False)
     for p in range(chunks.count):
         if not internal[p]:
             writer.fill(chunks.top, p, int(owner[p]))
             continue
         v, valid = chunks.voxels(p)
-        m, coll, _ = _pyramid(v, crit, chunks.top, valid)
-        mine = [] if report is not None else None
-        writer.subtree(chunks.top, p, m, coll, lo[:, p], hi[:, p], report=mine)
-        error += _chunk_error(m, mine)
-    if report is not None:
-        report[:] = top_report
+        m, full = adaptive.masses(v, valid)
+        writer.subtree(chunks.top, p, m, _equal_pyramid(m, full, None), lo[:, p], hi[:, p])
+
+
+def _write_adaptive(writer, chunks: Chunks, first: _First, tolerance: float,
+                    total: float) -> float:
+    """An adaptive tree (see ``adaptive``): price every cell, choose lambda from the error
+    histogram, then write with "price <= lambda" as the collapse flags. Returns the exact L1
+    error of the tree's leaves (scaled units)."""
+    grid, top = chunks.grid, chunks.top
+    work = np.ldexp(grid.astype(np.float64), chunks.scale) if chunks.scale else grid
+    prices = adaptive.Prices(chunks.sizes, float(np.sum(work, dtype=np.float64)), grid.size)
+    del work
+    priced = _price_chunks(chunks, first, prices)
+    lam = adaptive.choose(np.cumsum(priced.histogram), tolerance * total)
+    k = grid.ndim
+    lo0, hi0 = np.zeros(k), np.ones(k)
+    if top == 0:
+        return _write_priced(writer, 0, 0, first.m, first.full, prices, lam, lo0, hi0)
+    coll = [price <= lam for price in priced.top_prices]
+    report = []
+    internal, owner, lo, hi = writer.subtree(0, 0, first.m, coll, lo0, hi0, bottom_leaf=False,
+                                             report=report)
+    error = sum(float(priced.top_errors[l][q].sum()) for l, q in report)
+    for p in range(chunks.count):
+        if not internal[p]:
+            writer.fill(top, p, int(owner[p]))
+            continue
+        v, valid = chunks.voxels(p)
+        m, full = adaptive.masses(v, valid)
+        error += _write_priced(writer, top, p, m, full, prices, lam, lo[:, p], hi[:, p])
     return error
 
 
-def _chunk_error(m, report) -> float:
-    """sum over the reported leaves with mass of sum |f - mean| over their voxels: a leaf's
-    voxels are a contiguous run of the chunk's bottom level."""
-    if not report:
-        return 0.0
+def _write_priced(writer, level0, p, m, full, prices, lam, lo, hi) -> float:
+    """One subtree of an adaptive tree, written; the L1 error of its leaves with mass. A node's
+    error is computed only when it is live (its ancestors internal) and may be a leaf: the same
+    bits as in the first pass, which priced every node."""
     H = len(m) - 1
-    total = 0.0
+    v = m[H]
+    found = {}
+
+    def collapse(l):
+        def at(candidates):
+            if full[l] is not None:
+                candidates = candidates & full[l]
+            idx = np.flatnonzero(candidates)
+            e = adaptive.node_errors(v, m[l], 1 << (H - l), idx)
+            price = prices.of(level0 + l, e, m[l][idx], None)
+            found[l] = (idx, e)
+            out = np.zeros(candidates.size, dtype=bool)
+            out[idx] = price <= lam
+            return out
+        return at
+
+    report = []
+    writer.subtree(level0, p, m, [collapse(l) for l in range(H)] + [None], lo, hi,
+                   report=report)
+    error = 0.0
     for l, q in report:
-        if l == H or not q.size:
+        idx, e = found[l]
+        error += float(e[np.searchsorted(idx, q)].sum())
+    return error
+
+
+class _Priced:
+    """The first adaptive pass: the error histogram over ``adaptive.EDGES``, and the levels
+    above the chunks' errors and prices (the chunks' roots last)."""
+
+    def __init__(self, histogram, top_errors, top_prices):
+        self.histogram = histogram
+        self.top_errors = top_errors
+        self.top_prices = top_prices
+
+
+def _price_chunks(chunks: Chunks, first: _First, prices) -> _Priced:
+    """Every cell's price, chunk by chunk; a cell above the chunks gets its error summed over
+    the chunks it covers. A chunk's histogram counts only while no cell above it has
+    collapsed (lambda below the lowest price above it)."""
+    top = chunks.top
+    if top == 0:
+        m, full = first.m, first.full
+        e = adaptive.errors(m[-1], m)
+        pr = [prices.of(l, e[l], m[l], full[l]) for l in range(len(e))]
+        return _Priced(adaptive.events(pr, e), None, None)
+    top_errors = [np.zeros(first.m[l].size) for l in range(top + 1)]
+    chunk_hist = {}
+    for p in range(chunks.count):
+        v = chunks.voxels(p)[0] if chunks.any_mass(p) else None
+        if v is not None:
+            m, full = adaptive.masses(v, chunks.voxels(p)[1])
+            e = adaptive.errors(v, m)
+            pr = [prices.of(top + l, e[l], m[l], full[l]) for l in range(len(e))]
+            chunk_hist[p] = adaptive.events(pr, e)
+            top_errors[top][p] = e[0][0] if e else 0.0
+        _add_top_errors(chunks, first, top_errors, p, v)
+    top_prices = [prices.of(l, top_errors[l], first.m[l], first.full[l])
+                  for l in range(top + 1)]
+    hist = adaptive.events(top_prices[:top], top_errors[:top])
+    above = _lowest_above(top_prices)
+    edges = adaptive.EDGES
+    for p, h in chunk_hist.items():
+        h = np.cumsum(h)
+        h[np.searchsorted(edges, above[p]):] = 0.0      # a cell above has collapsed
+        hist += np.diff(h, prepend=0.0)
+    return _Priced(hist, top_errors, top_prices)
+
+
+def _add_top_errors(chunks, first, top_errors, p, v) -> None:
+    """Chunk p's share of the errors of the full cells with mass above it (v None: zeros)."""
+    top = chunks.top
+    voxels = float(np.prod(chunks.extent))
+    for l in range(top):
+        anc = p >> (top - l)
+        if not first.m[l][anc] > 0 or (first.full[l] is not None and not first.full[l][anc]):
             continue
-        rows = m[H].reshape(1 << l, -1)[q]
-        mean = m[l][q] / float(rows.shape[1])
-        total += float(np.abs(rows - mean[:, None]).sum())
-    report.clear()
-    return total
+        mean = first.m[l][anc] / float(np.prod(chunks.sizes[l]))
+        top_errors[l][anc] += mean * voxels if v is None else float(np.abs(v - mean).sum())
 
 
-def _top_error(writer, grid, sizes, scale: int, m_top, report) -> float:
-    """The L1 error of adaptive leaves above the chunks (large cells), read from the grid."""
-    total = 0.0
-    for l, q in report:
-        corners = writer.corners(0, 0, l, q)
-        size = sizes[l]
-        for i in range(q.size):
-            box = tuple(slice(int(c), int(c + s)) for c, s in zip(corners[:, i], size))
-            block = grid[box].astype(np.float64)
-            if scale:
-                block = np.ldexp(block, scale)
-            mean = m_top[l][q[i]] / float(np.prod(size))
-            total += float(np.abs(block - mean).sum())
-    return total
+def _lowest_above(prices) -> np.ndarray:
+    """For the bottom nodes of the levels ``prices``: the lowest price of their ancestors."""
+    c = np.full(1, np.inf)
+    for price in prices[:-1]:
+        c = np.repeat(np.minimum(c, price), 2)
+    return c
 
 
 def _grid_exact(writer, vox_values) -> bool:

@@ -113,7 +113,8 @@ class HeapWriter:
     def subtree(self, level0, p, m, coll, root_lo, root_hi, values=None, bottom_leaf=True,
                 report=None):
         """Emit the subtree at node ``p`` of ``level0``. ``m[l]``: masses of its level l (2^l in
-        heap order), l = 0 .. H; ``coll[l]``: nodes with mass that are leaves (None: none);
+        heap order), l = 0 .. H; ``coll[l]``: nodes with mass that are leaves (None: none; a
+        function: called with the level's live nodes with mass, gives which of them are);
         ``root_lo``/``root_hi``: (k,) interval of each uniform at the root. ``values``: the
         bottom level's densities (a leaf takes its first voxel's; else mass / denom). When
         ``bottom_leaf`` is False the bottom nodes are subtree roots of later calls: returns
@@ -134,7 +135,9 @@ class HeapWriter:
                 owner = None if owner is None else np.repeat(owner, 2)
             if L < self.depth and (l < H or not bottom_leaf):
                 internal = live & (m[l] > 0)
-                if coll[l] is not None:
+                if callable(coll[l]):           # decided only for the candidates
+                    internal &= ~coll[l](internal)
+                elif coll[l] is not None:
                     internal &= ~coll[l]
             else:
                 internal = np.zeros(live.size, dtype=bool)
@@ -319,15 +322,18 @@ class HeapWriter:
         fin_off = fin_code = None
         if self.n_fin:
             fin_off = np.concatenate([np.full(1, -1, dtype=np.int64)] + self.fin[0])
-            fin_code = np.concatenate(self.fin[1])
+            fin_code = np.concatenate(self.fin[1]).astype(np.int32)   # leaf ids: 31 bits
         return dict(blk_corner=blk_corner, blk_flat=blk_flat, low_corner=low,
                     low_flat=self.strides @ low, fin_off=fin_off, fin_code=fin_code)
 
     def _leaf_table(self) -> dict:
         first = ZERO + 1                   # entry 0 unused, entry ZERO the zero-mass leaves
-        level = np.concatenate([np.full(first, self.depth, dtype=np.int64)] + self.leaves[0])
-        corner = np.concatenate([np.zeros((self.k, first), dtype=np.int64)] + self.leaves[1],
-                                axis=1)
+        # small types: an adaptive tree can have millions of these (a level fits a byte, a
+        # voxel index 31 bits)
+        level = np.concatenate([np.full(first, self.depth, dtype=np.uint8)]
+                               + [a.astype(np.uint8) for a in self.leaves[0]])
+        corner = np.concatenate([np.zeros((self.k, first), dtype=np.int32)]
+                                + [a.astype(np.int32) for a in self.leaves[1]], axis=1)
         value = np.concatenate([np.zeros(first)] + self.leaves[2])
         return dict(leaf_level=level, leaf_corner=corner, leaf_value=value)
 

@@ -51,10 +51,11 @@ class ProbabilityTree:
         """Build the tree of a non-negative grid ``values`` of shape (n_0, ..., n_{k-1}).
 
         ``bounds``: (k, 2) world box [low, high] per axis (None: the unit box). ``tolerance``:
-        the relative L1 error allowed, sum|f - f~| / sum f. A full cell collapses into one leaf
-        when a bottom-up bound on its own L1 error is at most ``tolerance`` times its mass
-        (details in ``ptree_addon.core.build``), hence ``tree.error <= tolerance``; cells of zero
-        mass and exactly constant cells always collapse, so ``tolerance=0`` is exact.
+        the relative L1 error allowed, sum|f - f~| / sum f, and spent: the cells whose constant
+        costs least error per weight become leaves, as many as keep the tree's exact error
+        within it (details in ``ptree_addon.core.adaptive``), so ``tree.error <= tolerance``;
+        cells of zero mass and exactly constant cells always collapse, so ``tolerance=0`` is
+        exact.
 
         The tree reads its voxels' densities from the grid itself: a read-only ``values``
         (float32 or float64, C order) is kept as it is, without a copy (so do not write to its

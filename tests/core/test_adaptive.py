@@ -37,11 +37,16 @@ def test_error_is_exact_and_within_tolerance(grid, tol):
 
 def test_leaves_fall_with_tolerance():
     g = smooth(64)
-    leaves = [ProbabilityTree.from_grid(g, tolerance=t).n_leaves for t in (0, 0.01, 0.05, 0.2)]
+    trees = [ProbabilityTree.from_grid(g, tolerance=t) for t in (0, 0.01, 0.05, 0.2)]
+    leaves = [t.n_leaves for t in trees]
     assert leaves == sorted(leaves, reverse=True)
-    # Measured on this blob: 108644, 99738, 65114, 19318 leaves. The bottom-up bound is loose
-    # (the exact error at tolerance 0.2 is 0.077), so the gain comes at larger tolerances.
-    assert leaves[3] < leaves[0] / 4, leaves
+    # Measured on this blob: 108644, 67956, 30788, 1978 leaves (the bottom-up bound used
+    # before: 99738, 65114, 19318, with an exact error of 0.077 at tolerance 0.2). The
+    # tolerance is an exact error budget now, and spent: a few percent halves the leaves.
+    assert leaves[1] < 0.7 * leaves[0] and leaves[2] < leaves[0] / 2, leaves
+    assert leaves[3] < leaves[0] / 20, leaves
+    for tree in trees[1:]:
+        assert 0.9 * tree.tolerance <= tree.error <= tree.tolerance, (tree.tolerance, tree.error)
 
 
 def test_constant_regions_collapse_exactly():

@@ -413,11 +413,13 @@ def _digest(*arrays):
     return h.hexdigest()[:16]
 
 
-# sha256 prefixes of (x, pdf) recorded before smoothing existed (numpy 1.26 and 2.x agree)
+# sha256 prefixes of (x, pdf) recorded before smoothing existed (numpy 1.26 and 2.x agree), kept
+# through the compact heap; "adaptive" re-recorded when the tolerance became an exact error
+# budget (issue 11: the tolerance-0.1 tree now has 213 leaves at error 0.0997, a different tree)
 PINNED = {"sample_random": "3050d3c50d48447a", "slice_random": "b087e77933e7a770",
           "sample_jitter": "066c7c66cfdd6240", "slice_jitter": "7a714df388edc78c",
           "sample_sobol": "847d13daf53f5205", "slice_sobol": "96d8582fcc7f419d",
-          "adaptive": "b9167d9a6c8aafd4", "generate": "1875826c713d1e7f"}
+          "adaptive": "e1785ff0b4505157", "generate": "1875826c713d1e7f"}
 
 
 @pytest.mark.parametrize("explicit", [False, True])
