@@ -21,6 +21,8 @@ from .patterns import ONE_MINUS_EPSILON
 
 _CHUNK = 1 << 14          # samples per pass: the history (depth x 2^14 float64) stays in cache
 _FORCE = 1e300            # a "uniform" above every threshold and below the +inf of a leaf
+_PACK_BITS = 21
+_PACK_MASK = (1 << _PACK_BITS) - 1
 
 
 class _Work:
@@ -46,20 +48,25 @@ class _Work:
         self.all_axes = self.axes == list(range(lv.k))
         self.blk_corner = lv.blk_corner[self.ax]
         self.low_corner = lv.low_corner[self.ax]
+        # a block's corner packed in one int64 (21 bits an axis): one gather for all axes
+        self.packed = lv.k <= 3 and max(lv.shape) <= _PACK_MASK
+        if self.packed:
+            shifts = _PACK_BITS * np.arange(lv.k, dtype=np.int64)
+            self.blk_pack = (lv.blk_corner << shifts[:, None]).sum(axis=0)
+            self.low_pack = (lv.low_corner << shifts[:, None]).sum(axis=0)
+            self.shifts = shifts[self.ax][:, None]
         self.width = box.width[self.ax][:, None]
         self.low = box.bounds[self.ax, 0][:, None]
-        # the voxel level's history rows (as offsets row * n into the flat history) and the
-        # voxel ends of all placed axes, as one table each, where the axes are short enough
+        self.near_end = np.array([box.near_end(a) for a in self.axes])[:, None]
+        # the voxel level's history rows of all placed axes as one table (as offsets row * n
+        # into the flat history), where the axes are short enough
         rows = [lv.vox_rows[a] for a in self.axes]
-        ends = [box.end_table(a) for a in self.axes]
-        self.tabled = all(r is not None for r in rows) and all(e is not None for e in ends)
+        self.tabled = all(r is not None for r in rows)
         if self.tabled:
             sizes = [r[0].size for r in rows]
             self.row_off = np.cumsum([0] + sizes[:-1])[:, None]
             self.rows_lo = np.concatenate([r[0] for r in rows]) * n
             self.rows_hi = np.concatenate([r[1] for r in rows]) * n
-            self.end_off = np.cumsum([0] + [e.size for e in ends[:-1]])[:, None]
-            self.ends = np.concatenate(ends)
         self.di64 = np.empty((4, d * n), dtype=np.int64)
         self.df64 = np.empty((3, d * n))
 
@@ -166,8 +173,14 @@ def _place(lv: Levels, j, u, box, axes, work: _Work, x, pdf) -> None:
     block, bits, lid = leaf_ids(lv, j)
     corner, lo_at, hi_at, idx = work.int_buffers(m)
     lo, hi, xa = work.float_buffers(m)
-    np.take(work.blk_corner, block, axis=1, out=corner)
-    corner += np.take(work.low_corner, bits, axis=1, out=idx)
+    if work.packed:
+        pack = np.take(work.blk_pack, block, out=idx[0])
+        pack += np.take(work.low_pack, bits, out=lo_at[0])
+        np.right_shift(pack, work.shifts, out=corner)
+        corner &= _PACK_MASK
+    else:
+        np.take(work.blk_corner, block, axis=1, out=corner)
+        corner += np.take(work.low_corner, bits, axis=1, out=idx)
     if work.tabled:
         np.add(corner, work.row_off, out=idx)
         np.take(work.rows_lo, idx, out=lo_at)
@@ -186,16 +199,17 @@ def _place(lv: Levels, j, u, box, axes, work: _Work, x, pdf) -> None:
     y = np.subtract(u if work.all_axes else u[work.ax], lo, out=lo)   # u >= lo: y >= 0
     y /= hi
     np.minimum(y, ONE_MINUS_EPSILON, out=y)      # y < 1 even where rounding says 1.0
+    near = y > work.near_end                     # only these can round onto the voxel's end
     # a voxel leaf's position: in its voxel, below the voxel's end (rounding is monotone, so
     # never below its start); ``box.place`` is this for a leaf of any size
     np.add(corner, y, out=xa)
     xa *= work.width
     xa += work.low
-    if work.tabled:
-        end = np.take(work.ends, np.add(corner, work.end_off, out=idx), out=hi)
     for i, a in enumerate(work.axes):
-        np.minimum(xa[i], end[i] if work.tabled else box.voxel_below_end(a, corner[i]),
-                   out=x[:, a])
+        x[:, a] = xa[i]
+        if near[i].any():
+            rows = np.flatnonzero(near[i])
+            x[rows, a] = np.minimum(xa[i, rows], box.voxel_below_end(a, corner[i, rows]))
     flat = np.take(lv.blk_flat, block, out=lo_at[0])
     flat += np.take(lv.low_flat, bits, out=hi_at[0])
     lv.voxel_values(flat, out=pdf)

@@ -137,11 +137,12 @@ class VoxelBox:
         xa = np.where(xa > high, high - (xa - high), xa)
         return np.clip(xa, low, np.nextafter(high, -np.inf))
 
-    def end_table(self, a: int):
-        """``voxel_below_end`` of every voxel of axis a, or None for an axis too long for it."""
-        if self._tables[a] is None and self.n[a] <= _TABLE_MAX:
-            self._tables[a] = self._below_end(a, np.arange(self.n[a]))
-        return self._tables[a]
+    def near_end(self, a: int) -> float:
+        """A y in [0, 1) below which ``place`` (corner + y, scaled) cannot round onto the next
+        voxel's start: every rounding on the way is below 64 ulps of the box's coordinates and
+        a relative 2^-45 of the index, so 1 - y larger than that leaves room."""
+        ulp = float(np.spacing(np.max(np.abs(self.bounds[a]))))
+        return 1.0 - 64.0 * ulp / float(self.width[a]) - (float(self.n[a]) + 1.0) * 2.0 ** -45
 
     def voxel_below_end(self, a: int, target):
         """The last coordinate of voxels ``target`` on axis a (a sample in voxel j is clipped

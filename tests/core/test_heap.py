@@ -8,6 +8,8 @@ from ptree_addon.core import ProbabilityTree, build, heap
 
 from .stats import assert_chi_square
 
+ONE_BELOW = float(np.nextafter(1.0, 0.0))
+
 
 def grid_with_everything(shape, seed=0):
     """Zeros, exactly constant blocks, smooth and noisy parts."""
@@ -126,3 +128,27 @@ def test_sparse_grid_costs_little():
                                                                         axis=1).sum()])
     assert counts.sum() == x.shape[0]
     assert_chi_square(counts, np.array([1.0, 2.0]) / 3)
+
+
+@pytest.mark.parametrize("ulps", [8, 40, 1e6])
+def test_the_top_of_a_voxel_stays_in_it(ulps):
+    """u one ulp below each stored threshold of a 1-D tree puts the sample at the very top of
+    the voxel below it; on a box far from 0 with voxels a few ulps wide the rounding of
+    corner + y, times the width, plus the low bound can reach the next voxel's start: the
+    sample must still be clipped into the voxel it was drawn in (the descent clips only the
+    samples that can round that far). The voxels' values all differ, so pdf == density(x)
+    says it is in its own voxel; and u lies in that voxel's CDF interval."""
+    n = 16
+    low = 1e6
+    w = ulps * float(np.spacing(low + 16 * ulps * np.spacing(low)))
+    g = np.arange(1.0, n + 1)
+    tree = ProbabilityTree.from_grid(g, bounds=[[low, low + n * w]])
+    t = tree.levels.threshold
+    t = t[~np.isnan(t)]
+    u = np.concatenate([np.nextafter(t, 0.0), t, [0.0, ONE_BELOW]])[:, None]
+    x, pdf = tree.generate(u)
+    assert np.all(x >= low) and np.all(x < low + n * w)
+    np.testing.assert_array_equal(pdf, tree.density(x))
+    cdf = np.concatenate([[0.0], np.cumsum(g) / g.sum()])
+    j = tree.voxel_index(x)[:, 0]
+    assert np.all((cdf[j] <= u[:, 0] + 1e-12) & (u[:, 0] <= cdf[j + 1] + 1e-12))
