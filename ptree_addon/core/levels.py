@@ -79,6 +79,10 @@ class Levels:
     def __setattr__(self, name, value):
         raise AttributeError("Levels is immutable")
 
+    def __reduce__(self):                      # pickle and copy: rebuilt from its fields
+        return _rebuild, ({name: getattr(self, name) for name in self.__slots__
+                           if name not in self._DERIVED},)
+
     # ------------------------------------------------------------------------------ sizes
     @property
     def depth(self) -> int:
@@ -179,6 +183,10 @@ class Levels:
         lo = split.take(d - _ctz(t | (np.int64(1) << d)))
         hi = self.split_levels_hi[a].take(d - _ctz(t + 1))
         return lo, hi
+
+
+def _rebuild(fields: dict) -> Levels:
+    return Levels(**fields)
 
 
 def _path_tables(lv: Levels) -> list:

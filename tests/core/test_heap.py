@@ -152,3 +152,19 @@ def test_the_top_of_a_voxel_stays_in_it(ulps):
     cdf = np.concatenate([[0.0], np.cumsum(g) / g.sum()])
     j = tree.voxel_index(x)[:, 0]
     assert np.all((cdf[j] <= u[:, 0] + 1e-12) & (u[:, 0] <= cdf[j + 1] + 1e-12))
+
+
+def test_a_tree_pickles_and_copies():
+    import copy
+    import pickle
+    g = grid_with_everything((20, 30, 10), seed=9)
+    for tol in (0.0, 0.1):
+        tree = ProbabilityTree.from_grid(g, tolerance=tol)
+        fixed = [np.nan, 0.4, np.nan]
+        want = tree.sample(500, seed=1, return_pdf=True), tree.sample(500, seed=1, fixed=fixed)
+        for other in (pickle.loads(pickle.dumps(tree)), copy.deepcopy(tree)):
+            got = other.sample(500, seed=1, return_pdf=True), other.sample(500, seed=1,
+                                                                            fixed=fixed)
+            for a, b in zip((want[0][0], want[0][1], want[1]), (got[0][0], got[0][1], got[1])):
+                np.testing.assert_array_equal(a, b)
+            assert not other.levels.thr[-1].flags.writeable
