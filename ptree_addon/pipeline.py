@@ -23,6 +23,7 @@ from .io.grid import Grid, check_budget
 from .settings import SettingsError  # noqa: F401  (re-exported)
 
 AXES = ("X", "Y", "Z")
+BUILD_COPIES = 5    # the build's peak in float32 grids (measured: 4.3x; see build)
 
 # ------------------------------------------------------------------------- settings records
 BuildSettings = table.record(
@@ -155,8 +156,9 @@ def build(grid: Grid, settings: BuildSettings, progress: Optional[Callable] = No
     if not isinstance(values, np.ndarray) or values.ndim not in (1, 2, 3) or values.size == 0:
         raise SettingsError(f"the grid must be a non-empty 1D-3D array, got shape "
                             f"{getattr(values, 'shape', None)}")
-    # the build peaked at 17.8x the float32 grid on 512^3 (bench_large.py): refuse before trying
-    check_budget(values.shape, itemsize=4, copies=18, budget=budget, path=grid.source,
+    # the whole build peaks at 4.3x the float32 grid (256^3 and 512^3 dense, bench_speed.py;
+    # 3.3x when the tree can share a read-only importance): refuse before trying
+    check_budget(values.shape, itemsize=4, copies=BUILD_COPIES, budget=budget, path=grid.source,
                  grid=grid.name)
     t0 = time.perf_counter()
     spacing = _spacing(grid.index_to_world, values.ndim)
@@ -168,6 +170,8 @@ def build(grid: Grid, settings: BuildSettings, progress: Optional[Callable] = No
         progress(0.3)
     if not np.any(imp > 0):
         raise PTreeError(_empty_message(grid, settings, values))
+    if imp is not values:
+        imp.setflags(write=False)       # ours alone: the tree shares it instead of copying
     bounds = np.array([[0.0, float(n)] for n in values.shape])
     tree = ProbabilityTree.from_grid(imp, bounds=bounds, tolerance=settings.tolerance)
     if progress:

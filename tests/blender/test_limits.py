@@ -65,14 +65,16 @@ def test_operator_refuses_a_zero_voxel_size(tmp_path):
 
 
 def test_a_tiny_budget_refuses_the_grid_naming_the_setting(volume):
-    # 24x24x40 float32 = 90 KiB: the reader refuses below that, the build below 18 copies
+    # 24x24x40 float32 = 90 KiB: the reader refuses below that, the build below BUILD_COPIES
     with pytest.raises(RuntimeError) as e:
         bpy.ops.ptree.scatter_glyphs(count=10, budget=50e3 / memory.GIB)
     msg = str(e.value)
     assert "a dense copy of the 24x24x40 grid needs 90 KiB" in msg
     assert "Downsample 2 in the panel" in msg and "raise --budget / Budget in the panel" in msg
-    with pytest.raises(RuntimeError, match="18 dense copies of the 24x24x40 grid need 1.58 MiB"):
-        bpy.ops.ptree.scatter_glyphs(count=10, budget=1e6 / memory.GIB)
+    from ptree_addon import pipeline
+    with pytest.raises(RuntimeError, match=f"{pipeline.BUILD_COPIES} dense copies of the "
+                       "24x24x40 grid need"):
+        bpy.ops.ptree.scatter_glyphs(count=10, budget=3e5 / memory.GIB)
     assert bpy.ops.ptree.scatter_glyphs(count=10, budget=2e6 / memory.GIB) == {'FINISHED'}
     assert bpy.context.scene.ptree.budget == pytest.approx(2e6 / memory.GIB)   # written back
 

@@ -126,8 +126,9 @@ def test_grid_refusal_names_the_budget_setting_and_the_downsample_that_fits():
 def test_build_uses_the_budget_it_is_given():
     v = np.ones((16, 16, 16), np.float32)
     g = Grid(values=v, index_to_world=np.eye(4), source="test", name="density")
-    need = v.nbytes * 18                       # the build's measured peak: 18 grid copies
-    with pytest.raises(BudgetError, match="18 dense copies of the 16x16x16 grid need"):
+    need = v.nbytes * pipeline.BUILD_COPIES    # the build's measured peak, in grid copies
+    with pytest.raises(BudgetError, match=f"{pipeline.BUILD_COPIES} dense copies of the "
+                       "16x16x16 grid need"):
         pipeline.build(g, pipeline.BuildSettings(), budget=need - 1)
     assert pipeline.build(g, pipeline.BuildSettings(), budget=need).tree.n_leaves >= 1
 
