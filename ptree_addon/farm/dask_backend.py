@@ -14,7 +14,9 @@ renamed, so a task run twice writes the same bytes once.
 from __future__ import annotations
 
 import atexit
+import os
 import threading
+import uuid
 
 from . import FarmError, outputs
 from .job import Job
@@ -59,6 +61,29 @@ def threads(client) -> int:
     return max(1, sum(int(w.get("nthreads", 1)) for w in info.get("workers", {}).values()))
 
 
+def _cpus() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def thread_shares(client) -> dict:
+    """Worker address -> the threads each of its frame processes may use: the host's cores
+    shared out among the task slots of all the workers on that host (so two frame processes
+    on two cores do not each spread over both)."""
+    workers = client.scheduler_info().get("workers", {})
+    try:
+        cpus = client.run(_cpus)
+    except Exception:          # noqa: BLE001 - no figure: no limit
+        return {}
+    slots = {}
+    for w in workers.values():
+        slots[w.get("host")] = slots.get(w.get("host"), 0) + int(w.get("nthreads", 1))
+    return {a: max(1, int(cpus.get(a, 1)) // max(1, slots[w.get("host")]))
+            for a, w in workers.items()}
+
+
 def run(job: Job, chunked, spec: str, on_result, retries: int = 2):
     """Submit one task per chunk (``chunked(worker threads)`` makes them) and hand every
     frame's result to ``on_result`` as the tasks finish. A task that fails for good fails its
@@ -68,14 +93,16 @@ def run(job: Job, chunked, spec: str, on_result, retries: int = 2):
     client, cluster = connect(spec)
     try:
         chunks = chunked(threads(client))
+        shares = thread_shares(client)
         stats = []
         text = job.to_json()
-        token = job.settings_hash[:12]
+        # a run's own keys: a task of an earlier run still held by the scheduler is not reused
+        token = f"{job.settings_hash[:12]}-{uuid.uuid4().hex[:8]}"
         futures = {}
         for chunk in chunks:
             key = f"ptree-frames-{token}-{chunk[0]}-{chunk[-1]}-{len(chunk)}"
-            futures[client.submit(run_chunk, text, list(chunk), key=key, retries=retries,
-                                  pure=False)] = chunk
+            futures[client.submit(run_chunk, text, list(chunk), shares, key=key,
+                                  retries=retries, pure=False)] = chunk
         for fut in distributed.as_completed(list(futures)):
             chunk = futures[fut]
             try:
@@ -111,10 +138,11 @@ def _task_failure(e: BaseException) -> str:
 
 
 # --------------------------------------------------------------- in the Dask worker process
-def run_chunk(job_text: str, frames) -> dict:
+def run_chunk(job_text: str, frames, shares=None) -> dict:
     """A Dask task: run ``frames`` of the job in this Dask worker's frame process (started on
-    the job's first task, kept for the next). Returns the frames' results and the task's
-    seconds (and the frame process's start-up when this task started it)."""
+    the job's first task, kept for the next; with this worker's share of ``shares`` threads).
+    Returns the frames' results and the task's seconds (and the frame process's start-up when
+    this task started it)."""
     import time
     from .pool import WorkerDied, WorkerProcess
     t0 = time.perf_counter()
@@ -125,7 +153,13 @@ def run_chunk(job_text: str, frames) -> dict:
         idle = _IDLE.setdefault(key, [])
         proc = idle.pop() if idle else None
     if proc is None:
-        proc = WorkerProcess(job)
+        threads = 0
+        if shares:
+            try:
+                threads = shares.get(distributed_worker_address(), 0)
+            except ValueError:       # not in a Dask worker (called directly)
+                threads = 0
+        proc = WorkerProcess(job, threads)
         try:
             startup = proc.start()
         except WorkerDied as e:
@@ -146,6 +180,11 @@ def run_chunk(job_text: str, frames) -> dict:
     with _LOCK:
         _IDLE.setdefault(key, []).append(proc)
     return {"results": results, "seconds": time.perf_counter() - t0, "startup": startup}
+
+
+def distributed_worker_address() -> str:
+    from distributed import get_worker
+    return get_worker().address
 
 
 def stop_frame_processes(key: str = None) -> int:

@@ -57,6 +57,10 @@ def worker_env(threads: int = 0) -> dict:
     """The environment of a worker: this add-on importable, and ``threads`` threads for the
     numeric libraries and the software GL renderer when the cores are shared out."""
     env = dict(os.environ)
+    # a Dask nanny sets this for its worker (and so for us, its child) to hand memory back
+    # sooner; it also turns off glibc's adaptive mmap threshold, so every large array gets
+    # fresh pages: 6-8x the page faults and twice the system time of a frame, measured
+    env.pop("MALLOC_TRIM_THRESHOLD_", None)
     paths = [_ADDON_PARENT] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]
     env["PYTHONPATH"] = os.pathsep.join(dict.fromkeys(paths))
     if threads:

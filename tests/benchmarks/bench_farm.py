@@ -200,7 +200,7 @@ def throughput(first, work, frames, common, render: bool, order) -> list:
     return rows
 
 
-def fresh_process_overhead(first, work, common, render: bool, frame: int = 5, repeat: int = 2):
+def fresh_process_overhead(first, work, common, render: bool, frame: int = 2, repeat: int = 2):
     """Seconds a one-frame task costs besides its frame when it starts its own batch process."""
     best = None
     for _ in range(repeat):
@@ -266,19 +266,26 @@ def main():
         if ren:
             table(ren, "Points and a Workbench render per frame")
         print("\n### What a task costs besides its frame\n")
-        print(f"- a kept worker's start-up (Blender, the add-on, the source), paid once per "
-              f"worker: {pts[1]['startup']:.2f} s (pool), {pts[2]['startup']:.2f} s (the frame "
-              f"process of a Dask worker)")
-        print(f"- then a task (a chunk of frames sent to a kept worker) costs besides its "
-              f"frames: {pts[1]['task_ms']:.1f} ms (pool), {pts[2]['task_ms']:.1f} ms (inside "
-              f"the Dask task)")
+        by = {r["name"]: r for r in pts}
+        pool2, dask2 = by.get(CONFIGS[1][0]), by.get(CONFIGS[2][0])
+        if pool2 or dask2:
+            print("- a kept worker's start-up (Blender, the add-on, the source), paid once per "
+                  "worker: " + ", ".join(f"{r['startup']:.2f} s ({what})" for r, what in
+                                         ((pool2, "pool"), (dask2, "a Dask worker's frame "
+                                                            "process")) if r))
+            print("- then a task (a chunk of frames sent to a kept worker) costs besides its "
+                  "frames: " + ", ".join(f"{r['task_ms']:.1f} ms ({what})" for r, what in
+                                         ((pool2, "pool"), (dask2, "inside the Dask task"))
+                                         if r))
+        one = by.get(CONFIGS[0][0]) or pts[0]
         print(f"- a fresh batch process per one-frame task (points only): {fresh_pts:.2f} s, "
-              f"i.e. {fresh_pts / pts[0]['frame_s']:.1f}x the frame itself "
-              f"({pts[0]['frame_s']:.2f} s)")
+              f"i.e. {fresh_pts / one['frame_s']:.1f}x the frame itself "
+              f"({one['frame_s']:.2f} s)")
         if ren:
+            one = {r["name"]: r for r in ren}.get(CONFIGS[0][0]) or ren[0]
             print(f"- the same with the render: {fresh_ren:.2f} s, "
-                  f"{100 * fresh_ren / ren[0]['frame_s']:.0f}% of the frame "
-                  f"({ren[0]['frame_s']:.2f} s)")
+                  f"{100 * fresh_ren / one['frame_s']:.0f}% of the frame "
+                  f"({one['frame_s']:.2f} s)")
     finally:
         shutil.rmtree(work, ignore_errors=True)
 
