@@ -212,12 +212,18 @@ class WorkerProcess:
 
 class Pool:
     """Run chunks of frames on ``workers`` worker processes; ``on_result`` (called under a lock,
-    from the pool's threads) gets every frame's result, a lost frame's too."""
+    from the pool's threads) gets every frame's result, a lost frame's too.
+
+    A worker takes the chunk after its last one when it is still to do (the samples of the
+    frames at the seam are kept, so they are not drawn twice for the velocities), else the
+    middle of the longest run of chunks nobody has taken, so the workers stay apart; frames a
+    dead worker left go first."""
 
     def __init__(self, job: Job, workers: int, retries: int = 2, threads: int = 0):
         self.job, self.n, self.retries, self.threads = job, max(1, int(workers)), retries, threads
         self.lock = threading.Condition()
-        self.queue = deque()
+        self.queue = deque()              # frames to retry, first
+        self.chunks, self.left, self.running = [], set(), set()
         self.busy = 0
         self.attempts = {}
         self.fatal = None
@@ -226,9 +232,10 @@ class Pool:
 
     def run(self, chunks, on_result) -> None:
         self.on_result = on_result
-        self.queue.extend(list(c) for c in chunks if c)
+        self.chunks = [list(c) for c in chunks if c]
+        self.left = set(range(len(self.chunks)))
         threads = [threading.Thread(target=self._slot, daemon=True, name=f"ptree-farm-{i}")
-                   for i in range(min(self.n, len(self.queue)))]
+                   for i in range(min(self.n, len(self.chunks)))]
         for t in threads:
             t.start()
         for t in threads:
@@ -236,23 +243,45 @@ class Pool:
         if self.fatal is not None:
             raise self.fatal
 
-    def _take(self):
+    def _pick(self, last):
+        if last is not None and last + 1 in self.left:
+            return last + 1
+        runs = []
+        for i in sorted(self.left):
+            if runs and runs[-1][-1] == i - 1:
+                runs[-1].append(i)
+            else:
+                runs.append([i])
+        run = max(runs, key=len)
+        # nobody will run into this run from the chunk before it: start at its start
+        return run[0] if run[0] - 1 not in self.running else run[len(run) // 2]
+
+    def _take(self, last):
+        """(chunk index or None for a retry, frames) for a slot whose last chunk was ``last``;
+        None when there is nothing left to do."""
         with self.lock:
-            while not self.queue and self.busy and self.fatal is None:
+            while not self.queue and not self.left and self.busy and self.fatal is None:
                 self.lock.wait(0.5)
-            if not self.queue or self.fatal is not None:
+            if (not self.queue and not self.left) or self.fatal is not None:
                 self.lock.notify_all()
                 return None
             self.busy += 1
-            return self.queue.popleft()
+            if self.queue:
+                return None, self.queue.popleft()
+            i = self._pick(last)
+            self.left.discard(i)
+            self.running.add(i)
+            return i, self.chunks[i]
 
     def _slot(self) -> None:
-        worker = None
+        worker, last = None, None
         try:
             while True:
-                chunk = self._take()
-                if chunk is None:
+                got_chunk = self._take(last)
+                if got_chunk is None:
                     return
+                index, chunk = got_chunk
+                last = index if index is not None else last
                 done = set()
                 try:
                     if worker is None:
@@ -279,16 +308,19 @@ class Pool:
                         with self.lock:
                             self.fatal = self.fatal or FarmError(f"the workers cannot start: {e}")
                             self.queue.clear()
+                            self.left.clear()
                         return
                     self._lost([f for f in chunk if f not in done], str(e), pid)
                 except FarmError as e:
                     with self.lock:
                         self.fatal = self.fatal or e
                         self.queue.clear()
+                        self.left.clear()
                     return
                 finally:
                     with self.lock:
                         self.busy -= 1
+                        self.running.discard(index)
                         self.lock.notify_all()
         finally:
             if worker is not None:

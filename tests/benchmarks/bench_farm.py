@@ -2,24 +2,27 @@
 the local pool and with Dask (a LocalCluster of 2 workers), side by side in one run, and what a
 task costs besides its frame. Prints markdown tables and the machine's load during each run.
 
-    .venv-test-bpy50/bin/python tests/benchmarks/bench_farm.py          # 16 x 128^3, 10^5, ~12 min
+    .venv-test-bpy50/bin/python tests/benchmarks/bench_farm.py          # 16 x 128^3, 10^5, ~35 min
     .venv-test-bpy50/bin/python tests/benchmarks/bench_farm.py --n 64 --count 20000 --resolution 320 240
 
 1. A 16-frame n^3 sequence (default 128^3) of two smooth blobs drifting and swelling, one
    OpenVDB file a frame.
-2. Each configuration (in the order 1 worker, 2 workers, Dask, 2 workers, 1 worker: a load
-   that drifts evens out) runs the real CLI (``python -m ptree_addon.batch --frames 1-16 --points
+2. Each configuration runs the real CLI (``python -m ptree_addon.batch --frames 1-16 --points
    ... --render ... --redo``) in a fresh process: ``--workers 1`` (the frames in the batch's own
-   process), ``--workers 2`` (two kept worker processes), ``--dask local:2``. Every frame:
+   process), ``--workers 2`` (two kept worker processes), ``--dask local:2``, and ``--workers 1``
+   pinned to one core (sched_setaffinity). A single worker's render already spreads over both
+   cores (Blender's and the software GL's threads), so on two cores "2 workers against 1" is
+   bounded by what that one worker leaves idle; against one core it is the farm's own scaling.
+   The order is symmetric (0 1 2 3 3 2 1 0), so a load that drifts evens out. Every frame:
    10^5 glyphs (its velocity from its neighbours), its .npz, a Workbench render (960 x 720).
    The same again without the render (points only), where a task's own cost shows more.
 3. Load: the CPU each run's own processes used and what every other process of the machine
    (colleagues' jobs) used meanwhile, in cores: the run's process tree and the others sampled
    from /proc every 0.25 s, checked against getrusage and the machine's busy time (/proc/stat).
 4. Per-task overhead: a worker's start-up (Blender, the add-on, the source; the batch reports
-   it) paid once per kept worker, against a fresh batch process per one-frame task (what a farm
-   that starts Blender for every frame pays): the process's wall time minus the frame's own
-   (the manifest records each frame's seconds).
+   it) paid once per kept worker, then each task's time besides its frames (the batch reports
+   it), against a fresh batch process per one-frame task (what a farm that starts Blender for
+   every frame pays): the process's wall time minus the frame's own (from the manifest).
 """
 import argparse
 import json
@@ -125,12 +128,15 @@ class CpuSampler(threading.Thread):
         self._sample()
 
 
-def batch(args, env=None):
-    """(wall seconds, CPU seconds of the run, others' CPU seconds meanwhile, stdout)."""
+def batch(args, env=None, cores=None):
+    """(wall seconds, CPU seconds of the run, others' CPU seconds meanwhile, stdout); the run
+    and its processes on ``cores`` only (a set of CPU numbers) when given."""
     env = dict(os.environ, PYTHONPATH=ROOT, **(env or {}))
     t0, b0, c0 = time.perf_counter(), busy_seconds(), children_cpu()
+    pin = (lambda: os.sched_setaffinity(0, cores)) if cores else None
     p = subprocess.Popen([sys.executable, "-m", "ptree_addon.batch"] + args, cwd=ROOT, env=env,
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         preexec_fn=pin)
     sampler = CpuSampler(p.pid)
     sampler.start()
     stdout, stderr = p.communicate()
@@ -154,18 +160,21 @@ def manifest_seconds(folder: str, stem: str) -> dict:
         return {int(k): e["seconds"] for k, e in json.load(f)["frames"].items()}
 
 
-CONFIGS = (("pool, 1 worker", ["--workers", "1"]), ("pool, 2 workers", ["--workers", "2"]),
-           ("Dask, 2 workers", ["--dask", "local:2"]))
+# (name, options, the cores the run may use: None = all)
+CONFIGS = (("pool, 1 worker", ["--workers", "1"], None),
+           ("pool, 2 workers", ["--workers", "2"], None),
+           ("Dask, 2 workers", ["--dask", "local:2"], None),
+           ("1 worker on 1 core", ["--workers", "1"], {0}))
 
 
-def one_run(first, work, frames, common, render: bool, name: str, opts) -> dict:
+def one_run(first, work, frames, common, render: bool, name: str, opts, cores) -> dict:
     out = tempfile.mkdtemp(dir=work, prefix="out-")
     args = ["--volume", first, "--sequence", "--frames", f"1-{frames}", "--redo",
             "--points", os.path.join(out, "g_####.npz")] + common + opts
     if render:
         args += ["--render", os.path.join(out, "r_####.png")]
     la0 = os.getloadavg()[0]
-    wall, ours, others, stdout = batch(args)
+    wall, ours, others, stdout = batch(args, cores=cores)
     start = re.search(r"worker start-up ([\d.]+) s each", stdout)
     task = re.search(r"a task's overhead besides its frames ([\d.]+) ms", stdout)
     secs = manifest_seconds(out, "g")
@@ -184,7 +193,7 @@ def throughput(first, work, frames, common, render: bool, order) -> list:
     0 1 2 1 0 evens out a load that drifts), then one row per configuration: its runs pooled."""
     runs = [one_run(first, work, frames, common, render, *CONFIGS[i]) for i in order]
     rows = []
-    for name, _ in CONFIGS:
+    for name, _, _ in CONFIGS:
         mine = [r for r in runs if r["name"] == name]
         if not mine:
             continue
@@ -195,6 +204,8 @@ def throughput(first, work, frames, common, render: bool, order) -> list:
                      "startup": float(np.mean([r["startup"] for r in mine])),
                      "task_ms": float(np.mean([r["task_ms"] for r in mine])),
                      "ours": sum(r["ours"] for r in mine) / wall,
+                     "cpu_per_frame": sum(r["ours"] for r in mine)
+                     / sum(r["frames"] for r in mine),
                      "others": sum(r["others"] for r in mine) / wall,
                      "load": (min(r["load"][0] for r in mine), max(r["load"][1] for r in mine))})
     return rows
@@ -217,17 +228,20 @@ def fresh_process_overhead(first, work, common, render: bool, frame: int = 2, re
 
 
 def table(rows, title):
-    base = rows[0]["fpm"]
+    by = {r["name"]: r for r in rows}
+    base = by.get(CONFIGS[0][0], rows[0])["fpm"]
+    core = by.get(CONFIGS[3][0])
     print(f"\n### {title}\n")
-    print("| run | runs | wall (s) | frames/min | vs 1 worker | median frame (s) | worker "
-          "start-up (s) | task overhead (ms) | CPU of the run (cores) | others meanwhile (cores) "
-          "| load avg |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| run | runs | wall (s) | frames/min | vs 1 worker | vs 1 worker on 1 core | median "
+          "frame (s) | worker start-up (s) | task overhead (ms) | CPU of the run (cores) | CPU "
+          "per frame (s) | others meanwhile (cores) | load avg |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
+        vs_core = f"{r['fpm'] / core['fpm']:.2f}x" if core else "-"
         print(f"| {r['name']} | {r['runs']} | {r['wall']:.1f} | {r['fpm']:.2f} | "
-              f"{r['fpm'] / base:.2f}x | {r['frame_s']:.2f} | {r['startup']:.2f} | "
-              f"{r['task_ms']:.1f} | {r['ours']:.2f} | {r['others']:.2f} | "
-              f"{r['load'][0]:.2f}-{r['load'][1]:.2f} |")
+              f"{r['fpm'] / base:.2f}x | {vs_core} | {r['frame_s']:.2f} | {r['startup']:.2f} | "
+              f"{r['task_ms']:.1f} | {r['ours']:.2f} | {r['cpu_per_frame']:.2f} | "
+              f"{r['others']:.2f} | {r['load'][0]:.2f}-{r['load'][1]:.2f} |")
 
 
 def main():
@@ -237,8 +251,9 @@ def main():
     ap.add_argument("--count", default="100000")
     ap.add_argument("--resolution", type=int, nargs=2, default=(960, 720))
     ap.add_argument("--no-render", action="store_true", help="the points-only table only")
-    ap.add_argument("--order", default="0 1 2 1 0", help="configurations to run, in order "
-                    "(0: 1 worker, 1: 2 workers, 2: Dask with 2); default 0 1 2 1 0")
+    ap.add_argument("--order", default="0 1 2 3 3 2 1 0", help="configurations to run, in "
+                    "order (0: 1 worker, 1: 2 workers, 2: Dask with 2, 3: 1 worker pinned to "
+                    "one core); default 0 1 2 3 3 2 1 0")
     a = ap.parse_args()
     import bpy  # noqa: F401  (the bpy wheel: openvdb to write the sequence)
     cores = len(os.sched_getaffinity(0))

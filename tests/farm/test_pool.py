@@ -243,3 +243,31 @@ def test_workers_as_the_real_blender(seq, reference, tmp_path):
             points.read(str(reference / f"g_{f:04d}.npz"))
         for k in points.POINT_ARRAYS:
             np.testing.assert_allclose(a[k], b[k], rtol=1e-5, atol=1e-6, err_msg=f"{k} {f}")
+
+
+def test_a_mantaflow_bake_on_real_blender_workers(tmp_path):
+    """A real simulation: a Mantaflow smoke baked by the real Blender 5.2, its frames done by
+    two real-Blender workers and by the wheel in the batch's own process: the same points."""
+    from tests.blender import test_real_blender as real
+    if real.REASON:
+        pytest.skip(real.REASON)
+    cache = tmp_path / "manta"
+    r = real.blender(["-b", "--factory-startup", "-P", "tests/benchmarks/mantaflow_bake.py",
+                      "--", str(cache), "24", "0.5"])
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
+    first = str(cache / "data" / "fluid_data_0001.vdb")
+    outs = {}
+    for name, opts in (("real", ["--workers", "2", "--blender", f"{real.TOOL} blender"]),
+                       ("wheel", ["--workers", "1"])):
+        outs[name] = tmp_path / name
+        outs[name].mkdir()
+        r = run(["--volume", first, "--sequence", "--frames", "4-12", "--count", "2000",
+                 "--points", str(outs[name] / "g_####.npz")] + opts, timeout=900)
+        assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
+    moving = []
+    for f in range(4, 13):
+        a, b = (points.read(str(outs[k] / f"g_{f:04d}.npz")) for k in ("real", "wheel"))
+        for k in points.POINT_ARRAYS:
+            np.testing.assert_allclose(a[k], b[k], rtol=1e-5, atol=1e-6, err_msg=f"{k} {f}")
+        moving.append(np.mean(np.linalg.norm(a["velocity"], axis=1) > 0))
+    assert np.median(moving) > 0.5          # the smoke moves: most glyphs have a velocity
