@@ -57,13 +57,19 @@ def _pid(temp: str):
 
 
 def _alive(pid: int) -> bool:
+    """Whether process ``pid`` of this host still runs (a zombie, ended but not reaped, as an
+    orphaned worker can stay where nothing reaps orphans, does not)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
     except PermissionError:
         return True
-    return True
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return True
 
 
 def clear_temps(finals, pid: int = None, dead_only: bool = True) -> int:

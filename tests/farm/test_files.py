@@ -92,6 +92,26 @@ def test_temps_of_dead_processes_are_cleared_and_the_living_kept(tmp_path):
     assert not outputs.temps(final)
 
 
+def test_a_zombie_writer_counts_as_dead(tmp_path):
+    # An orphaned worker that nothing reaps stays a zombie (CI containers whose pid 1 does not
+    # reap): it can write no more, so its temporary file must go like a dead process's.
+    import subprocess
+    import time
+    child = subprocess.Popen(["true"])
+    try:
+        deadline = time.monotonic() + 10
+        while open(f"/proc/{child.pid}/stat").read().rsplit(")", 1)[1].split()[0] != "Z":
+            assert time.monotonic() < deadline, "the child did not end"
+            time.sleep(0.01)
+        final = str(tmp_path / "g_0002.npz")
+        zombie = outputs.temp_path(final, pid=child.pid)
+        open(zombie, "w").close()
+        assert outputs.clear_temps([final]) == 1
+        assert not os.path.exists(zombie)
+    finally:
+        child.wait()
+
+
 def test_manifest_says_complete_only_for_the_same_settings_files_and_inputs(tmp_path):
     out = str(tmp_path / "g_0001.npz")
     src = tmp_path / "seq_0001.vdb"
