@@ -3,7 +3,7 @@ the grid's name.
 
 What the colours mean, read from the scene (never assumed): the output's glyph modifier sets the
 "PTree Glyph Value" material (``material.py``), whose Color Ramp takes ``ptree_value_norm`` =
-``ptree_value / max(ptree_value)`` (the node group's normalisation, ``nodes.py``). So the ramp's
+``ptree_value / max(ptree_value)`` (written with the points, ``norms.py``). So the ramp's
 position 0 is the value 0 and position 1 the output's largest ``ptree_value``; a negative value
 (Negatives: Absolute) clamps to the first colour, and the legend then says "≤ 0".
 
@@ -28,7 +28,7 @@ import bpy
 import numpy as np
 
 from ..core.errors import PTreeError
-from . import glyphs, material, nodes, output
+from . import glyphs, material, nodes, norms, output
 
 LEGEND_PROP = "ptree_legend"        # on every object, mesh, curve, material of the legend
 COLLECTION = "PTree Legend"
@@ -212,6 +212,7 @@ def _bar_points(s: Spec):
         a = mesh.attributes.new(name, 'FLOAT', 'POINT')
         a.data.foreach_set("value", np.asarray(data, np.float32))
     mesh.attributes.new(nodes.DIRECTION_ATTR, 'FLOAT_VECTOR', 'POINT')   # zeros
+    norms.ensure(mesh)
     mesh.update()
     mesh[LEGEND_PROP] = STRIP
     return mesh

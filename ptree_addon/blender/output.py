@@ -8,7 +8,7 @@ import time
 import bpy
 import numpy as np
 
-from . import nodes
+from . import nodes, norms
 
 COLLECTION = "PTree Glyphs"
 ROLES = ("SCATTER", "SLICE")
@@ -63,6 +63,8 @@ def build_mesh(name: str, scatter) -> bpy.types.Mesh:
                                  ("ptree_direction", scatter.direction, 'FLOAT_VECTOR')):
             a = mesh.attributes.new(attr, kind, 'POINT')
             _set(a, "vector" if kind == 'FLOAT_VECTOR' else "value", data)
+        norms.write(mesh, norms.VALUE_NORM_ATTR, scatter.value)
+        norms.write(mesh, norms.SCALE_NORM_ATTR, scatter.scale)
         # glyph i keeps its uniform point in every frame: its id is stable across an animation
         ids = mesh.attributes.new(ID_ATTR, 'INT', 'POINT')
         _set(ids, "value", np.arange(n, dtype=np.int32), np.int32)

@@ -152,6 +152,43 @@ def test_value_norm_and_attributes_reach_the_instances(points):
     assert cloud.attributes["ptree_value_norm"].domain == "POINT"   # instance domain, here
 
 
+def test_points_without_norms_get_them_when_the_modifier_is_attached(points):
+    obj, pos, val, dirs = points
+    assert obj.data.attributes.get("ptree_value_norm") is None    # a script's points
+    nodes.attach_modifier(obj, glyph="ARROW")
+    for name, want in (("ptree_value_norm", val / val.max()), ("ptree_scale_norm", val / val.max())):
+        a = obj.data.attributes[name]
+        got = np.array([d.value for d in a.data])
+        np.testing.assert_allclose(got, want, rtol=1e-6)
+
+
+def test_a_mesh_without_norms_under_a_hand_assigned_modifier_gets_plain_size(clean_scene):
+    # a user adds the group to a mesh of their own in the modifier stack (no add-on call): the
+    # glyphs must show at Size, not vanish at scale 0 for want of ptree_scale_norm
+    mesh = bpy.data.meshes.new("mine")
+    mesh.vertices.add(3)
+    mesh.vertices.foreach_set("co", np.array([0, 0, 0, 1, 0, 0, 0, 1, 0], np.float32))
+    obj = bpy.data.objects.new("mine", mesh)
+    bpy.context.scene.collection.objects.link(obj)
+    group = nodes.ensure_node_group()
+    mod = obj.modifiers.new("by hand", "NODES")
+    mod.node_group = group
+    nodes.set_modifier_input(mod, "Glyph", glyphs.ensure_glyph("CUBE"))
+    nodes.set_modifier_input(mod, "Size", 0.3)
+    nodes.set_modifier_input(mod, "Scale by Value", 1.0)
+    found = instances(obj)
+    assert len(found) == 3
+    for m, _, _ in found:
+        np.testing.assert_allclose(np.linalg.norm(m[:3, :3], axis=0), 0.3, rtol=1e-5)
+
+
+def test_norms_are_written_with_zero_max_as_zero():
+    from ptree_addon.blender import norms
+    np.testing.assert_array_equal(norms.normalised([0.0, 0.0]), [0.0, 0.0])
+    np.testing.assert_allclose(norms.normalised([1.0, 4.0, 2.0]), [0.25, 1.0, 0.5])
+    assert norms.normalised([]).shape == (0,)
+
+
 def test_material_input_is_applied(points):
     obj = points[0]
     mine = bpy.data.materials.new("Mine")
@@ -224,7 +261,9 @@ def test_group_interface_and_defaults(clean_scene):
     idnames = {n.bl_idname for n in tree.nodes}
     assert "GeometryNodeRealizeInstances" not in idnames
     assert {"GeometryNodeInstanceOnPoints", "GeometryNodeSetMaterial",
-            "GeometryNodeAttributeStatistic", "GeometryNodeMenuSwitch"} <= idnames
+            "GeometryNodeMenuSwitch"} <= idnames
+    # the norms come with the points (norms.py): no per-evaluation statistics or stores
+    assert not {"GeometryNodeAttributeStatistic", "GeometryNodeStoreNamedAttribute"} & idnames
     info = next(n for n in tree.nodes if n.bl_idname == "GeometryNodeObjectInfo")
     assert info.transform_space == "ORIGINAL"
 
@@ -236,12 +275,15 @@ def test_outdated_group_is_rebuilt_in_place_keeping_modifier_values(points):
     before = nodes.modifier_inputs(mod)
     tree[nodes.VERSION_PROP] = 0
     tree.nodes.new("GeometryNodeRealizeInstances")
+    for name in ("ptree_value_norm", "ptree_scale_norm"):      # as a version-2 scene's points
+        obj.data.attributes.remove(obj.data.attributes[name])
     again = nodes.ensure_node_group()
     assert again == tree and len(bpy.data.node_groups) == 1
     assert tree[nodes.VERSION_PROP] == nodes.NODES_VERSION
     assert "GeometryNodeRealizeInstances" not in {n.bl_idname for n in tree.nodes}
     assert nodes.modifier_inputs(mod) == before
-    assert len(instances(obj)) == len(points[1])
+    assert obj.data.attributes.get("ptree_scale_norm") is not None    # the old points migrated
+    check_glyphs(instances(obj), *points[1:], axis="X", size=0.2)
 
 
 def test_wrong_interface_is_rebuilt(points):
