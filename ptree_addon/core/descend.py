@@ -168,23 +168,29 @@ def leaf_ids(lv: Levels, j: np.ndarray):
 def _place(lv: Levels, j, u, box, axes, work: _Work, x, pdf) -> None:
     """Positions and densities at the end of a walk: every sample as if in a voxel leaf (one
     gather per table for all the placed axes at once), then the samples in larger leaves again
-    from the leaf table."""
+    from the leaf table. (Every index here is in range: ``mode="wrap"`` skips numpy's bounds
+    check, a third of a gather's cost.)"""
     m = j.size
-    block, bits, lid = leaf_ids(lv, j)
+    block, bits = work.i64[1, :m], work.i64[2, :m]      # free once the walk is done
+    np.right_shift(j, lv.last_height, out=block)
+    np.bitwise_and(j, (1 << lv.last_height) - 1, out=bits)
+    lid = None
+    if block.min() < 0 or lv.fin_off is not None:
+        block, bits, lid = leaf_ids(lv, j)
     corner, lo_at, hi_at, idx = work.int_buffers(m)
     lo, hi, xa = work.float_buffers(m)
     if work.packed:
-        pack = np.take(work.blk_pack, block, out=idx[0])
-        pack += np.take(work.low_pack, bits, out=lo_at[0])
+        pack = np.take(work.blk_pack, block, out=idx[0], mode="wrap")
+        pack += np.take(work.low_pack, bits, out=lo_at[0], mode="wrap")
         np.right_shift(pack, work.shifts, out=corner)
         corner &= _PACK_MASK
     else:
-        np.take(work.blk_corner, block, axis=1, out=corner)
-        corner += np.take(work.low_corner, bits, axis=1, out=idx)
+        np.take(work.blk_corner, block, axis=1, out=corner, mode="wrap")
+        corner += np.take(work.low_corner, bits, axis=1, out=idx, mode="wrap")
     if work.tabled:
         np.add(corner, work.row_off, out=idx)
-        np.take(work.rows_lo, idx, out=lo_at)
-        np.take(work.rows_hi, idx, out=hi_at)
+        np.take(work.rows_lo, idx, out=lo_at, mode="wrap")
+        np.take(work.rows_hi, idx, out=hi_at, mode="wrap")
     else:
         for i, a in enumerate(work.axes):
             lo_row, hi_row = lv.history_rows(a, corner[i])
@@ -193,25 +199,30 @@ def _place(lv: Levels, j, u, box, axes, work: _Work, x, pdf) -> None:
     col = work.col[:m]
     lo_at += col
     hi_at += col
-    np.take(work.flat_hist, lo_at, out=lo)
-    np.take(work.flat_hist, hi_at, out=hi)
+    np.take(work.flat_hist, lo_at, out=lo, mode="wrap")
+    np.take(work.flat_hist, hi_at, out=hi, mode="wrap")
     hi -= lo
     y = np.subtract(u if work.all_axes else u[work.ax], lo, out=lo)   # u >= lo: y >= 0
     y /= hi
     np.minimum(y, ONE_MINUS_EPSILON, out=y)      # y < 1 even where rounding says 1.0
     near = y > work.near_end                     # only these can round onto the voxel's end
     # a voxel leaf's position: in its voxel, below the voxel's end (rounding is monotone, so
-    # never below its start); ``box.place`` is this for a leaf of any size
+    # never below its start); ``box.place`` is this for a leaf of any size. The last step
+    # writes x's columns.
     np.add(corner, y, out=xa)
     xa *= work.width
-    xa += work.low
+    if work.all_axes:
+        np.add(xa, work.low, out=x.T)
+    else:
+        xa += work.low
+        for i, a in enumerate(work.axes):
+            x[:, a] = xa[i]
     for i, a in enumerate(work.axes):
-        x[:, a] = xa[i]
         if near[i].any():
             rows = np.flatnonzero(near[i])
-            x[rows, a] = np.minimum(xa[i, rows], box.voxel_below_end(a, corner[i, rows]))
-    flat = np.take(lv.blk_flat, block, out=lo_at[0])
-    flat += np.take(lv.low_flat, bits, out=hi_at[0])
+            x[rows, a] = np.minimum(x[rows, a], box.voxel_below_end(a, corner[i, rows]))
+    flat = np.take(lv.blk_flat, block, out=lo_at[0], mode="wrap")
+    flat += np.take(lv.low_flat, bits, out=hi_at[0], mode="wrap")
     lv.voxel_values(flat, out=pdf)
     if lid is not None:
         _large_leaves(lv, lid, u, box, work, x, pdf)

@@ -123,7 +123,7 @@ class Levels:
 
     @staticmethod
     def formula(vox, scale: int, denom: float, flat, out=None) -> np.ndarray:
-        v = vox.take(flat)
+        v = vox.take(flat, mode="wrap")       # flat indices are in the grid: no bounds check
         if scale:
             v = np.ldexp(v.astype(np.float64), scale)
         # in float64 whatever the grid's type, as the build divided its float64 masses
