@@ -8,7 +8,7 @@ level's axis, and j <- 2j + bit. No masks, no intervals: renormalisation is fold
 thresholds (see ``build``), a leaf's +inf thresholds keep a finished sample going low, and every
 sample ends at the last level. Then, once per sample, the end point gives the leaf (see
 ``levels``) and each axis's interval [lo, hi) is read back from the history: y = (u - lo) /
-(hi - lo) is the position inside the leaf. Chunks of 2^14 samples keep the history in cache.
+(hi - lo) is the position inside the leaf. Chunks of 2^15 samples keep the history in cache.
 Forced axes (the paper's one-pass ``unify``) compare a huge or tiny constant instead of a
 uniform, which picks a child by the fixed voxel index and still goes low under a leaf.
 """
@@ -19,10 +19,12 @@ import numpy as np
 from .levels import Levels
 from .patterns import ONE_MINUS_EPSILON
 
-_CHUNK = 1 << 14          # samples per pass: the history (depth x 2^14 float64) stays in cache
+_CHUNK = 1 << 15          # samples per pass: fewer numpy calls; the history (depth x 2^15 float64)
+                          # stays in the last-level cache (2^14 and 2^16 measured slower)
 _FORCE = 1e300            # a "uniform" above every threshold and below the +inf of a leaf
 _PACK_BITS = 21
 _PACK_MASK = (1 << _PACK_BITS) - 1
+_TWO = np.int64(2)
 
 
 class _Work:
@@ -40,6 +42,9 @@ class _Work:
         self.i64 = np.empty((3, n), dtype=np.int64)
         self.bit = np.empty(n, dtype=bool)
         self.col = np.arange(n, dtype=np.int64)
+        self.level_axes = lv.axes.tolist()
+        self.dense = int(lv.starts[1]) if len(lv.starts) > 1 else depth
+        self.j_row = 0
         self.bands = {int(s): (b, int(s) - int(lv.starts[b - 1]))
                       for b, s in enumerate(lv.starts) if b}
         self.axes = list(axes)
@@ -120,27 +125,48 @@ def _forced_values(lv: Levels, forced):
 
 
 def _walk(lv: Levels, u: np.ndarray, force, work: _Work) -> np.ndarray:
-    """The end index of each sample at the last level (negative: a leaf's id, see levels)."""
+    """The end index of each sample at the last level (negative: a leaf's id, see levels), in
+    the row ``work.j_row`` of ``work.i64``."""
     m = u.shape[1]
-    j, up = work.i64[0, :m], work.bit[:m]
-    shift, j2 = work.i64[1, :m], work.i64[2, :m]
-    j.fill(1)
-    thr, axes, hist = lv.thr, lv.axes.tolist(), work.hist
-    for level in range(lv.depth):
+    i64, up = work.i64, work.bit[:m]
+    jr, j2r = 0, 2
+    j, shift, j2 = i64[jr, :m], i64[1, :m], i64[j2r, :m]
+    thr, axes, hist = lv.thr, work.level_axes, work.hist
+    dense = work.dense
+    work.j_row = jr
+    if not lv.depth:                         # a single leaf: the root
+        j.fill(1)
+        return j
+    # the root: one threshold, no gather
+    t0 = thr[0][1]
+    hist[0, :m].fill(t0)
+    ua = u[axes[0]] if force[0] is None else force[0]
+    np.greater_equal(ua, t0, out=up)
+    np.add(up, _TWO, out=j)
+    for level in range(1, lv.depth):
         t = hist[level, :m]                  # this level's thresholds: the history's row
-        np.take(thr[level], j, out=t, mode="clip")
+        # the dense top's indices are always in range: no clipping (a third of the gather)
+        thr[level].take(j, out=t, mode="wrap" if level < dense else "clip")
         ua = u[axes[level]] if force[level] is None else force[level]
         np.greater_equal(ua, t, out=up)
         np.add(j, j, out=j)
         np.add(j, up, out=j)
         band = work.bands.get(level + 1)
-        if band is not None:
+        if band is None:
+            continue
+        b, height = band
+        if b == 1:
+            # out of the dense top no index is negative yet: the remap alone
+            lv.remap[1].take(j, out=j2, mode="wrap")
+        else:
             # into the band's blocks; a negative index (a leaf) passes through unchanged
-            b, height = band
             np.right_shift(j, height, out=shift)
             np.minimum(shift, 0, out=shift)
-            np.take(lv.remap[b], j, out=j2, mode="clip")
-            np.add(j2, shift, out=j)
+            lv.remap[b].take(j, out=j2, mode="clip")
+            np.add(j2, shift, out=j2)
+        jr, j2r = j2r, jr
+        j, j2 = j2, j
+    work.j_row = jr
     return j
 
 
@@ -171,7 +197,7 @@ def _place(lv: Levels, j, u, box, axes, work: _Work, x, pdf) -> None:
     from the leaf table. (Every index here is in range: ``mode="wrap"`` skips numpy's bounds
     check, a third of a gather's cost.)"""
     m = j.size
-    block, bits = work.i64[1, :m], work.i64[2, :m]      # free once the walk is done
+    block, bits = (work.i64[r, :m] for r in range(3) if r != work.j_row)   # free after the walk
     np.right_shift(j, lv.last_height, out=block)
     np.bitwise_and(j, (1 << lv.last_height) - 1, out=bits)
     lid = None
@@ -180,17 +206,17 @@ def _place(lv: Levels, j, u, box, axes, work: _Work, x, pdf) -> None:
     corner, lo_at, hi_at, idx = work.int_buffers(m)
     lo, hi, xa = work.float_buffers(m)
     if work.packed:
-        pack = np.take(work.blk_pack, block, out=idx[0], mode="wrap")
-        pack += np.take(work.low_pack, bits, out=lo_at[0], mode="wrap")
+        pack = work.blk_pack.take(block, out=idx[0], mode="wrap")
+        pack += work.low_pack.take(bits, out=lo_at[0], mode="wrap")
         np.right_shift(pack, work.shifts, out=corner)
         corner &= _PACK_MASK
     else:
-        np.take(work.blk_corner, block, axis=1, out=corner, mode="wrap")
+        work.blk_corner.take(block, axis=1, out=corner, mode="wrap")
         corner += np.take(work.low_corner, bits, axis=1, out=idx, mode="wrap")
     if work.tabled:
         np.add(corner, work.row_off, out=idx)
-        np.take(work.rows_lo, idx, out=lo_at, mode="wrap")
-        np.take(work.rows_hi, idx, out=hi_at, mode="wrap")
+        work.rows_lo.take(idx, out=lo_at, mode="wrap")
+        work.rows_hi.take(idx, out=hi_at, mode="wrap")
     else:
         for i, a in enumerate(work.axes):
             lo_row, hi_row = lv.history_rows(a, corner[i])
@@ -199,12 +225,13 @@ def _place(lv: Levels, j, u, box, axes, work: _Work, x, pdf) -> None:
     col = work.col[:m]
     lo_at += col
     hi_at += col
-    np.take(work.flat_hist, lo_at, out=lo, mode="wrap")
-    np.take(work.flat_hist, hi_at, out=hi, mode="wrap")
+    work.flat_hist.take(lo_at, out=lo, mode="wrap")
+    work.flat_hist.take(hi_at, out=hi, mode="wrap")
     hi -= lo
     y = np.subtract(u if work.all_axes else u[work.ax], lo, out=lo)   # u >= lo: y >= 0
     y /= hi
-    np.minimum(y, ONE_MINUS_EPSILON, out=y)      # y < 1 even where rounding says 1.0
+    # y < 1 even where rounding says 1.0: y = min(y, ONE_MINUS_EPSILON), applied below to the
+    # few samples near their voxel's end (the others are below it already)
     near = y > work.near_end                     # only these can round onto the voxel's end
     # a voxel leaf's position: in its voxel, below the voxel's end (rounding is monotone, so
     # never below its start); ``box.place`` is this for a leaf of any size. The last step
@@ -220,9 +247,11 @@ def _place(lv: Levels, j, u, box, axes, work: _Work, x, pdf) -> None:
     for i, a in enumerate(work.axes):
         if near[i].any():
             rows = np.flatnonzero(near[i])
-            x[rows, a] = np.minimum(x[rows, a], box.voxel_below_end(a, corner[i, rows]))
-    flat = np.take(lv.blk_flat, block, out=lo_at[0], mode="wrap")
-    flat += np.take(lv.low_flat, bits, out=hi_at[0], mode="wrap")
+            yr = np.minimum(y[i, rows], ONE_MINUS_EPSILON)
+            xr = (corner[i, rows] + yr) * work.width[i] + work.low[i]
+            x[rows, a] = np.minimum(xr, box.voxel_below_end(a, corner[i, rows]))
+    flat = lv.blk_flat.take(block, out=lo_at[0], mode="wrap")
+    flat += lv.low_flat.take(bits, out=hi_at[0], mode="wrap")
     lv.voxel_values(flat, out=pdf)
     if lid is not None:
         _large_leaves(lv, lid, u, box, work, x, pdf)
