@@ -21,6 +21,7 @@ from .patterns import ONE_MINUS_EPSILON
 
 _CHUNK = 1 << 15          # samples per pass: fewer numpy calls; the history (depth x 2^15 float64)
                           # stays in the last-level cache (2^14 and 2^16 measured slower)
+_PLACE = 1 << 13          # samples placed per pass: the placing's (d, n) temporaries stay in L2
 _FORCE = 1e300            # a "uniform" above every threshold and below the +inf of a leaf
 _PACK_BITS = 21
 _PACK_MASK = (1 << _PACK_BITS) - 1
@@ -109,7 +110,9 @@ def descend(lv: Levels, u: np.ndarray, box, axes, forced: dict | None = None):
         else:
             ub = rows[:, s:e]
         j = _walk(lv, ub, force, work)
-        _place(lv, j, ub, box, axes, work, x[s:e], pdf[s:e])
+        for a in range(0, e - s, _PLACE):
+            b = min(e - s, a + _PLACE)
+            _place(lv, j[a:b], ub[:, a:b], box, axes, work, x[s + a:s + b], pdf[s + a:s + b], a)
         if forced:
             _zero_leaves(lv, ub, force, work, box, axes, x[s:e], pdf[s:e])
     return x, pdf
@@ -191,13 +194,14 @@ def leaf_ids(lv: Levels, j: np.ndarray):
     return block, bits, lid
 
 
-def _place(lv: Levels, j, u, box, axes, work: _Work, x, pdf) -> None:
+def _place(lv: Levels, j, u, box, axes, work: _Work, x, pdf, at: int = 0) -> None:
     """Positions and densities at the end of a walk: every sample as if in a voxel leaf (one
     gather per table for all the placed axes at once), then the samples in larger leaves again
-    from the leaf table. (Every index here is in range: ``mode="wrap"`` skips numpy's bounds
+    from the leaf table. ``at``: where these samples start in the walk's chunk (their column
+    of the history). (Every index here is in range: ``mode="wrap"`` skips numpy's bounds
     check, a third of a gather's cost.)"""
     m = j.size
-    block, bits = (work.i64[r, :m] for r in range(3) if r != work.j_row)   # free after the walk
+    block, bits = (work.i64[r, at:at + m] for r in range(3) if r != work.j_row)  # free now
     np.right_shift(j, lv.last_height, out=block)
     np.bitwise_and(j, (1 << lv.last_height) - 1, out=bits)
     lid = None
@@ -222,7 +226,7 @@ def _place(lv: Levels, j, u, box, axes, work: _Work, x, pdf) -> None:
             lo_row, hi_row = lv.history_rows(a, corner[i])
             np.multiply(lo_row, work.n, out=lo_at[i])
             np.multiply(hi_row, work.n, out=hi_at[i])
-    col = work.col[:m]
+    col = work.col[at:at + m]
     lo_at += col
     hi_at += col
     work.flat_hist.take(lo_at, out=lo, mode="wrap")
@@ -254,10 +258,10 @@ def _place(lv: Levels, j, u, box, axes, work: _Work, x, pdf) -> None:
     flat += lv.low_flat.take(bits, out=hi_at[0], mode="wrap")
     lv.voxel_values(flat, out=pdf)
     if lid is not None:
-        _large_leaves(lv, lid, u, box, work, x, pdf)
+        _large_leaves(lv, lid, u, box, work, x, pdf, at)
 
 
-def _large_leaves(lv: Levels, lid, u, box, work: _Work, x, pdf) -> None:
+def _large_leaves(lv: Levels, lid, u, box, work: _Work, x, pdf, at: int) -> None:
     """The samples whose leaf is above the last level: placed again from the leaf table."""
     sel = np.flatnonzero(lid)
     if not sel.size:
@@ -268,7 +272,8 @@ def _large_leaves(lv: Levels, lid, u, box, work: _Work, x, pdf) -> None:
     for a in work.axes:
         corner = lv.leaf_corner[a].take(leaf)
         lo_row, hi_row = lv.history_rows(a, corner, level)
-        y = _inside(u[a, sel], work.flat_hist, lo_row * nh + sel, hi_row * nh + sel)
+        col = sel + at
+        y = _inside(u[a, sel], work.flat_hist, lo_row * nh + col, hi_row * nh + col)
         x[sel, a] = box.place(a, corner, y, lv.sizes[level, a])
     pdf[sel] = lv.leaf_value.take(leaf)
 
