@@ -6,7 +6,9 @@ Distribute Points in Volume node on the same volume file, in the same process.
 Rows (medians of ``--runs``, ours and the native node interleaved run by run, so a busy machine
 slows both alike):
 
-* read + build + 10^3 glyphs (cold);
+* read + build + 10^3 glyphs (cold), and read + build + 10^5 glyphs on a 256^3 two-blob VDB
+  (``--cold-n``; the issue's cold goal: 1.5 s), beside the native node's first evaluation of
+  the same file (which loads it);
 * re-scatter of 10^4 and 10^5 glyphs, tree cached, orientation GRADIENT, written to the scene:
   the Scatter operator as a script calls it, which includes Blender's view-layer update after it
   (the glyph group instancing the new points);
@@ -116,10 +118,36 @@ class Steps:
         return dict(sc.meta["seconds"]) if sc is not None else {}
 
 
+def cold_large(n, tmp, runs=3):
+    """Medians of: a fresh volume object on an n^3 blobs VDB, the cache cleared, the Scatter
+    operator for 10^5 glyphs (read + build + sample + directions + scene); and the native node's
+    first evaluation of its own fresh object on the same file (it loads the grid then)."""
+    values = blobs(n)
+    path = os.path.join(tmp, f"blobs{n}.vdb")
+    vdb.write_vdb(path, {"density": values}, voxel_size=1.0 / n)
+    mass = float(values.sum(dtype=np.float64)) / n ** 3
+    del values
+    ours, theirs = [], []
+    for r in range(runs):
+        vol = bpy.data.volumes.new(f"cold {r}")
+        vol.filepath = path
+        obj = bpy.data.objects.new(f"cold {r}", vol)
+        bpy.context.scene.collection.objects.link(obj)
+        bpy.context.view_layer.objects.active = obj
+        pipeline.CACHE.clear()
+        ours.append(timed(lambda: bpy.ops.ptree.scatter_glyphs(count=100_000)))
+        nat = Native(path, mass)
+        theirs.append(nat.evaluate(100_000))
+        for o in (obj, nat.obj):
+            bpy.data.objects.remove(o)
+    return statistics.median(ours), statistics.median(theirs)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=128)
     ap.add_argument("--runs", type=int, default=9)
+    ap.add_argument("--cold-n", type=int, default=256, help="grid of the cold 10^5 row (0: skip)")
     args = ap.parse_args()
     import ptree_addon
     bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -143,6 +171,8 @@ def main():
         pipeline.CACHE.clear()
         bpy.ops.ptree.scatter_glyphs(count=1000)
     t_cold = median_time(cold, 3)
+    big = cold_large(args.cold_n, tmp) if args.cold_n else None
+    bpy.context.view_layer.objects.active = obj
     native = Native(path, float(values.sum(dtype=np.float64)) / n ** 3)
     view_layer.update()
 
@@ -189,6 +219,11 @@ def main():
     print(f"Blender {bpy.app.version_string}, numpy {np.__version__}, {n}^3 two-blob volume, "
           f"medians of {args.runs} interleaved runs")
     print(f"  read + build + 10^3 glyphs (cold){'':<26} {ms * t_cold:9.1f} ms")
+    if big is not None:
+        ours, theirs = big
+        print(f"  read + build + 10^5 glyphs (cold), {args.cold_n}^3, GRADIENT  "
+              f"{ms * ours:9.1f} ms   (native node's first evaluation, 10^5: "
+              f"{ms * theirs:.1f} ms)")
     print()
     print(f"  {'':<44} {'ours':>8} {'native':>8} {'ratio':>6} {'w/o tree.sample':>16}")
     for row, nat in (("re-scatter 10000", 10_000), ("re-scatter 100000", 100_000),
