@@ -73,8 +73,9 @@ class _Work:
             self.row_off = np.cumsum([0] + sizes[:-1])[:, None]
             self.rows_lo = np.concatenate([r[0] for r in rows]) * n
             self.rows_hi = np.concatenate([r[1] for r in rows]) * n
-        self.di64 = np.empty((4, d * n), dtype=np.int64)
-        self.df64 = np.empty((3, d * n))
+        p = min(n, _PLACE)                   # the placing's passes
+        self.di64 = np.empty((4, d * p), dtype=np.int64)
+        self.df64 = np.empty((3, d * p))
 
     def int_buffers(self, m: int):
         d = len(self.axes)
@@ -85,14 +86,17 @@ class _Work:
         return [self.df64[i, :d * m].reshape(d, m) for i in range(3)]
 
 
-def descend(lv: Levels, u: np.ndarray, box, axes, forced: dict | None = None):
+def descend(lv: Levels, u: np.ndarray, box, axes, forced: dict | None = None,
+            with_pdf: bool = True):
     """Descend with uniforms ``u`` (N, >= k) in [0, 1), column a for axis a, and place the
     samples on ``axes`` of ``box``. ``forced[a]``: a voxel index (an int) deciding axis ``a`` by
-    position. Returns (x (N, k), the other columns unset; the leaf density (N,))."""
+    position. Returns (x (N, k), the other columns unset; the leaf density (N,), or None with
+    ``with_pdf=False``: a tenth of the time less, a random read of the grid per sample)."""
     n = u.shape[0]
     k = lv.k
     x = np.empty((n, k))
-    pdf = np.empty(n)
+    with_pdf = with_pdf or bool(forced)      # a forced descent finds its zero leaves by the pdf
+    pdf = np.empty(n) if with_pdf else None
     if n == 0:
         return x, pdf
     work = _Work(lv, min(n, _CHUNK), box, axes)
@@ -112,7 +116,8 @@ def descend(lv: Levels, u: np.ndarray, box, axes, forced: dict | None = None):
         j = _walk(lv, ub, force, work)
         for a in range(0, e - s, _PLACE):
             b = min(e - s, a + _PLACE)
-            _place(lv, j[a:b], ub[:, a:b], box, axes, work, x[s + a:s + b], pdf[s + a:s + b], a)
+            _place(lv, j[a:b], ub[:, a:b], box, axes, work, x[s + a:s + b],
+                   None if pdf is None else pdf[s + a:s + b], a)
         if forced:
             _zero_leaves(lv, ub, force, work, box, axes, x[s:e], pdf[s:e])
     return x, pdf
@@ -195,11 +200,11 @@ def leaf_ids(lv: Levels, j: np.ndarray):
 
 
 def _place(lv: Levels, j, u, box, axes, work: _Work, x, pdf, at: int = 0) -> None:
-    """Positions and densities at the end of a walk: every sample as if in a voxel leaf (one
-    gather per table for all the placed axes at once), then the samples in larger leaves again
-    from the leaf table. ``at``: where these samples start in the walk's chunk (their column
-    of the history). (Every index here is in range: ``mode="wrap"`` skips numpy's bounds
-    check, a third of a gather's cost.)"""
+    """Positions and densities (``pdf`` None: none) at the end of a walk: every sample as if in
+    a voxel leaf (one gather per table for all the placed axes at once), then the samples in
+    larger leaves again from the leaf table. ``at``: where these samples start in the walk's
+    chunk (their column of the history). (Every index here is in range: ``mode="wrap"`` skips
+    numpy's bounds check, a third of a gather's cost.)"""
     m = j.size
     block, bits = (work.i64[r, at:at + m] for r in range(3) if r != work.j_row)  # free now
     np.right_shift(j, lv.last_height, out=block)
@@ -254,9 +259,10 @@ def _place(lv: Levels, j, u, box, axes, work: _Work, x, pdf, at: int = 0) -> Non
             yr = np.minimum(y[i, rows], ONE_MINUS_EPSILON)
             xr = (corner[i, rows] + yr) * work.width[i] + work.low[i]
             x[rows, a] = np.minimum(xr, box.voxel_below_end(a, corner[i, rows]))
-    flat = lv.blk_flat.take(block, out=lo_at[0], mode="wrap")
-    flat += lv.low_flat.take(bits, out=hi_at[0], mode="wrap")
-    lv.voxel_values(flat, out=pdf)
+    if pdf is not None:
+        flat = lv.blk_flat.take(block, out=lo_at[0], mode="wrap")
+        flat += lv.low_flat.take(bits, out=hi_at[0], mode="wrap")
+        lv.voxel_values(flat, out=pdf)
     if lid is not None:
         _large_leaves(lv, lid, u, box, work, x, pdf, at)
 
@@ -275,7 +281,8 @@ def _large_leaves(lv: Levels, lid, u, box, work: _Work, x, pdf, at: int) -> None
         col = sel + at
         y = _inside(u[a, sel], work.flat_hist, lo_row * nh + col, hi_row * nh + col)
         x[sel, a] = box.place(a, corner, y, lv.sizes[level, a])
-    pdf[sel] = lv.leaf_value.take(leaf)
+    if pdf is not None:
+        pdf[sel] = lv.leaf_value.take(leaf)
 
 
 def _zero_leaves(lv: Levels, u, force, work: _Work, box, axes, x, pdf) -> None:

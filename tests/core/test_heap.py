@@ -168,3 +168,25 @@ def test_a_tree_pickles_and_copies():
             for a, b in zip((want[0][0], want[0][1], want[1]), (got[0][0], got[0][1], got[1])):
                 np.testing.assert_array_equal(a, b)
             assert not other.levels.thr[-1].flags.writeable
+
+
+@pytest.mark.parametrize("tol", [0.0, 0.1])
+def test_descent_passes_and_skipped_pdf_give_the_same_samples(monkeypatch, tol):
+    """Walk chunks and placing passes of any size (one sample, an odd count, several passes
+    per chunk), and a descent that skips the densities, give the same bits."""
+    from ptree_addon.core import descend
+    g = grid_with_everything((23, 18, 11), seed=4)
+    tree = ProbabilityTree.from_grid(g, tolerance=tol)
+    lv, box = tree.levels, tree.box
+    u = np.random.default_rng(5).random((3001, 3))
+    u[::7, 1] = ONE_BELOW
+    x0, p0 = descend.descend(lv, u, box, range(3))
+    for chunk, place in ((1, 1), (64, 16), (1000, 999), (2048, 3000)):
+        monkeypatch.setattr(descend, "_CHUNK", chunk)
+        monkeypatch.setattr(descend, "_PLACE", place)
+        x, p = descend.descend(lv, u, box, range(3))
+        np.testing.assert_array_equal(x, x0)
+        np.testing.assert_array_equal(p, p0)
+        x, p = descend.descend(lv, u, box, range(3), with_pdf=False)
+        assert p is None
+        np.testing.assert_array_equal(x, x0)
