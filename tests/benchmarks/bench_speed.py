@@ -8,8 +8,10 @@ Sampling (issue 11): ``tree.sample`` on the 256^3 two-blob volume (``volumes.blo
 10^6 and 10^5 points, orders 1 and 2 at 10^6, a slice (``unify`` on a cached plane) at 10^5, each
 against the native node at the same expected count on the same volume (a VDB written from the
 same array), and against the descent as it was before the compact heap (``old_descent.py``, a
-copy of the old code, timed on the same uniforms). Medians of ``--runs`` runs, the variants
-interleaved within each run so that a busy machine slows them alike: compare the ratios.
+copy of the old code, timed on the same uniforms). ``sample 1e6 no pdf*`` is the same points
+without the densities (``descend(..., with_pdf=False)``, which ``tree.sample`` does not ask for
+yet). Medians of ``--runs`` runs, the variants interleaved within each run so that a busy
+machine slows them alike: compare the ratios; the load average is printed with them.
 
 Build: a dense volume (every voxel non-zero, CT-like: smooth structure plus noise) at 256^3 (and
 512^3 with ``--large``): seconds, the peak memory the build allocates (tracemalloc) as a multiple
@@ -39,6 +41,7 @@ from old_descent import OldTree  # noqa: E402
 from volumes import blobs  # noqa: E402
 
 from ptree_addon.core import ProbabilityTree, patterns  # noqa: E402
+from ptree_addon.core.descend import descend  # noqa: E402
 
 GOALS = {"sample 1e6": 0.15, "order 1 1e6": 0.30, "order 2 1e6": 0.45, "slice 1e5": 0.015}
 
@@ -47,6 +50,10 @@ def timed(fn) -> float:
     t0 = time.perf_counter()
     fn()
     return time.perf_counter() - t0
+
+
+def _load(avg) -> str:
+    return "/".join(f"{a:.2f}" for a in avg)
 
 
 def interleaved(cases: dict, runs: int) -> dict:
@@ -104,8 +111,14 @@ def sampling(runs: int, native: bool) -> None:
     tree.sample(10, seed=1, fixed=fixed)                       # the plane, built once
     u6 = patterns.sobol_points(10**6, 3, seed=1)
     u5 = u6[:10**5].copy()
+    def sample_no_pdf(n):
+        # what tree.sample(n) costs once it asks the descent for no densities (it does not yet)
+        u = patterns.rows("sobol", n, 3, 1).T
+        return descend(tree.levels, u, tree.box, range(3), with_pdf=False)
+
     cases = {
         "sample 1e6": lambda: tree.sample(10**6, seed=1),
+        "sample 1e6 no pdf*": lambda: sample_no_pdf(10**6),
         "sample 1e5": lambda: tree.sample(10**5, seed=1),
         "order 1 1e6": lambda: tree.sample(10**6, seed=1, order=1),
         "order 2 1e6": lambda: tree.sample(10**6, seed=1, order=2),
@@ -124,8 +137,11 @@ def sampling(runs: int, native: bool) -> None:
             got = nat.runner(count)()
             print(f"native ~{count}: {got} points")
             cases[f"native 1e{len(str(count)) - 1}"] = nat.runner(count)
+    load0 = os.getloadavg()
     t = interleaved(cases, runs)
-    print(f"\nsampling, 256^3 two blobs, medians of {runs} runs (numpy {np.__version__})")
+    load1 = os.getloadavg()
+    print(f"\nsampling, 256^3 two blobs, medians of {runs} runs (numpy {np.__version__}); "
+          f"load average (1, 5, 15 min) {_load(load0)} before, {_load(load1)} after")
     print(f"  {'step':<24} {'seconds':>9} {'/ native':>9} {'/ old':>7} {'goal':>7}")
     for name, sec in t.items():
         if name.startswith(("native", "old")):
@@ -142,6 +158,8 @@ def sampling(runs: int, native: bool) -> None:
     if nat:
         print(f"  sample 1e5 / native 1e5 = {t['sample 1e5'] / t['native 1e5']:.2f} (goal 0.5); "
               f"sample 1e6 / native 1e6 = {t['sample 1e6'] / t['native 1e6']:.2f} (goal 1.2)")
+    print("  * the same points as sample 1e6 from descend(..., with_pdf=False): what tree.sample "
+          "costs once it\n    passes its return_pdf on to the descent")
     print(f"  tree: {tree.nbytes / 2**20:.1f} MiB (old {old.nbytes / 2**20:.1f} MiB), "
           f"{tree.n_leaves} leaves, depth {tree.depth}")
 
