@@ -23,8 +23,6 @@ _CHUNK = 1 << 15          # samples per pass: fewer numpy calls; the history (de
                           # stays in the last-level cache (2^14 and 2^16 measured slower)
 _PLACE = 1 << 13          # samples placed per pass: the placing's (d, n) temporaries stay in L2
 _FORCE = 1e300            # a "uniform" above every threshold and below the +inf of a leaf
-_PACK_BITS = 21
-_PACK_MASK = (1 << _PACK_BITS) - 1
 _TWO = np.int64(2)
 
 
@@ -54,13 +52,26 @@ class _Work:
         self.all_axes = self.axes == list(range(lv.k))
         self.blk_corner = lv.blk_corner[self.ax]
         self.low_corner = lv.low_corner[self.ax]
-        # a block's corner packed in one int64 (21 bits an axis): one gather for all axes
-        self.packed = lv.k <= 3 and max(lv.shape) <= _PACK_MASK
+        # a block's corner packed in one int64 (as many bits an axis as its largest corner
+        # needs), and above it the flat index of its first voxel where that fits too: one
+        # gather for all axes and the grid's index (a block's and an offset's fields add up
+        # without a carry: each sum is a voxel's, below its field's maximum)
+        widths = [max(1, int(lv.blk_corner[a].max() + lv.low_corner[a].max()).bit_length())
+                  for a in range(lv.k)]
+        self.packed = lv.k <= 3 and sum(widths) <= 63
+        self.pack_flat = False
         if self.packed:
-            shifts = _PACK_BITS * np.arange(lv.k, dtype=np.int64)
+            shifts = np.cumsum([0] + widths[:-1]).astype(np.int64)
             self.blk_pack = (lv.blk_corner << shifts[:, None]).sum(axis=0)
             self.low_pack = (lv.low_corner << shifts[:, None]).sum(axis=0)
             self.shifts = shifts[self.ax][:, None]
+            self.masks = ((np.int64(1) << np.array(widths, dtype=np.int64)) - 1)[self.ax][:, None]
+            self.flat_shift = sum(widths)
+            flat_max = int(lv.blk_flat.max() + lv.low_flat.max())
+            self.pack_flat = self.flat_shift + flat_max.bit_length() <= 63
+            if self.pack_flat:
+                self.blk_pack += lv.blk_flat << self.flat_shift
+                self.low_pack += lv.low_flat << self.flat_shift
         self.width = box.width[self.ax][:, None]
         self.low = box.bounds[self.ax, 0][:, None]
         self.near_end = np.array([box.near_end(a) for a in self.axes])[:, None]
@@ -214,11 +225,14 @@ def _place(lv: Levels, j, u, box, axes, work: _Work, x, pdf, at: int = 0) -> Non
         block, bits, lid = leaf_ids(lv, j)
     corner, lo_at, hi_at, idx = work.int_buffers(m)
     lo, hi, xa = work.float_buffers(m)
+    flat = None
     if work.packed:
         pack = work.blk_pack.take(block, out=idx[0], mode="wrap")
         pack += work.low_pack.take(bits, out=lo_at[0], mode="wrap")
+        if work.pack_flat and pdf is not None:
+            flat = np.right_shift(pack, work.flat_shift, out=block)   # block: read already
         np.right_shift(pack, work.shifts, out=corner)
-        corner &= _PACK_MASK
+        corner &= work.masks
     else:
         work.blk_corner.take(block, axis=1, out=corner, mode="wrap")
         corner += np.take(work.low_corner, bits, axis=1, out=idx, mode="wrap")
@@ -260,8 +274,9 @@ def _place(lv: Levels, j, u, box, axes, work: _Work, x, pdf, at: int = 0) -> Non
             xr = (corner[i, rows] + yr) * work.width[i] + work.low[i]
             x[rows, a] = np.minimum(xr, box.voxel_below_end(a, corner[i, rows]))
     if pdf is not None:
-        flat = lv.blk_flat.take(block, out=lo_at[0], mode="wrap")
-        flat += lv.low_flat.take(bits, out=hi_at[0], mode="wrap")
+        if flat is None:
+            flat = lv.blk_flat.take(block, out=lo_at[0], mode="wrap")
+            flat += lv.low_flat.take(bits, out=hi_at[0], mode="wrap")
         lv.voxel_values(flat, out=pdf)
     if lid is not None:
         _large_leaves(lv, lid, u, box, work, x, pdf, at)
