@@ -8,8 +8,12 @@ level's axis, and j <- 2j + bit. No masks, no intervals: renormalisation is fold
 thresholds (see ``build``), a leaf's +inf thresholds keep a finished sample going low, and every
 sample ends at the last level. Then, once per sample, the end point gives the leaf (see
 ``levels``) and each axis's interval [lo, hi) is read back from the history: y = (u - lo) /
-(hi - lo) is the position inside the leaf. Chunks of 2^15 samples keep the history in cache.
-Forced axes (the paper's one-pass ``unify``) compare a huge or tiny constant instead of a
+(hi - lo) is the position inside the leaf. The walk takes chunks of 2^15 samples (fewer numpy
+calls; the history stays in the last-level cache), the placing passes of 2^13 (its temporaries
+stay in L2). The root's threshold is a scalar (no gather); the dense top's gathers need no
+clipping, nor its remap into the first band (no index is negative before it). The placing
+gathers one packed int64 per sample for all axes' voxel corners and the grid's flat index, and
+reads the density from the grid only when asked (``with_pdf``). Forced axes (the paper's one-pass ``unify``) compare a huge or tiny constant instead of a
 uniform, which picks a child by the fixed voxel index and still goes low under a leaf.
 """
 from __future__ import annotations
