@@ -12,8 +12,9 @@ sample ends at the last level. Then, once per sample, the end point gives the le
 calls; the history stays in the last-level cache), the placing passes of 2^13 (its temporaries
 stay in L2). The root's threshold is a scalar (no gather); the dense top's gathers need no
 clipping, nor its remap into the first band (no index is negative before it). The placing
-gathers one packed int64 per sample for all axes' voxel corners and the grid's flat index, and
-reads the density from the grid only when asked (``with_pdf``). Forced axes (the paper's one-pass ``unify``) compare a huge or tiny constant instead of a
+gathers two packed int64 per sample (its block's and its offset's in the block) that add up to
+all axes' voxel corners and the grid's flat index, and reads the density from the grid only
+when asked (``with_pdf``). Forced axes (the paper's one-pass ``unify``) compare a huge or tiny constant instead of a
 uniform, which picks a child by the fixed voxel index and still goes low under a leaf.
 """
 from __future__ import annotations
