@@ -33,7 +33,10 @@ bins (26 points for k = 3, 12 for k = 2, 14 for k = 1). The law fits each patter
 RMS factor of 1.04 - 1.16. ``random`` uses the binomial law above: the free fit gave C = 0.399,
 alpha = 0.500 in 2-D and 3-D (0.389 in 1-D). The measured exponents sit near the stratification
 argument for jitter (0.64, 0.76, 1.02 against 2/3, 3/4, 1) and above it for sobol (0.78, 0.88,
-0.95). Refit by rerunning the study; its report prints the fitted values beside these.
+0.95); ``curve`` (an inverse CDF along the Hilbert curve of the box, on which every bin is one
+interval of a van der Corput-type coordinate) has the steepest (0.915 in 3-D, 0.93 in 2-D; in 1-D
+it is the same warp as sobol's). Refit by rerunning the study; its report prints the fitted
+values beside these.
 """
 from __future__ import annotations
 
@@ -57,6 +60,9 @@ FITTED = {
     ("sobol", 1): (0.267, 0.945),                             # spread x1.10 (14 points)
     ("sobol", 2): (0.346, 0.880),                             # spread x1.07 (12 points)
     ("sobol", 3): (0.359, 0.780),                             # spread x1.16 (26 points)
+    ("curve", 1): (0.267, 0.945),                             # = sobol's in 1-D (same warp)
+    ("curve", 2): (0.270, 0.930),                             # spread x1.08 (12 points)
+    ("curve", 3): (0.248, 0.915),                             # spread x1.07 (26 points)
 }
 
 _MAX_CELLS = 1 << 24          # bins^k above this is refused (a histogram that large is a mistake)

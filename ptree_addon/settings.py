@@ -141,7 +141,10 @@ SETTINGS: tuple = (
             "onto the density",
             items=_items(("sobol", "Sobol'", "Scrambled Sobol' points: stratified, fewest clumps"),
                          ("jitter", "Jittered", "One random point per equal-volume stratum"),
-                         ("random", "Random", "Independent uniform points"))),
+                         ("random", "Random", "Independent uniform points"),
+                         ("curve", "Hilbert curve", "One Sobol' coordinate along a Hilbert "
+                          "curve through the volume's box: counts closest to the density, "
+                          "more clumps than Sobol'"))),
     Setting("order", "sampling", "enum", 0, "Smoothing", "Reconstruction the glyph density "
             "follows",
             items=_items(("0", "Voxels", "Constant per voxel: exact to the grid (glyphs show "

@@ -1,5 +1,10 @@
 """Uniform point patterns on [0, 1)^d: ``random``, ``jitter`` and nested scrambled ``sobol``.
 
+``curve`` is not a point set of its own: it is a different warp of Sobol' points onto the tree's
+density (an inverse CDF along a Hilbert curve, ``ProbabilityTree.sample`` and ``core.curve``).
+Asked for its uniforms here (``points``, ``rows``: what regions, plane slices and slabs warp
+themselves), it gives the same seed's Sobol' points.
+
 Every pattern is a pure function of (n, d, seed) built on integer arithmetic of our own
 (SplitMix64), not on numpy's ``Generator``, whose streams may change between numpy releases:
 a seed gives the same points on every machine and every numpy line.
@@ -15,7 +20,7 @@ import numpy as np
 from ._sobol_table import POLY, VINIT
 from .errors import PTreeError
 
-PATTERNS = ("random", "jitter", "sobol")
+PATTERNS = ("random", "jitter", "sobol", "curve")
 
 #: Largest float64 below 1: pbrt's ``OneMinusEpsilon``. Every pattern returns values <= this.
 ONE_MINUS_EPSILON = float(np.nextafter(1.0, 0.0))
@@ -287,7 +292,7 @@ def rows(pattern: str, n: int, d: int, seed=None) -> np.ndarray:
     """``points`` as (d, n): one contiguous row per dimension."""
     if pattern == "random":
         return random_rows(n, d, seed)
-    if pattern == "sobol":
+    if pattern in ("sobol", "curve"):       # curve: its uniforms are Sobol' (see below)
         return sobol_rows(n, d, seed)
     if pattern == "jitter":
         return np.ascontiguousarray(jitter_points(n, d, seed).T)
@@ -300,6 +305,6 @@ def points(pattern: str, n: int, d: int, seed=None) -> np.ndarray:
         return random_points(n, d, seed)
     if pattern == "jitter":
         return jitter_points(n, d, seed)
-    if pattern == "sobol":
+    if pattern in ("sobol", "curve"):
         return sobol_points(n, d, seed)
     raise PTreeError(f"unknown pattern {pattern!r}: it must be one of {PATTERNS}")

@@ -23,6 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import checks
+from . import curve as _curve
 from . import layers as _layers
 from . import patterns as _patterns
 from . import smooth as _smooth
@@ -246,6 +247,31 @@ class ProbabilityTree:
             return _smooth.slab(self, u, axis, lo, hi, order)
         return _layers.constant_slab(self, u, axis, lo, hi)
 
+    def _sample_curve(self, n: int, seed: int, fixed, with_pdf: bool, exact: bool, order: int):
+        """``sample(pattern="curve")``: (x, pdf), or None where the curve cannot do it."""
+        k = self.k
+        fixed_idx, f = ({}, None) if fixed is None else checks.fixed(fixed, self._box)
+        if not fixed_idx:                  # no axis fixed (fixed None or all NaN): the grid's
+            table = self.table("curve", lambda: _curve.full_table(self))
+            u = _patterns.sobol_rows(n, _curve.dims(k) + k * order, seed)
+            x, pdf = _curve.place(self, table, u, range(k))
+            if order:
+                _smooth.offset(self, x, u[_curve.dims(k):].T, range(k), order)
+                pdf = _smooth.density(self, x, order) if with_pdf else None
+            return x, pdf
+        free = [a for a in range(k) if a not in fixed_idx]
+        if not exact or order or not free:
+            return None
+        planes = self.table("curve planes", _curve.PlaneTables)
+        table = planes.get(self, fixed_idx)
+        if table is None:
+            raise PTreeError(checks.zero_plane_message(f))
+        u = _patterns.sobol_rows(n, _curve.dims(len(free)), seed)
+        x, pdf = _curve.place(self, table, u, free, fixed_idx)
+        for a in fixed_idx:
+            x[:, a] = f[a]
+        return x, pdf
+
     def density(self, x, order: int = 0) -> np.ndarray:
         """(N,) joint density of the tree's approximation at world points ``x`` (N, k).
 
@@ -287,12 +313,25 @@ class ProbabilityTree:
         asked for). ``fixed`` as in :meth:`unify`. The same seed gives the same points everywhere.
         ``order`` as in :meth:`generate`: the pattern is asked for (1 + order) times as many
         dimensions, so one stratified point drives both the warp and the offsets.
+
+        ``"curve"`` does not descend the tree: one Sobol' coordinate walks an inverse CDF of the
+        tree's density along the Hilbert curve of the box's cells, k more place the point in its
+        cell (``ptree_addon.core.curve``; the table is built on first use and kept with the tree).
+        Same density, exact pdf, nested, reproducible; ``order`` 1, 2 add their offsets to it.
+        A slice (``fixed``) gets a curve over its voxel layer (built once per layer and kept) for
+        ``exact=True`` and ``order=0``; the paper's one-pass unify (``exact=False``) and smoothed
+        slices have no curve: they fall back to ``"sobol"`` (the same seed's Sobol' points).
         """
         order = _smooth.check_order(order)
         if pattern not in _patterns.PATTERNS:
             raise PTreeError(f"unknown pattern {pattern!r}: it must be one of "
                              f"{_patterns.PATTERNS}")
         seed = _patterns.resolve_seed(seed)
+        if pattern == "curve":
+            got = self._sample_curve(n, seed, fixed, return_pdf, exact, order)
+            if got is not None:
+                return got if return_pdf else got[0]
+            pattern = "sobol"     # what the curve cannot do (see _sample_curve): Sobol' points
         if fixed is None:
             u = _patterns.rows(pattern, n, self.k * (1 + order), seed).T   # columns contiguous
             x, pdf = self._generate(u, order, return_pdf, checked=True)

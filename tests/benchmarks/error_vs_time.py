@@ -51,11 +51,13 @@ from ptree_addon.io import vdb  # noqa: E402
 from tests.benchmarks.native import native_group  # noqa: E402
 from tests.benchmarks.volumes import blobs, stiff  # noqa: E402
 
-PATTERNS = ("sobol", "jitter", "random")
+PATTERNS = ("sobol", "curve", "jitter", "random")
+GOAL_PATTERNS = ("sobol", "curve")
 TREE = tuple(f"tree {p}" for p in PATTERNS)
 METHODS = TREE + ("native", "flat")
 BINS = (8, 32)
-COLORS = {"tree sobol": "tab:blue", "tree jitter": "tab:cyan", "tree random": "tab:purple",
+COLORS = {"tree sobol": "tab:blue", "tree curve": "tab:green", "tree jitter": "tab:cyan",
+          "tree random": "tab:purple",
           "native": "tab:red", "flat": "tab:gray"}
 T_START = time.perf_counter()
 
@@ -512,6 +514,15 @@ def fit_laws(raw, table):
     return fits
 
 
+def tv_floor(masses, n: int) -> float:
+    """The least TV of n points on these bins: the counts n * mass rounded (largest remainders)."""
+    p = np.asarray(masses, dtype=np.float64).ravel()
+    e = n * p / p.sum()
+    c = np.floor(e)
+    c[np.argsort(-(e - c), kind="stable")[:int(round(n - c.sum()))]] += 1
+    return 0.5 * float(np.abs(c - e).sum()) / n
+
+
 def goals(raw, table):
     g = {}
     lim = [n for n in raw["cfg"]["N"] if n <= 10**5]
@@ -519,9 +530,11 @@ def goals(raw, table):
         if rec["k"] != 3:
             continue
         t = table[key]
-        tvr = [t[("tree sobol", n)]["tv8"] / t[("native", n)]["tv8"] for n in lim]
-        cr = [t[("tree sobol", n)]["coll"] / t[("native", n)]["coll"] for n in lim]
-        g[key] = dict(tv=tvr, coll=cr, N=lim)
+        g[key] = dict(N=lim)
+        for p in GOAL_PATTERNS:
+            g[key][p] = dict(
+                tv=[t[(f"tree {p}", n)]["tv8"] / t[("native", n)]["tv8"] for n in lim],
+                coll=[t[(f"tree {p}", n)]["coll"] / t[("native", n)]["coll"] for n in lim])
     tim = raw.get("timing")
     if tim:
         n5 = [r for r in tim["runs"] if r["n"] == 10**5]
@@ -654,22 +667,17 @@ def report(raw, table, fits, g, files):
     a("")
     a("| goal | result | met |")
     a("|---|---|---|")
-    for key, gg in g.items():
-        if key == "timing":
-            continue
-        lab = raw["volumes"][key]["label"]
-        worst = max(gg["tv"])
-        a(f"| {lab}: sobol TV at 8^3 <= 1/3 of native, N = 10^3..10^5 | sobol/native = "
-          + ", ".join(f"{r:.2f}" for r in gg["tv"]) + f" (worst {worst:.2f}) | "
-          + ("yes" if worst <= 1 / 3 else "no") + " |")
-    for key, gg in g.items():
-        if key == "timing":
-            continue
-        lab = raw["volumes"][key]["label"]
-        worst = max(gg["coll"])
-        a(f"| {lab}: sobol collisions <= 1/2 of native, N = 10^3..10^5 | sobol/native = "
-          + ", ".join(f"{r:.2f}" for r in gg["coll"]) + f" (worst {worst:.2f}) | "
-          + ("yes" if worst <= 0.5 else "no") + " |")
+    for metric, what, limit in (("tv", "TV at 8^3", 1 / 3), ("coll", "collisions", 0.5)):
+        for p in GOAL_PATTERNS:
+            for key, gg in g.items():
+                if key == "timing":
+                    continue
+                lab = raw["volumes"][key]["label"]
+                r = gg[p][metric]
+                worst = max(r)
+                a(f"| {lab}: {p} {what} <= {'1/3' if limit < 0.4 else '1/2'} of native, "
+                  f"N = 10^3..10^5 | {p}/native = " + ", ".join(f"{x:.2f}" for x in r)
+                  + f" (worst {worst:.2f}) | " + ("yes" if worst <= limit else "no") + " |")
     if "timing" in g:
         tg = g["timing"]
         lab = raw["timing"]["label"]
@@ -683,8 +691,9 @@ def report(raw, table, fits, g, files):
               f"vs native {ms(tg['t_native'])} ms | "
               + ("yes" if adn["op"] <= tg["t_native"] else "no") + " |")
     a("")
-    a("N values per row in the first two goals: " + ", ".join(fmt_n(n) for n in
-                                                            next(iter(g.values()))["N"]) + ".")
+    a("N values per row in the TV and collision goals: " + ", ".join(
+        fmt_n(n) for n in next(iter(g.values()))["N"]) + ". The least TV any sampler can have "
+      "(the counts N * mass rounded to integers) is in the table after the figures.")
     a("")
     a("## Reading")
     a("")
@@ -695,6 +704,29 @@ def report(raw, table, fits, g, files):
     for f in files:
         a(f"![{f}]({f})")
         a("")
+    # the least TV integer counts allow
+    a("## The curve pattern against the least possible TV")
+    a("")
+    a("`floor`: the TV at 8^3 bins of the best integer counts (N * mass rounded, largest "
+      "remainders, summing to N), below which no sampler of N points can go; `native / 3` the "
+      "goal. Collisions as a fraction of the glyphs; `x sobol`: the curve's time over sobol's.")
+    a("")
+    a("| volume | N | floor | native / 3 | TV 8 sobol | TV 8 curve | TV 32 sobol | TV 32 curve "
+      "| int. RMS sobol | int. RMS curve | coll. sobol | coll. curve | coll. native | x sobol |")
+    a("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for key, rec in raw["volumes"].items():
+        if rec["k"] != 3:
+            continue
+        t = table[key]
+        for n in raw["cfg"]["N"]:
+            if ("tree curve", n) not in t:
+                continue
+            sc, cu, na = t[("tree sobol", n)], t[("tree curve", n)], t[("native", n)]
+            a(f"| {rec['label']} | {fmt_n(n)} | {tv_floor(rec['masses'][8], n):.3g} | "
+              f"{na['tv8'] / 3:.3g} | {sc['tv8']:.3g} | {cu['tv8']:.3g} | {sc['tv32']:.3g} | "
+              f"{cu['tv32']:.3g} | {sc['rms']:.2e} | {cu['rms']:.2e} | {sc['coll']:.3f} | "
+              f"{cu['coll']:.3f} | {na['coll']:.3f} | {cu['t'] / sc['t']:.1f} |")
+    a("")
     # headline
     key0 = next(iter(raw["volumes"]))
     t = table[key0]
@@ -935,6 +967,20 @@ def reading(raw, table, g):
         f"collisions on {lab0} ({min(c_s):.0%}-{max(c_s):.0%}, against {min(c_n):.0%}-"
         f"{max(c_n):.0%} for the native node) rise towards jitter's where the glyph spacing "
         "nears the voxel size.")
+    tv_c = ratios("tv8", "tree curve", "native")
+    tv32_c = ratios("tv32", "tree curve", "tree sobol")
+    co_c = ratios("coll", "tree curve", "native")
+    rms_c = ratios("rms", "native", "tree curve")
+    t_c = ratios("t", "tree curve", "tree sobol")
+    s.append(
+        "The `curve` pattern (an inverse CDF along the Hilbert curve of the box, driven by one "
+        "Sobol' coordinate, so every dyadic bin of the box is one interval of it) takes the TV "
+        f"at 8^3 bins to {min(tv_c):.2f}-{max(tv_c):.2f} of the native node's (TV at 32^3: "
+        f"{min(tv32_c):.2f}-{max(tv32_c):.2f} of sobol's; integration error still "
+        f"{min(rms_c):.0f}-{max(rms_c):.0f}x below the native node's), but its glyphs are "
+        "placed like jittered strata (segments of a curve, not the boxes of a net): "
+        f"collisions {min(co_c):.2f}-{max(co_c):.2f} of the native node's, more than sobol's, "
+        f"at {min(t_c):.1f}-{max(t_c):.1f}x sobol's time.")
     tim = raw.get("timing")
     tg = g.get("timing")
     if tim and tg:
