@@ -332,12 +332,12 @@ def _slice(built: GridTree, s: SampleSettings, n: int, M: np.ndarray):
     if s.slab <= 0.0:
         fixed = np.full(tree.k, np.nan)
         fixed[a] = pos
-        x, joint = tree.unify(_uniforms(s, n, len(free) * (1 + order)), fixed, order=order)
+        x, joint = tree.unify(_uniforms(s, n, len(free)), fixed, order=order)
         marg = tree.marginal(fixed, order=order)
         return x, joint / marg / area
     half = 0.5 * float(s.slab) * na
     lo, hi = max(0.0, pos - half), min(float(na), pos + half)
-    d = 1 + len(free) * (1 + order)
+    d = 1 + len(free)
     try:
         x, joint, total = tree.slab(_uniforms(s, n, d), a, lo, hi, order=order)
     except PTreeError as e:

@@ -281,7 +281,7 @@ def sample(tree, importance, region: Region, index_to_world, n: int, pattern: st
         inside = lambda x: np.all((x >= blo) & (x <= bhi), axis=1)   # noqa: E731
     else:
         inside = R.contains
-    d = k * (1 + order)
+    d = k
 
     def propose(u):
         x, pdf = sub.generate(u, order=order)

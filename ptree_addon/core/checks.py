@@ -82,18 +82,6 @@ def uniforms(u, width: int, what: str = "u") -> np.ndarray:
     return np.minimum(arr, ONE_MINUS_EPSILON)
 
 
-def uniforms_for_order(u, d: int, order: int, what: str = "u") -> np.ndarray:
-    """u for ``order`` >= 1: (N, d * (1 + order)) columns, with a message that says so."""
-    width = d * (1 + order)
-    shape = np.shape(u)
-    if len(shape) == 2 and shape[1] != width:
-        raise PTreeError(
-            f"{what} must have shape (N, {width}) for order={order}: {d} columns for the "
-            f"warp, then {order} x {d} for the offsets ({d} * (1 + order) in all), got "
-            f"{shape}")
-    return uniforms(u, width, what)
-
-
 def points(x, k: int) -> np.ndarray:
     """(N, k) world points without NaN (one point may be given as a length-k vector)."""
     try:

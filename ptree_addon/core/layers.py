@@ -34,11 +34,11 @@ def draw(box, plane, pick: np.ndarray, u: np.ndarray, free, x: np.ndarray, joint
 
 
 def slab_arguments(box, u, axis, lo, hi, order: int):
-    """Checked (axis, free axes, u (N, 1 + d * (1 + order)), lo, hi) of a slab request; lo and
-    hi clipped to the box."""
+    """Checked (axis, free axes, u (N, k), lo, hi) of a slab request (one uniform per axis for
+    every ``order``); lo and hi clipped to the box."""
     axis = checks.slab_axis(axis, box.k)
     free = [b for b in range(box.k) if b != axis]
-    u = checks.uniforms(u, 1 + len(free) * (1 + order))
+    u = checks.uniforms(u, 1 + len(free))
     low, high = (float(b) for b in box.bounds[axis])
     lo, hi = max(float(lo), low), min(float(hi), high)
     if not lo < hi:

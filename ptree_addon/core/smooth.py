@@ -29,13 +29,16 @@ the offset gives a density with a per-voxel acceptance factor and no simple sum 
 Mirroring costs two comparisons per axis. A mirrored coordinate that rounds onto ``high``
 is put one ulp below it, so every coordinate keeps the voxel convention of ``tree`` (x < high).
 
-Stratification. The offsets are further dimensions of the same uniform point: ``generate`` takes
-u (N, k * (1 + order)), the first k columns for the warp and then one block of k per offset, so a
-Sobol' point of k + order * k dimensions drives the whole sample. The sum of offsets is not a
-monotone function of one uniform, so the smoothed pattern is stratified less well than the
-piecewise-constant one (the paper's warning); tests/core/test_smooth.py measures by how much.
+Stratification: one uniform per axis does both jobs. The warp puts a sample uniformly inside
+its voxel j (chosen with probability c_j times the voxel's volume); its position y in [0, 1) inside
+the voxel is uniform and independent of j, so x_j + w K_o^{-1}(y), with K_o the CDF of R_o, is
+distributed as c_j R_o about voxel j, i.e. as (1) (``spread``). K_o^{-1} is monotone, so a
+stratified u stays stratified through the smoothing: no extra dimensions, unlike adding ``order``
+independent uniform offsets (a sum of uniforms is not a monotone map of one stratified
+coordinate, the paper's warning, which cost most of Sobol's advantage: tests/core/test_smooth.py
+measures both).
 
-Adaptive trees (``tolerance > 0``): the offsets are scaled to the finest voxel, not to the leaf,
+Adaptive trees (``tolerance > 0``): the kernel is scaled to the finest voxel, not to the leaf,
 everywhere: (1) then holds with c_j the leaf's density at voxel j, one kernel everywhere, and the
 smoothing blurs leaf edges by at most one voxel (half a voxel for order 1), not by a leaf's
 width: the reconstruction of the same approximation the tree samples at order 0.
@@ -170,26 +173,73 @@ def layer_mixture(tree, coords: dict, order: int):
 _EDGE = 2.0 ** -40      # in voxel widths: far below any visible distance, far above rounding
 
 
-def offset(tree, x: np.ndarray, u: np.ndarray, axes, order: int) -> None:
-    """Add ``order`` uniform offsets of one voxel width to ``x`` on ``axes``, in place, and
-    mirror what leaves the box at the face it crossed.
+def spread(tree, x: np.ndarray, axes, order: int) -> None:
+    """Turn order-0 samples ``x`` into samples of (1), in place, on ``axes``: per axis the
+    sample's position y inside its (finest) voxel goes through the kernel's inverse CDF about
+    the voxel's centre, and what leaves the box is mirrored back at the face it crossed.
 
-    ``u`` holds ``order`` blocks of len(axes) columns: offset i of axes[m] is
-    (u[:, i * len(axes) + m] - 1/2) * w.
-    """
+    Exact whatever the leaf sizes: inside a leaf the order-0 density is constant, so given its
+    voxel the sample's y is uniform in [0, 1). The result stays strictly inside the kernel's
+    support: at its very edge the sample's own voxel has weight 0, and next to an empty voxel the
+    sample would get pdf 0; what moves is a set of measure zero (y exactly 0). In chunks, with
+    the buffers reused: a pass over a fresh 8 MB array costs more than the arithmetic."""
     box = tree.box
-    axes = list(axes)
-    d = len(axes)
-    # The sum stays strictly inside the kernel's support: at its very edge the sample's own
-    # voxel has weight 0, and next to an empty voxel the sample would get pdf 0. What moves is
-    # a set of measure zero (every offset uniform exactly 0 or 1), so the law is unchanged.
-    edge = 0.5 * order - _EDGE
-    for m, a in enumerate(axes):
-        s = np.zeros(x.shape[0])
-        for i in range(order):
-            s += u[:, i * d + m] - 0.5
-        np.clip(s, -edge, edge, out=s)
-        x[:, a] = box.mirror(a, x[:, a] + s * box.width[a])
+    edge = 0.5 * (order + 1) - _EDGE
+    n_pts = x.shape[0]
+    if n_pts == 0:
+        return
+    m = min(n_pts, _SPREAD_CHUNK)
+    col, j, t, tmp = (np.empty(m) for _ in range(4))
+    low_half = np.empty(m, dtype=bool)
+    for a in axes:
+        low, w, n = float(box.bounds[a, 0]), float(box.width[a]), int(box.n[a])
+        high = float(box.bounds[a, 1])
+        top = float(np.nextafter(high, -np.inf))
+        for s0 in range(0, n_pts, m):
+            e = min(s0 + m, n_pts)
+            c, jj, tt, tm, lh = col[:e - s0], j[:e - s0], t[:e - s0], tmp[:e - s0], \
+                low_half[:e - s0]
+            np.subtract(x[s0:e, a], low, out=c)
+            c /= w                                     # voxel coordinate: voxel j is [j, j + 1)
+            np.floor(c, out=jj)
+            np.clip(jj, 0.0, float(n - 1), out=jj)
+            c -= jj                                    # y, uniform in [0, 1) given j
+            np.clip(c, 0.0, ONE_MINUS_EPSILON, out=c)
+            _inverse_kernel_cdf(c, order, tt, tm, lh)
+            np.clip(tt, -edge, edge, out=tt)
+            jj += 0.5
+            jj += tt
+            jj *= w
+            jj += low
+            # mirror at the face crossed (never more than one voxel out), then below high
+            np.subtract(low, jj, out=tm)              # as VoxelBox.mirror: low + (low - x)
+            tm += low
+            np.copyto(jj, tm, where=jj < low)
+            np.subtract(jj, high, out=tm)
+            np.subtract(high, tm, out=tm)              # high - (x - high)
+            np.copyto(jj, tm, where=jj > high)
+            np.clip(jj, low, top, out=jj)
+            x[s0:e, a] = jj
+
+
+_SPREAD_CHUNK = 1 << 14
+
+
+def _inverse_kernel_cdf(y, order: int, out, tmp, low_half) -> None:
+    """``bspline.kernel_inverse_cdf(y, order)`` into ``out`` with scratch, for order 1 and 2:
+    the tent by its square root, the quadratic by its cube root outside |t| < 1/2 and the
+    trigonometric root of the inner cubic (one Newton step) inside."""
+    np.less(y, 0.5, out=low_half)
+    np.subtract(1.0, y, out=tmp)
+    np.minimum(y, tmp, out=tmp)                       # the tail mass m, in [0, 1/2]
+    if order == 1:
+        tmp *= 2.0
+        np.sqrt(tmp, out=tmp)
+        np.subtract(1.0, tmp, out=out)                # |t| = 1 - sqrt(2 m)
+    else:
+        out[:] = kernel_inverse_cdf(tmp, 2)           # t <= 0 for the lower tail m
+        np.negative(out, out=out)                     # |t|
+    np.negative(out, out=out, where=low_half)
 
 
 def split_uniform(u0: np.ndarray, probs: np.ndarray):
@@ -221,19 +271,17 @@ def unify(tree, u, fixed, exact: bool, order: int, with_pdf: bool = True):
     try:
         arr = np.asarray(u, dtype=np.float64)
     except (TypeError, ValueError):
-        raise PTreeError(f"u must be an (N, {d * (1 + order)}) or (N, {k * (1 + order)}) "
-                         "array of numbers") from None
-    if arr.ndim == 2 and d < k and arr.shape[1] == k * (1 + order):
-        arr = arr[:, [blk * k + a for blk in range(1 + order) for a in free]]
+        raise PTreeError(f"u must be an (N, {d}) or (N, {k}) array of numbers") from None
+    if arr.ndim == 2 and d < k and arr.shape[1] == k:
+        arr = arr[:, free]
     if not free:                       # nothing to draw: N copies of the point
         x = np.tile(f, (arr.shape[0] if arr.ndim else 0, 1))
         return x, density(tree, x, order)
-    if arr.ndim == 2 and arr.shape[1] != d * (1 + order):
-        raise PTreeError(
-            f"u must have shape (N, {d * (1 + order)}) for order={order} with {d} free "
-            f"axes ({d} warp columns, then {order} x {d} offset columns), or "
-            f"(N, {k * (1 + order)}) laid out as for generate; got {arr.shape}")
-    uf = checks.uniforms(arr, d * (1 + order))
+    if arr.ndim == 2 and arr.shape[1] != d:
+        also = f", or (N, {k}) with the fixed axes' columns ignored" if d < k else ""
+        raise PTreeError(f"u must have shape (N, {d}) for {d} free axes (one uniform per free "
+                         f"axis, for every order){also}; got {arr.shape}")
+    uf = checks.uniforms(arr, d)
     if not fixed_idx:
         return tree.generate(uf, order=order)
     layers = []
@@ -245,12 +293,12 @@ def unify(tree, u, fixed, exact: bool, order: int, with_pdf: bool = True):
         raise PTreeError(checks.zero_plane_message(f))
     pick, rest = split_uniform(uf[:, 0], np.array([m for _, m in layers]))
     x = np.empty((uf.shape[0], k))
-    warp = uf[:, :d].copy()
+    warp = uf.copy()
     warp[:, 0] = rest                  # the first free uniform, rescaled within its layer
     draw(tree.box, lambda i: layers[i][0], pick, warp, free, x)
     for a in fixed_idx:
         x[:, a] = f[a]
-    offset(tree, x, uf[:, d:], free, order)
+    spread(tree, x, free, order)
     return x, density(tree, x, order) if with_pdf else None
 
 
@@ -261,15 +309,14 @@ def slab(tree, u, axis: int, lo: float, hi: float, order: int):
     axis: the layer's plane mass m_L times R_o((x_axis - x_L) / w) on the slab, times the layer's
     own smoothed free-axis density. So: pick L by its mass inside the slab and x_axis within it
     by the kernel's inverse CDF (both from ``u[:, 0]``, see ``split_uniform``), draw the free axes
-    from L's plane tree (``u[:, 1:1 + d]``) and add their offsets (the remaining d * order
-    columns). Returns x, the joint density (1) at x and the slab's mass (divide the first by the
-    second for the density of the restricted distribution). ``ProbabilityTree.slab`` is the
+    from L's plane tree (``u[:, 1:]``) and ``spread`` them. Returns x, the joint density (1) at
+    x and the slab's mass (divide the first by the second for the density of the restricted
+    distribution). ``ProbabilityTree.slab`` is the
     entry point for every order.
     """
     order = check_order(order)
     box = tree.box
     axis, free, u, lo, hi = slab_arguments(box, u, axis, lo, hi, order)
-    d = len(free)
     low, high = (float(b) for b in box.bounds[axis])
     w = float(box.width[axis])
     n = int(box.n[axis])
@@ -290,7 +337,7 @@ def slab(tree, u, axis: int, lo: float, hi: float, order: int):
     t = kernel_inverse_cdf(c_lo[pick] + rest * (c_hi[pick] - c_lo[pick]), order)
     x = np.empty((u.shape[0], box.k))
     x[:, axis] = np.clip(low + (layers[pick] + 0.5 + t) * w, lo, min(hi, box.below_high(axis)))
-    draw(box, lambda i: tree.plane({axis: int(fold(layers[i], n))})[0], pick, u[:, 1:1 + d],
+    draw(box, lambda i: tree.plane({axis: int(fold(layers[i], n))})[0], pick, u[:, 1:],
          free, x)
-    offset(tree, x, u[:, 1 + d:], free, order)
+    spread(tree, x, free, order)
     return x, density(tree, x, order), total

@@ -10,9 +10,9 @@ upper voxel; ``high`` itself belongs to the last voxel (the box is closed there)
 
 Smoothing. ``generate``, ``unify``, ``sample``, ``density``, ``marginal`` and ``slab`` take
 ``order``: 0 (the default) is the piecewise-constant tree, 1 and 2 its linear and quadratic
-B-spline reconstruction through the voxel centres, sampled by adding uniform offsets of one voxel
-width (section 8's urn interpretation; the why and the boundary treatment are in
-``ptree_addon.core.smooth``).
+B-spline reconstruction through the voxel centres (section 8), sampled by passing each sample's
+position inside its voxel through the kernel's inverse CDF, from the same k uniforms (the why and
+the boundary treatment are in ``ptree_addon.core.smooth``).
 
 The core's modules use a tree through ``box`` (the ``VoxelBox``), ``levels`` (the ``Levels``
 record), ``plane`` (a restricted tree and its marginal, cached) and ``table`` (derived lookup
@@ -140,23 +140,19 @@ class ProbabilityTree:
         Returns ``x`` (N, k) inside ``bounds`` and ``pdf`` (N,), the joint density at ``x``.
         The warp is monotone per level, so a stratified ``u`` stays stratified.
 
-        ``order`` 1 or 2 samples the linear or quadratic B-spline reconstruction instead: ``u``
-        is then (N, k * (1 + order)), the first k columns for the warp and then one block of k
-        per offset (see ``smooth``), and ``pdf`` is the smoothed density, reflection included,
-        which ``density(x, order)`` gives too.
+        ``order`` 1 or 2 samples the linear or quadratic B-spline reconstruction instead, from
+        the same (N, k) ``u``: each sample's position inside its voxel goes through the kernel's
+        inverse CDF (see ``smooth``), so the smoothed warp is monotone too; ``pdf`` is then the
+        smoothed density, reflection included, which ``density(x, order)`` gives too.
         """
         return self._generate(u, _smooth.check_order(order), True)
 
     def _generate(self, u, order: int, with_pdf: bool, checked: bool = False):
-        if checked:
-            pass                  # our own pattern: in [0, 1), the right width
-        elif order:
-            u = checks.uniforms_for_order(u, self.k, order)
-        else:
+        if not checked:           # (our own pattern is in [0, 1) and the right width)
             u = checks.uniforms(u, self.k)
         x, pdf = descend(self._levels, u, self._box, range(self.k))
         if order:
-            _smooth.offset(self, x, u[:, self.k:], range(self.k), order)
+            _smooth.spread(self, x, range(self.k), order)
             # the smoothed density costs (order + 1)^k voxel densities a point: only on request
             return x, _smooth.density(self, x, order) if with_pdf else None
         return x, pdf
@@ -179,9 +175,9 @@ class ProbabilityTree:
         plane lies between voxel-centre layers, so the conditional is the mixture of the
         neighbouring layers' restricted trees, each weighted by its plane mass times the B-spline
         weight of the fixed coordinates (layers mirrored at the faces, as in ``density``); the
-        free axes then get their offsets. ``u`` is (N, d * (1 + order)) for d free axes (warp
-        columns, then one block of d per offset) or (N, k * (1 + order)) laid out as in
-        ``generate`` (the fixed axes' columns ignored). The layer is picked from the first free
+        free axes are then spread by the kernel (as in ``generate``). ``u`` is (N, d) for d free
+        axes or (N, k) (the fixed axes' columns ignored), for every order. The layer is picked
+        from the first free
         uniform, which is then rescaled within the picked layer's share and drives the warp as
         before: no extra dimension, and its strata map to the layers in order. ``pdf`` is the
         joint smoothed density; ``marginal(fixed, order)`` the smoothed marginal. Smoothing
@@ -232,11 +228,10 @@ class ProbabilityTree:
         """Sample the density restricted to the slab ``lo <= x[axis] <= hi`` (world coordinates
         of the tree's box; clipped to it), exactly, for every ``order``.
 
-        ``u``: (N, 1 + d * (1 + order)) uniforms for d = k - 1 free axes: ``u[:, 0]`` picks the
-        voxel layer (by its mass inside the slab, inverse CDF, so its strata map to the layers in
-        order) and the coordinate on ``axis`` within it, the next d columns drive the free axes
-        through that layer's plane tree (as ``unify``), the remaining d * order columns the
-        offsets. Returns ``(x, joint, total)``: x (N, k) inside the slab, the joint density at x
+        ``u``: (N, k) uniforms, for every order: ``u[:, 0]`` picks the voxel layer (by its mass
+        inside the slab, inverse CDF, so its strata map to the layers in order) and the
+        coordinate on ``axis`` within it, the other k - 1 columns drive the free axes through
+        that layer's plane tree (as ``unify``; for order 1, 2 then spread by the kernel). Returns ``(x, joint, total)``: x (N, k) inside the slab, the joint density at x
         (``density(x, order)``) and the slab's mass (the integral of that density over the slab),
         so ``joint / total`` is the density of the restricted distribution. ``EmptySlabError``
         (a ``PTreeError``) when the slab holds no mass; a grid of one axis has no slabs.
@@ -285,8 +280,8 @@ class ProbabilityTree:
         ``pattern``: ``"random"``, ``"jitter"`` (one point in each of n equal-volume strata, any n)
         or ``"sobol"`` (scrambled Sobol', nested: the first n rows do not depend on how many are
         asked for). ``fixed`` as in :meth:`unify`. The same seed gives the same points everywhere.
-        ``order`` as in :meth:`generate`: the pattern is asked for (1 + order) times as many
-        dimensions, so one stratified point drives both the warp and the offsets.
+        ``order`` as in :meth:`generate`: the same k-dimensional pattern for every order, so one
+        stratified point drives the warp and the smoothing.
         """
         order = _smooth.check_order(order)
         if pattern not in _patterns.PATTERNS:
@@ -294,11 +289,11 @@ class ProbabilityTree:
                              f"{_patterns.PATTERNS}")
         seed = _patterns.resolve_seed(seed)
         if fixed is None:
-            u = _patterns.rows(pattern, n, self.k * (1 + order), seed).T   # columns contiguous
+            u = _patterns.rows(pattern, n, self.k, seed).T   # columns contiguous
             x, pdf = self._generate(u, order, return_pdf, checked=True)
         else:
             fixed_idx, _ = checks.fixed(fixed, self._box)
-            d = (self.k - len(fixed_idx)) * (1 + order)
+            d = self.k - len(fixed_idx)
             u = _patterns.rows(pattern, n, max(d, 1), seed)[:d].T
             x, pdf = self._unify(u, fixed, exact, order, return_pdf)
         return (x, pdf) if return_pdf else x

@@ -134,7 +134,7 @@ def test_slab_errors():
     assert (info.value.axis, info.value.lo, info.value.hi) == (1, 0.5, 0.9)
     for order in (1, 2):                         # one error for every order
         with pytest.raises(EmptySlabError):
-            tree.slab(np.full((3, 1 + 1 + order), 0.5), 1, 0.7, 0.9, order=order)
+            tree.slab(np.full((3, 2), 0.5), 1, 0.7, 0.9, order=order)
     with pytest.raises(PTreeError, match="is empty"):
         tree.slab(np.full((3, 2), 0.5), 1, 0.6, 0.6)
     with pytest.raises(PTreeError, match="axis must be an integer"):
@@ -150,7 +150,7 @@ def test_smoothed_slab_is_smooth_slab(order):
     """``tree.slab`` at orders 1, 2 is ``smooth.slab``."""
     from ptree_addon.core import smooth
     tree = ProbabilityTree.from_grid(grid((5, 6, 4), 9))
-    u = np.random.default_rng(2).random((500, 1 + 2 * (1 + order)))
+    u = np.random.default_rng(2).random((500, 3))
     a = tree.slab(u, 0, 0.2, 0.7, order=order)
     b = smooth.slab(tree, u, 0, 0.2, 0.7, order)
     for p, q in zip(a, b):

@@ -199,9 +199,9 @@ def test_samples_stay_in_bounds_where_the_mass_is_at_the_faces(name, order, patt
     assert np.all(x >= bounds[:, 0]) and np.all(x < bounds[:, 1])
     assert np.all(pdf > 0)
     np.testing.assert_array_equal(pdf, tree.density(x, order=order))
-    # u at the very ends: offsets of -1/2 and (almost) +1/2 voxel, mirrored at the faces
+    # u at the very ends: at the ends of the kernel's support, mirrored at the faces
     for v in (0.0, float(np.nextafter(1.0, 0.0)), 1.0):
-        xe, pe = tree.generate(np.full((3, 3 * (1 + order)), v), order=order)
+        xe, pe = tree.generate(np.full((3, 3), v), order=order)
         assert np.all(xe >= bounds[:, 0]) and np.all(xe < bounds[:, 1]) and np.all(pe > 0)
 
 
@@ -245,7 +245,7 @@ def test_unify_matches_the_smoothed_conditional(order, axis, q):
     fixed = np.full(3, np.nan)
     fixed[axis] = bounds[axis, 0] + q * w[axis]
     free = [a for a in range(3) if a != axis]
-    u = np.random.default_rng(11).random((100_000, 2 * (1 + order)))
+    u = np.random.default_rng(11).random((100_000, 2))
     x, pdf = tree.unify(u, fixed, order=order)
     assert np.all(x[:, axis] == fixed[axis])
     assert np.all(x >= bounds[:, 0]) and np.all(x < bounds[:, 1])
@@ -258,8 +258,8 @@ def test_unify_matches_the_smoothed_conditional(order, axis, q):
     # conditional; in world units the plane weight is per unit length of the fixed axis
     assert tree.marginal(fixed, order=order) == pytest.approx(marg_units / w[axis], rel=1e-12)
     # and the full-width u (fixed axes' columns ignored) gives the same points
-    full = np.zeros((1000, 3 * (1 + order)))
-    full[:, [blk * 3 + a for blk in range(1 + order) for a in free]] = u[:1000]
+    full = np.zeros((1000, 3))
+    full[:, free] = u[:1000]
     np.testing.assert_array_equal(tree.unify(full, fixed, order=order)[0], x[:1000])
 
 
@@ -286,11 +286,11 @@ def test_smoothed_plane_through_an_empty_layer_is_not_empty():
     tree = ProbabilityTree.from_grid(g)
     with pytest.raises(PTreeError, match="zero mass"):
         tree.unify(np.full((10, 2), 0.5), [np.nan, np.nan, 0.375])
-    x, pdf = tree.unify(np.full((10, 4), 0.5), [np.nan, np.nan, 0.3], order=1)   # tent: layer 0
+    x, pdf = tree.unify(np.full((10, 2), 0.5), [np.nan, np.nan, 0.3], order=1)   # tent: layer 0
     assert np.all(pdf > 0) and tree.marginal([np.nan, np.nan, 0.3], order=1) > 0
     # on layer 1's centre the tent sees only layer 1: still empty
     with pytest.raises(PTreeError, match="zero mass"):
-        tree.unify(np.full((10, 4), 0.5), [np.nan, np.nan, 0.375], order=1)
+        tree.unify(np.full((10, 2), 0.5), [np.nan, np.nan, 0.375], order=1)
     assert tree.marginal([np.nan, np.nan, 0.375], order=1) == 0.0
 
 
@@ -299,7 +299,7 @@ def test_all_axes_fixed_and_none_fixed():
     x, pdf = tree.unify(np.zeros((3, 0)), [0.3, 0.9], order=2)
     assert x.tolist() == [[0.3, 0.9]] * 3
     assert pdf[0] == tree.density([[0.3, 0.9]], order=2)[0] == tree.marginal([0.3, 0.9], order=2)
-    u = np.random.default_rng(0).random((50, 4))
+    u = np.random.default_rng(0).random((50, 2))
     np.testing.assert_array_equal(tree.unify(u, [np.nan, np.nan], order=1)[0],
                                   tree.generate(u, order=1)[0])
 
@@ -311,7 +311,7 @@ def test_slab_samples_the_smoothed_density_restricted(order):
     g = random_grid(shape, seed=31)
     tree = ProbabilityTree.from_grid(g)                  # unit box: voxel units = x * n
     lo, hi = 0.23, 0.71                                   # axis 1: 1.38 .. 4.26 voxels
-    u = np.random.default_rng(5).random((120_000, 1 + 2 * (1 + order)))
+    u = np.random.default_rng(5).random((120_000, 3))
     x, joint, total = smooth.slab(tree, u, 1, lo, hi, order)
     assert np.all((x[:, 1] >= lo) & (x[:, 1] <= hi))
     assert np.all(x >= 0) and np.all(x < 1)
@@ -345,25 +345,25 @@ def test_kernel_inverse_cdf_inverts():
 # ------------------------------------------------------------------- stratification, nesting
 def test_stratification_of_the_smoothed_pattern():
     """Histogram TV at 8^3 bins (the tree's voxels), mean over 8 seeds, each order against its
-    own exact target (as test_patterns does for order 0). Measured (+- standard error 0.001 to
-    0.003 at n = 4096, under 0.001 at 32768):
+    own exact target (as test_patterns does for order 0). Measured (+- standard error 0.0006 to
+    0.002 at n = 4096, under 0.0007 at 32768), with the smoothing by the kernel's inverse CDF of
+    the in-voxel position (``smooth.spread``), and in brackets the independent offsets it
+    replaced (u of k * (1 + order) dimensions, a sum of uniforms per axis):
 
-        n       order   random   jitter   sobol    sobol / random
-        4096      0     0.137    0.083    0.055    0.40
-        4096      1     0.142    0.135    0.114    0.80
-        4096      2     0.140    0.134    0.116    0.82
-        32768     0     0.048    0.022    0.0098   0.21
-        32768     1     0.050    0.041    0.026    0.52
-        32768     2     0.049    0.047    0.035    0.70
+        n       order   random   jitter   sobol            sobol / random
+        4096      0     0.137    0.083    0.055            0.40
+        4096      1     0.140    0.102    0.084 (0.114)    0.60 (0.80)
+        4096      2     0.141    0.111    0.089 (0.116)    0.63 (0.82)
+        32768     0     0.048    0.022    0.0098           0.21
+        32768     1     0.049    0.033    0.020 (0.026)    0.41 (0.52)
+        32768     2     0.049    0.035    0.022 (0.035)    0.45 (0.70)
 
-    Smoothing costs most of Sobol's advantage at small n: a sample's bin now depends on its
-    in-voxel position *and* its offsets (2k or 3k dimensions per voxel), and a sum of uniforms is
-    not a monotone map of one stratified coordinate, as the paper warns. (Measured for comparison,
-    not implemented: drawing the same B-spline by its inverse CDF of the warp's in-voxel remainder,
-    no extra dimensions, gives sobol 0.084 / 0.089 at 4096 and 0.020 / 0.022 at 32768.)
-    Required, with margins of several standard errors: order 0 keeps its 0.5 x random of
-    test_patterns; smoothed sobol stays below 0.9 x random at 4096 and 0.65 x (order 1),
-    0.8 x (order 2) at 32768, and above 1.5 x the order-0 sobol error.
+    Smoothing still costs part of Sobol's advantage (the smoothed sample's bin depends on its
+    in-voxel position through a steep map near the kernel's ends, and neighbouring voxels'
+    kernels overlap), but no longer through extra dimensions. Required, with margins of several
+    standard errors: order 0 keeps its 0.5 x random of test_patterns; smoothed sobol below 0.75 x
+    random at 4096 and 0.55 x at 32768 (the offsets gave 0.80-0.82 and 0.52-0.70: they fail
+    this), and above 1.4 x the order-0 sobol error (smoothing is not free: 1.5-2.2 x measured).
     """
     g = np.random.default_rng(1).random((8, 8, 8)) + 0.2
     tree = ProbabilityTree.from_grid(g)
@@ -382,11 +382,10 @@ def test_stratification_of_the_smoothed_pattern():
     for n in (4096, 32768):
         assert tv[n, 0, "sobol"] < 0.5 * tv[n, 0, "random"], tv
         for order in (1, 2):
-            assert tv[n, order, "sobol"] > 1.5 * tv[n, 0, "sobol"], tv
-    for order, ratio in ((1, 0.9), (2, 0.9)):
-        assert tv[4096, order, "sobol"] < ratio * tv[4096, order, "random"], tv
-    for order, ratio in ((1, 0.65), (2, 0.8)):
-        assert tv[32768, order, "sobol"] < ratio * tv[32768, order, "random"], tv
+            assert tv[n, order, "sobol"] > 1.4 * tv[n, 0, "sobol"], tv
+    for n, ratio in ((4096, 0.75), (32768, 0.55)):
+        for order in (1, 2):
+            assert tv[n, order, "sobol"] < ratio * tv[n, order, "random"], tv
 
 
 @pytest.mark.parametrize("order", [1, 2])
@@ -399,8 +398,8 @@ def test_sobol_stays_nested(order):
     big = tree.sample(3000, seed=3, order=order, fixed=fixed)
     np.testing.assert_array_equal(tree.sample(100, seed=3, order=order, fixed=fixed),
                                   big[:100])
-    # the pattern is asked for k * (1 + order) dimensions: the same point drives it all
-    u = sobol_points(3000, 3 * (1 + order), seed=3)
+    # the pattern is asked for k dimensions for every order: the same point drives it all
+    u = sobol_points(3000, 3, seed=3)
     np.testing.assert_array_equal(tree.generate(u, order=order)[0],
                                   tree.sample(3000, seed=3, order=order))
 
@@ -462,16 +461,16 @@ def test_good_orders_accept_numpy_integers():
 
 def test_u_width_messages_say_how_many_columns():
     tree = ProbabilityTree.from_grid(np.ones((2, 3, 4)))
-    with pytest.raises(PTreeError, match=r"shape \(N, 6\) for order=1: 3 columns for the warp"):
-        tree.generate(np.zeros((5, 3)), order=1)
-    with pytest.raises(PTreeError, match=r"shape \(N, 9\) for order=2"):
-        tree.generate(np.zeros((5, 6)), order=2)
-    with pytest.raises(PTreeError, match=r"\(N, 4\) for order=1 with 2 free axes.*\(N, 6\)"):
-        tree.unify(np.zeros((5, 3)), [np.nan, 0.5, np.nan], order=1)
+    # one uniform per axis for every order (the old offset columns are refused, not ignored)
+    for order in (1, 2):
+        with pytest.raises(PTreeError, match=r"shape \(N, 3\)"):
+            tree.generate(np.zeros((5, 3 * (1 + order))), order=order)
+    with pytest.raises(PTreeError, match=r"\(N, 2\) for 2 free axes.*\(N, 3\)"):
+        tree.unify(np.zeros((5, 4)), [np.nan, 0.5, np.nan], order=1)
     with pytest.raises(PTreeError, match="exact=True"):
-        tree.unify(np.zeros((5, 4)), [np.nan, 0.5, np.nan], order=1, exact=False)
+        tree.unify(np.zeros((5, 2)), [np.nan, 0.5, np.nan], order=1, exact=False)
     with pytest.raises(PTreeError, match=r"\[0, 1\]"):
-        tree.generate(np.full((2, 6), 1.5), order=1)
+        tree.generate(np.full((2, 3), 1.5), order=1)
 
 
 def test_lookup_and_table_agree(monkeypatch):
@@ -534,7 +533,7 @@ def test_invariants_on_arbitrary_grids():
             axis = data.draw(st.integers(0, k - 1))
             fixed = np.full(k, np.nan)
             fixed[axis] = data.draw(st.floats(0.0, 1.0))
-            u = np.random.default_rng(seed % 1000).random((64, (k - 1) * (1 + order)))
+            u = np.random.default_rng(seed % 1000).random((64, k - 1))
             if tree.marginal(fixed, order=order) == 0:
                 with pytest.raises(PTreeError, match="zero mass"):
                     tree.unify(u, fixed, order=order)

@@ -23,6 +23,7 @@ hyp = pytest.importorskip("hypothesis")
 from hypothesis import example, given, settings, strategies as st  # noqa: E402
 
 from ptree_addon.core import ProbabilityTree  # noqa: E402
+from ptree_addon.core.bspline import kernel_cdf  # noqa: E402
 
 ONE_BELOW = float(np.nextafter(1.0, 0.0))
 
@@ -222,15 +223,33 @@ def test_slice_tree_thresholds_never_reach_zero_mass(grid, seed, axis_pick, laye
     check_in_mass(tree, grid, x, pdf, u, f"slice axis {axis} = {fixed[axis]!r}")
 
 
-def expected_offset(tree, z, offsets, order):
-    """z plus the sum of ``order`` offsets (u - 1/2) * w per axis, mirrored at the faces."""
-    k = tree.k
+def _inverse_cdf_by_bisection(c, order):
+    """t with kernel_cdf(t, order) = c by bisection: an inverse independent of the sampler's.
+    On the lower tail mass min(c, 1 - c), by the kernel's symmetry: near c = 1 the CDF itself
+    rounds to 1 and could not tell the last 1e-16 of mass apart (the inverse is steep there)."""
+    m = np.minimum(c, 1.0 - c)
+    lo = np.full(c.shape, -0.5 * (order + 1))
+    hi = np.zeros(c.shape)
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        below = kernel_cdf(mid, order) < m
+        lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
+    t = 0.5 * (lo + hi)
+    return np.where(c < 0.5, t, -t)
+
+
+def expected_spread(tree, z, order):
+    """Order-0 samples z through the kernel's inverse CDF of their in-voxel position, about
+    their voxel's centre, mirrored at the faces (smooth.spread, written out again)."""
     x = z.copy()
-    for a in range(k):
+    for a in range(tree.k):
         low, high = tree.bounds[a]
         w = (high - low) / tree.shape[a]
-        s = sum(offsets[:, i * k + a] - 0.5 for i in range(order))
-        xa = z[:, a] + s * w
+        s = (z[:, a] - low) / w
+        j = np.clip(np.floor(s), 0, tree.shape[a] - 1)
+        # y in [0, 1): a point whose division rounds onto its voxel's upper face stays inside
+        t = _inverse_cdf_by_bisection(np.clip(s - j, 0.0, 1.0 - 2.0 ** -53), order)
+        xa = low + (j + 0.5 + t) * w
         xa = np.where(xa < low, 2 * low - xa, xa)
         x[:, a] = np.where(xa > high, 2 * high - xa, xa)
     return x
@@ -242,13 +261,13 @@ def expected_offset(tree, z, offsets, order):
 @example(grid=np.array(REGRESSION[0]), seed=0, order=1)
 @example(grid=np.array(REGRESSION_2D), seed=0, order=2)
 def test_smoothed_orders_from_thresholds(grid, seed, order):
-    """Orders 1, 2: the warp columns on the thresholds, the offsets random. The warped point
-    (order 0, the same descent) is in a voxel with mass; the offset and mirrored sample has
-    pdf > 0 equal to density(x, order) and sits where the offsets put it.
+    """Orders 1, 2: u on the thresholds. The warped point (order 0, the same descent) is in a
+    voxel with mass; spread by the kernel it has pdf > 0 equal to density(x, order) and sits
+    where the kernel's inverse CDF of its in-voxel position puts it.
 
-    The offsets are drawn from [0, 1], their very ends included (a third of the rows at 0 or 1
-    exactly): at the ends a sample from the lower edge of a voxel would reach the edge of the
-    kernel's support, where its own voxel's weight is 0 (test_smoothed_offsets_at_their_ends)."""
+    Thresholds put warped points on voxel faces, i.e. at in-voxel position 0 or just below 1:
+    the ends of the kernel's support, where the sample's own voxel has weight 0 unless the
+    spread stays strictly inside (test_smoothed_offsets_at_their_ends)."""
     tree = ProbabilityTree.from_grid(grid)
     rng = np.random.default_rng(seed)
     k = grid.ndim
@@ -257,26 +276,25 @@ def test_smoothed_orders_from_thresholds(grid, seed, order):
         warp = rng.random((4, k))
     z, pdf0 = tree.generate(warp)
     check_in_mass(tree, grid, z, pdf0, warp, "warp")
-    off = rng.random((warp.shape[0], k * order))
-    # offsets at their very ends, which also take samples near a face across it
-    off[::3] = np.where(rng.random(off[::3].shape) < 0.5, 0.0, 1.0)
-    x, pdf = tree.generate(np.hstack([warp, off]), order=order)
+    x, pdf = tree.generate(warp, order=order)
     assert np.all(x >= tree.bounds[:, 0]) and np.all(x < tree.bounds[:, 1])
     bad = np.flatnonzero(~(pdf > 0))
-    assert bad.size == 0, (f"order {order}: warp u {warp[bad[0]].tolist()!r}, offsets "
-                           f"{off[bad[0]].tolist()!r} -> x {x[bad[0]].tolist()!r}, pdf "
-                           f"{float(pdf[bad[0]])!r}; grid {grid.tolist()!r}")
+    assert bad.size == 0, (f"order {order}: u {warp[bad[0]].tolist()!r} -> x "
+                           f"{x[bad[0]].tolist()!r}, pdf {float(pdf[bad[0]])!r}; grid "
+                           f"{grid.tolist()!r}")
     np.testing.assert_array_equal(pdf, tree.density(x, order=order))
-    np.testing.assert_allclose(x, expected_offset(tree, z, off, order), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(x, expected_spread(tree, z, order), rtol=0, atol=1e-9)
 
 
 @pytest.mark.parametrize("order", [1, 2])
 def test_smoothed_offsets_at_their_ends(order):
-    # Found by this file: the sampler returned pdf 0 here until the offsets' sum was kept
-    # strictly inside the kernel's support (core/smooth.py offset).
-    # voxels 0, 1 empty: u = 0 puts the warped sample at x = 1/2, the lower edge of voxel 2;
-    # offsets of u = 0 move it by -order/2 voxels, to 3/8 (order 1, the centre of voxel 1) or
-    # 1/4 (order 2, voxel 1's lower edge), where no kernel of voxel 2 or 3 reaches.
+    # Found by this file (then for offsets): the sampler returned pdf 0 here until the spread
+    # was kept strictly inside the kernel's support (core/smooth.py spread).
+    # voxels 0, 1 empty: u = 0 puts the warped sample at x = 1/2, the lower edge of voxel 2
+    # (in-voxel position 0): the kernel's inverse CDF sends it to the lower end of voxel 2's support, 3/8
+    # (order 1, the centre of voxel 1) or 1/4 (order 2, voxel 1's lower edge), where no kernel
+    # of voxel 2 or 3 reaches but by the margin.
     tree = ProbabilityTree.from_grid([0.0, 0.0, 1.0, 1.0])
-    x, pdf = tree.generate([[0.0] * (1 + order)], order=order)
-    assert pdf[0] > 0, f"x = {x[0, 0]!r}, pdf = {pdf[0]!r}"
+    for u in (0.0, float(np.nextafter(1.0, 0.0)), 1.0):
+        x, pdf = tree.generate([[u]], order=order)
+        assert pdf[0] > 0, f"u = {u!r}: x = {x[0, 0]!r}, pdf = {pdf[0]!r}"
