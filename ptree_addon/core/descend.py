@@ -8,8 +8,13 @@ level's axis, and j <- 2j + bit. No masks, no intervals: renormalisation is fold
 thresholds (see ``build``), a leaf's +inf thresholds keep a finished sample going low, and every
 sample ends at the last level. Then, once per sample, the end point gives the leaf (see
 ``levels``) and each axis's interval [lo, hi) is read back from the history: y = (u - lo) /
-(hi - lo) is the position inside the leaf. Chunks of 2^14 samples keep the history in cache.
-Forced axes (the paper's one-pass ``unify``) compare a huge or tiny constant instead of a
+(hi - lo) is the position inside the leaf. The walk takes chunks of 2^15 samples (fewer numpy
+calls; the history stays in the last-level cache), the placing passes of 2^13 (its temporaries
+stay in L2). The root's threshold is a scalar (no gather); the dense top's gathers need no
+clipping, nor its remap into the first band (no index is negative before it). The placing
+gathers two packed int64 per sample (its block's and its offset's in the block) that add up to
+all axes' voxel corners and the grid's flat index, and reads the density from the grid only
+when asked (``with_pdf``). Forced axes (the paper's one-pass ``unify``) compare a huge or tiny constant instead of a
 uniform, which picks a child by the fixed voxel index and still goes low under a leaf.
 """
 from __future__ import annotations
@@ -19,10 +24,11 @@ import numpy as np
 from .levels import Levels
 from .patterns import ONE_MINUS_EPSILON
 
-_CHUNK = 1 << 14          # samples per pass: the history (depth x 2^14 float64) stays in cache
+_CHUNK = 1 << 15          # samples per pass: fewer numpy calls; the history (depth x 2^15 float64)
+                          # stays in the last-level cache (2^14 and 2^16 measured slower)
+_PLACE = 1 << 13          # samples placed per pass: the placing's (d, n) temporaries stay in L2
 _FORCE = 1e300            # a "uniform" above every threshold and below the +inf of a leaf
-_PACK_BITS = 21
-_PACK_MASK = (1 << _PACK_BITS) - 1
+_TWO = np.int64(2)
 
 
 class _Work:
@@ -40,6 +46,9 @@ class _Work:
         self.i64 = np.empty((3, n), dtype=np.int64)
         self.bit = np.empty(n, dtype=bool)
         self.col = np.arange(n, dtype=np.int64)
+        self.level_axes = lv.axes.tolist()
+        self.dense = int(lv.starts[1]) if len(lv.starts) > 1 else depth
+        self.j_row = 0
         self.bands = {int(s): (b, int(s) - int(lv.starts[b - 1]))
                       for b, s in enumerate(lv.starts) if b}
         self.axes = list(axes)
@@ -48,13 +57,26 @@ class _Work:
         self.all_axes = self.axes == list(range(lv.k))
         self.blk_corner = lv.blk_corner[self.ax]
         self.low_corner = lv.low_corner[self.ax]
-        # a block's corner packed in one int64 (21 bits an axis): one gather for all axes
-        self.packed = lv.k <= 3 and max(lv.shape) <= _PACK_MASK
+        # a block's corner packed in one int64 (as many bits an axis as its largest corner
+        # needs), and above it the flat index of its first voxel where that fits too: one
+        # gather for all axes and the grid's index (a block's and an offset's fields add up
+        # without a carry: each sum is a voxel's, below its field's maximum)
+        widths = [max(1, int(lv.blk_corner[a].max() + lv.low_corner[a].max()).bit_length())
+                  for a in range(lv.k)]
+        self.packed = lv.k <= 3 and sum(widths) <= 63
+        self.pack_flat = False
         if self.packed:
-            shifts = _PACK_BITS * np.arange(lv.k, dtype=np.int64)
+            shifts = np.cumsum([0] + widths[:-1]).astype(np.int64)
             self.blk_pack = (lv.blk_corner << shifts[:, None]).sum(axis=0)
             self.low_pack = (lv.low_corner << shifts[:, None]).sum(axis=0)
             self.shifts = shifts[self.ax][:, None]
+            self.masks = ((np.int64(1) << np.array(widths, dtype=np.int64)) - 1)[self.ax][:, None]
+            self.flat_shift = sum(widths)
+            flat_max = int(lv.blk_flat.max() + lv.low_flat.max())
+            self.pack_flat = self.flat_shift + flat_max.bit_length() <= 63
+            if self.pack_flat:
+                self.blk_pack += lv.blk_flat << self.flat_shift
+                self.low_pack += lv.low_flat << self.flat_shift
         self.width = box.width[self.ax][:, None]
         self.low = box.bounds[self.ax, 0][:, None]
         self.near_end = np.array([box.near_end(a) for a in self.axes])[:, None]
@@ -67,8 +89,9 @@ class _Work:
             self.row_off = np.cumsum([0] + sizes[:-1])[:, None]
             self.rows_lo = np.concatenate([r[0] for r in rows]) * n
             self.rows_hi = np.concatenate([r[1] for r in rows]) * n
-        self.di64 = np.empty((4, d * n), dtype=np.int64)
-        self.df64 = np.empty((3, d * n))
+        p = min(n, _PLACE)                   # the placing's passes
+        self.di64 = np.empty((4, d * p), dtype=np.int64)
+        self.df64 = np.empty((3, d * p))
 
     def int_buffers(self, m: int):
         d = len(self.axes)
@@ -79,14 +102,17 @@ class _Work:
         return [self.df64[i, :d * m].reshape(d, m) for i in range(3)]
 
 
-def descend(lv: Levels, u: np.ndarray, box, axes, forced: dict | None = None):
+def descend(lv: Levels, u: np.ndarray, box, axes, forced: dict | None = None,
+            with_pdf: bool = True):
     """Descend with uniforms ``u`` (N, >= k) in [0, 1), column a for axis a, and place the
     samples on ``axes`` of ``box``. ``forced[a]``: a voxel index (an int) deciding axis ``a`` by
-    position. Returns (x (N, k), the other columns unset; the leaf density (N,))."""
+    position. Returns (x (N, k), the other columns unset; the leaf density (N,), or None with
+    ``with_pdf=False``: a tenth of the time less, a random read of the grid per sample)."""
     n = u.shape[0]
     k = lv.k
     x = np.empty((n, k))
-    pdf = np.empty(n)
+    with_pdf = with_pdf or bool(forced)      # a forced descent finds its zero leaves by the pdf
+    pdf = np.empty(n) if with_pdf else None
     if n == 0:
         return x, pdf
     work = _Work(lv, min(n, _CHUNK), box, axes)
@@ -104,7 +130,10 @@ def descend(lv: Levels, u: np.ndarray, box, axes, forced: dict | None = None):
         else:
             ub = rows[:, s:e]
         j = _walk(lv, ub, force, work)
-        _place(lv, j, ub, box, axes, work, x[s:e], pdf[s:e])
+        for a in range(0, e - s, _PLACE):
+            b = min(e - s, a + _PLACE)
+            _place(lv, j[a:b], ub[:, a:b], box, axes, work, x[s + a:s + b],
+                   None if pdf is None else pdf[s + a:s + b], a)
         if forced:
             _zero_leaves(lv, ub, force, work, box, axes, x[s:e], pdf[s:e])
     return x, pdf
@@ -120,27 +149,48 @@ def _forced_values(lv: Levels, forced):
 
 
 def _walk(lv: Levels, u: np.ndarray, force, work: _Work) -> np.ndarray:
-    """The end index of each sample at the last level (negative: a leaf's id, see levels)."""
+    """The end index of each sample at the last level (negative: a leaf's id, see levels), in
+    the row ``work.j_row`` of ``work.i64``."""
     m = u.shape[1]
-    j, up = work.i64[0, :m], work.bit[:m]
-    shift, j2 = work.i64[1, :m], work.i64[2, :m]
-    j.fill(1)
-    thr, axes, hist = lv.thr, lv.axes.tolist(), work.hist
-    for level in range(lv.depth):
+    i64, up = work.i64, work.bit[:m]
+    jr, j2r = 0, 2
+    j, shift, j2 = i64[jr, :m], i64[1, :m], i64[j2r, :m]
+    thr, axes, hist = lv.thr, work.level_axes, work.hist
+    dense = work.dense
+    work.j_row = jr
+    if not lv.depth:                         # a single leaf: the root
+        j.fill(1)
+        return j
+    # the root: one threshold, no gather
+    t0 = thr[0][1]
+    hist[0, :m].fill(t0)
+    ua = u[axes[0]] if force[0] is None else force[0]
+    np.greater_equal(ua, t0, out=up)
+    np.add(up, _TWO, out=j)
+    for level in range(1, lv.depth):
         t = hist[level, :m]                  # this level's thresholds: the history's row
-        np.take(thr[level], j, out=t, mode="clip")
+        # the dense top's indices are always in range: no clipping (a third of the gather)
+        thr[level].take(j, out=t, mode="wrap" if level < dense else "clip")
         ua = u[axes[level]] if force[level] is None else force[level]
         np.greater_equal(ua, t, out=up)
         np.add(j, j, out=j)
         np.add(j, up, out=j)
         band = work.bands.get(level + 1)
-        if band is not None:
+        if band is None:
+            continue
+        b, height = band
+        if b == 1:
+            # out of the dense top no index is negative yet: the remap alone
+            lv.remap[1].take(j, out=j2, mode="wrap")
+        else:
             # into the band's blocks; a negative index (a leaf) passes through unchanged
-            b, height = band
             np.right_shift(j, height, out=shift)
             np.minimum(shift, 0, out=shift)
-            np.take(lv.remap[b], j, out=j2, mode="clip")
-            np.add(j2, shift, out=j)
+            lv.remap[b].take(j, out=j2, mode="clip")
+            np.add(j2, shift, out=j2)
+        jr, j2r = j2r, jr
+        j, j2 = j2, j
+    work.j_row = jr
     return j
 
 
@@ -165,13 +215,14 @@ def leaf_ids(lv: Levels, j: np.ndarray):
     return block, bits, lid
 
 
-def _place(lv: Levels, j, u, box, axes, work: _Work, x, pdf) -> None:
-    """Positions and densities at the end of a walk: every sample as if in a voxel leaf (one
-    gather per table for all the placed axes at once), then the samples in larger leaves again
-    from the leaf table. (Every index here is in range: ``mode="wrap"`` skips numpy's bounds
-    check, a third of a gather's cost.)"""
+def _place(lv: Levels, j, u, box, axes, work: _Work, x, pdf, at: int = 0) -> None:
+    """Positions and densities (``pdf`` None: none) at the end of a walk: every sample as if in
+    a voxel leaf (one gather per table for all the placed axes at once), then the samples in
+    larger leaves again from the leaf table. ``at``: where these samples start in the walk's
+    chunk (their column of the history). (Every index here is in range: ``mode="wrap"`` skips
+    numpy's bounds check, a third of a gather's cost.)"""
     m = j.size
-    block, bits = work.i64[1, :m], work.i64[2, :m]      # free once the walk is done
+    block, bits = (work.i64[r, at:at + m] for r in range(3) if r != work.j_row)  # free now
     np.right_shift(j, lv.last_height, out=block)
     np.bitwise_and(j, (1 << lv.last_height) - 1, out=bits)
     lid = None
@@ -179,32 +230,36 @@ def _place(lv: Levels, j, u, box, axes, work: _Work, x, pdf) -> None:
         block, bits, lid = leaf_ids(lv, j)
     corner, lo_at, hi_at, idx = work.int_buffers(m)
     lo, hi, xa = work.float_buffers(m)
+    flat = None
     if work.packed:
-        pack = np.take(work.blk_pack, block, out=idx[0], mode="wrap")
-        pack += np.take(work.low_pack, bits, out=lo_at[0], mode="wrap")
+        pack = work.blk_pack.take(block, out=idx[0], mode="wrap")
+        pack += work.low_pack.take(bits, out=lo_at[0], mode="wrap")
+        if work.pack_flat and pdf is not None:
+            flat = np.right_shift(pack, work.flat_shift, out=block)   # block: read already
         np.right_shift(pack, work.shifts, out=corner)
-        corner &= _PACK_MASK
+        corner &= work.masks
     else:
-        np.take(work.blk_corner, block, axis=1, out=corner, mode="wrap")
+        work.blk_corner.take(block, axis=1, out=corner, mode="wrap")
         corner += np.take(work.low_corner, bits, axis=1, out=idx, mode="wrap")
     if work.tabled:
         np.add(corner, work.row_off, out=idx)
-        np.take(work.rows_lo, idx, out=lo_at, mode="wrap")
-        np.take(work.rows_hi, idx, out=hi_at, mode="wrap")
+        work.rows_lo.take(idx, out=lo_at, mode="wrap")
+        work.rows_hi.take(idx, out=hi_at, mode="wrap")
     else:
         for i, a in enumerate(work.axes):
             lo_row, hi_row = lv.history_rows(a, corner[i])
             np.multiply(lo_row, work.n, out=lo_at[i])
             np.multiply(hi_row, work.n, out=hi_at[i])
-    col = work.col[:m]
+    col = work.col[at:at + m]
     lo_at += col
     hi_at += col
-    np.take(work.flat_hist, lo_at, out=lo, mode="wrap")
-    np.take(work.flat_hist, hi_at, out=hi, mode="wrap")
+    work.flat_hist.take(lo_at, out=lo, mode="wrap")
+    work.flat_hist.take(hi_at, out=hi, mode="wrap")
     hi -= lo
     y = np.subtract(u if work.all_axes else u[work.ax], lo, out=lo)   # u >= lo: y >= 0
     y /= hi
-    np.minimum(y, ONE_MINUS_EPSILON, out=y)      # y < 1 even where rounding says 1.0
+    # y < 1 even where rounding says 1.0: y = min(y, ONE_MINUS_EPSILON), applied below to the
+    # few samples near their voxel's end (the others are below it already)
     near = y > work.near_end                     # only these can round onto the voxel's end
     # a voxel leaf's position: in its voxel, below the voxel's end (rounding is monotone, so
     # never below its start); ``box.place`` is this for a leaf of any size. The last step
@@ -220,15 +275,19 @@ def _place(lv: Levels, j, u, box, axes, work: _Work, x, pdf) -> None:
     for i, a in enumerate(work.axes):
         if near[i].any():
             rows = np.flatnonzero(near[i])
-            x[rows, a] = np.minimum(x[rows, a], box.voxel_below_end(a, corner[i, rows]))
-    flat = np.take(lv.blk_flat, block, out=lo_at[0], mode="wrap")
-    flat += np.take(lv.low_flat, bits, out=hi_at[0], mode="wrap")
-    lv.voxel_values(flat, out=pdf)
+            yr = np.minimum(y[i, rows], ONE_MINUS_EPSILON)
+            xr = (corner[i, rows] + yr) * work.width[i] + work.low[i]
+            x[rows, a] = np.minimum(xr, box.voxel_below_end(a, corner[i, rows]))
+    if pdf is not None:
+        if flat is None:
+            flat = lv.blk_flat.take(block, out=lo_at[0], mode="wrap")
+            flat += lv.low_flat.take(bits, out=hi_at[0], mode="wrap")
+        lv.voxel_values(flat, out=pdf)
     if lid is not None:
-        _large_leaves(lv, lid, u, box, work, x, pdf)
+        _large_leaves(lv, lid, u, box, work, x, pdf, at)
 
 
-def _large_leaves(lv: Levels, lid, u, box, work: _Work, x, pdf) -> None:
+def _large_leaves(lv: Levels, lid, u, box, work: _Work, x, pdf, at: int) -> None:
     """The samples whose leaf is above the last level: placed again from the leaf table."""
     sel = np.flatnonzero(lid)
     if not sel.size:
@@ -239,9 +298,11 @@ def _large_leaves(lv: Levels, lid, u, box, work: _Work, x, pdf) -> None:
     for a in work.axes:
         corner = lv.leaf_corner[a].take(leaf)
         lo_row, hi_row = lv.history_rows(a, corner, level)
-        y = _inside(u[a, sel], work.flat_hist, lo_row * nh + sel, hi_row * nh + sel)
+        col = sel + at
+        y = _inside(u[a, sel], work.flat_hist, lo_row * nh + col, hi_row * nh + col)
         x[sel, a] = box.place(a, corner, y, lv.sizes[level, a])
-    pdf[sel] = lv.leaf_value.take(leaf)
+    if pdf is not None:
+        pdf[sel] = lv.leaf_value.take(leaf)
 
 
 def _zero_leaves(lv: Levels, u, force, work: _Work, box, axes, x, pdf) -> None:
