@@ -150,7 +150,9 @@ class ProbabilityTree:
     def _generate(self, u, order: int, with_pdf: bool, checked: bool = False):
         if not checked:           # (our own pattern is in [0, 1) and the right width)
             u = checks.uniforms(u, self.k)
-        x, pdf = descend(self._levels, u, self._box, range(self.k))
+        # the order-0 density only where it is returned: a random read of the grid per sample
+        x, pdf = descend(self._levels, u, self._box, range(self.k),
+                         with_pdf=with_pdf and not order)
         if order:
             _smooth.spread(self, x, range(self.k), order)
             # the smoothed density costs (order + 1)^k voxel densities a point: only on request
