@@ -8,9 +8,8 @@ Sampling (issue 11): ``tree.sample`` on the 256^3 two-blob volume (``volumes.blo
 10^6 and 10^5 points, orders 1 and 2 at 10^6, a slice (``unify`` on a cached plane) at 10^5, each
 against the native node at the same expected count on the same volume (a VDB written from the
 same array), and against the descent as it was before the compact heap (``old_descent.py``, a
-copy of the old code, timed on the same uniforms). ``sample 1e6 no pdf*`` is the same points
-without the densities (``descend(..., with_pdf=False)``, which ``tree.sample`` does not ask for
-yet). Medians of ``--runs`` runs, the variants interleaved within each run so that a busy
+copy of the old code, timed on the same uniforms). ``sample 1e6`` returns points only (the
+descent then reads no densities); ``sample 1e6 +pdf`` is what the add-on asks for. Medians of ``--runs`` runs, the variants interleaved within each run so that a busy
 machine slows them alike: compare the ratios; the load average is printed with them.
 
 Build: a dense volume (every voxel non-zero, CT-like: smooth structure plus noise) at 256^3 (and
@@ -41,7 +40,6 @@ from old_descent import OldTree  # noqa: E402
 from volumes import blobs  # noqa: E402
 
 from ptree_addon.core import ProbabilityTree, patterns  # noqa: E402
-from ptree_addon.core.descend import descend  # noqa: E402
 
 GOALS = {"sample 1e6": 0.15, "order 1 1e6": 0.30, "order 2 1e6": 0.45, "slice 1e5": 0.015}
 
@@ -111,14 +109,9 @@ def sampling(runs: int, native: bool) -> None:
     tree.sample(10, seed=1, fixed=fixed)                       # the plane, built once
     u6 = patterns.sobol_points(10**6, 3, seed=1)
     u5 = u6[:10**5].copy()
-    def sample_no_pdf(n):
-        # what tree.sample(n) costs once it asks the descent for no densities (it does not yet)
-        u = patterns.rows("sobol", n, 3, 1).T
-        return descend(tree.levels, u, tree.box, range(3), with_pdf=False)
-
     cases = {
         "sample 1e6": lambda: tree.sample(10**6, seed=1),
-        "sample 1e6 no pdf*": lambda: sample_no_pdf(10**6),
+        "sample 1e6 +pdf": lambda: tree.sample(10**6, seed=1, return_pdf=True),
         "sample 1e5": lambda: tree.sample(10**5, seed=1),
         "order 1 1e6": lambda: tree.sample(10**6, seed=1, order=1),
         "order 2 1e6": lambda: tree.sample(10**6, seed=1, order=2),
@@ -158,8 +151,6 @@ def sampling(runs: int, native: bool) -> None:
     if nat:
         print(f"  sample 1e5 / native 1e5 = {t['sample 1e5'] / t['native 1e5']:.2f} (goal 0.5); "
               f"sample 1e6 / native 1e6 = {t['sample 1e6'] / t['native 1e6']:.2f} (goal 1.2)")
-    print("  * the same points as sample 1e6 from descend(..., with_pdf=False): what tree.sample "
-          "costs once it\n    passes its return_pdf on to the descent")
     print(f"  tree: {tree.nbytes / 2**20:.1f} MiB (old {old.nbytes / 2**20:.1f} MiB), "
           f"{tree.n_leaves} leaves, depth {tree.depth}")
 
