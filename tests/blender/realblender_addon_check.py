@@ -85,9 +85,15 @@ def save_reopen():
 
 
 def bad_file():
+    # A copy cut short (an interrupted transfer). Not garbage after the magic number: Blender
+    # 5.2's own reader, which runs at the depsgraph update after the operator whatever the
+    # add-on does, allocates 20 GB for a version field of 0xffffffff and 9 GB for a few
+    # scrambled header bytes (measured); the CI machine was out of memory with that.
     bad = os.path.join(OUT, "bad.vdb")
+    with open(VDB, "rb") as f:
+        whole = f.read()
     with open(bad, "wb") as f:
-        f.write(b"\x20\x42\x44\x56\0\0\0\0" + b"\xff" * 200)   # VDB magic, then garbage
+        f.write(whole[:len(whole) // 2])
     obj = volume()
     obj.data.filepath = bad
     n = len(bpy.data.objects), len(bpy.data.meshes)
