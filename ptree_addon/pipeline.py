@@ -19,6 +19,7 @@ import numpy as np
 from . import fields, plane_slice, regions, settings as table
 from .cache import CACHE, TreeCache  # noqa: F401  (re-exported: pipeline.CACHE)
 from .core import ProbabilityTree, PTreeError
+from .core.eliminate import eliminate
 from .io.grid import Grid, check_budget
 from .settings import SettingsError  # noqa: F401  (re-exported)
 
@@ -218,6 +219,8 @@ def scatter(built: GridTree, s: SampleSettings,
                                                                             np.float64)
     t0 = time.perf_counter()
     n = int(s.count)
+    if s.relax:                      # candidates for the elimination, drawn the same way
+        n = RELAX_CANDIDATES * n
     extra = {}
     if plane is not None and s.slab > 0:
         region = regions.slab(plane, M, tree.shape, float(s.slab))
@@ -233,6 +236,10 @@ def scatter(built: GridTree, s: SampleSettings,
         pdf_world = pdf / _measure(M, range(tree.k))
     else:
         x, pdf_world = _slice(built, s, n, M)
+    if s.relax:
+        x, pdf_world = _relax(x, pdf_world, int(s.count), M, tree.k - 1 if region is None and (
+            plane is not None or s.slice_axis is not None) else tree.k)
+        extra = dict(extra, relaxed=True, candidates=n)
     t1 = time.perf_counter()
     value = np.asarray(fields.sample_at(built.grid.values, x), dtype=np.float32)
     if s.scale_by == "IMPORTANCE":
@@ -296,6 +303,17 @@ def _to_world(M: np.ndarray, x: np.ndarray) -> np.ndarray:
     p = x @ M[:3, :x.shape[1]].T
     p += M[:3, 3]
     return p
+
+
+RELAX_CANDIDATES = 3     # candidates per kept glyph for the relax (Yuksel's 3-5)
+
+
+def _relax(x, pdf_world, n: int, M, k: int):
+    """The ``n`` of the candidates ``x`` that sample elimination keeps, judged in world space
+    (an anisotropic voxel spaces glyphs as the user sees them); ``k`` the density's dimension
+    (2 on a plane). Their pdf stays the density they were drawn from: only approximately theirs."""
+    keep = eliminate(_world_positions(M, x), pdf_world, n, k=k)
+    return x[keep], pdf_world[keep]
 
 
 def _world_positions(M: np.ndarray, x: np.ndarray) -> np.ndarray:

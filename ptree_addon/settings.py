@@ -145,6 +145,10 @@ SETTINGS: tuple = (
                          ("curve", "Hilbert curve", "One Sobol' coordinate along a Hilbert "
                           "curve through the volume's box: counts closest to the density, "
                           "more clumps than Sobol'"))),
+    Setting("relax", "sampling", "bool", False, "Relax", "Remove clumps: keep Count glyphs "
+            "of 3 x Count candidates by sample elimination (Yuksel 2015). The glyphs then follow "
+            "the density only approximately: ptree_pdf is the density they targeted. Slower "
+            "(about 0.3 s for 10^4, 5 s for 10^5); not for animations"),
     Setting("order", "sampling", "enum", 0, "Smoothing", "Reconstruction the glyph density "
             "follows",
             items=_items(("0", "Voxels", "Constant per voxel: exact to the grid (glyphs show "
@@ -289,6 +293,9 @@ def check(values: dict, rows=None) -> dict:
     if out.get("use_clamp") and not out.get("clamp_low", 0.0) < out.get("clamp_high", 1.0):
         raise SettingsError(f"clamp must have low < high, got low {out['clamp_low']!r}, "
                             f"high {out['clamp_high']!r}")
+    if out.get("relax") and (out.get("animate") or out.get("frames")):
+        raise SettingsError("relax picks glyphs by their neighbours anew in every frame, so "
+                            "they would flicker: turn relax off for an animation or --frames")
     if "count" in out and "budget" in out:       # refused before any work, with what fits
         refusal = memory.count_refusal(out["count"], out["budget"])
         if refusal:

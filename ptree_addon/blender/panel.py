@@ -138,6 +138,7 @@ class PTREE_PT_scatter_glyphs(_Sidebar, bpy.types.Panel):
         col.prop(p, "count")
         col.prop(p, "seed")
         col.prop(p, "pattern")
+        col.prop(p, "relax")
         col.prop(p, "order")
         if p.source in ("VOLUME", "FILE"):
             col.prop(p, "animate")
@@ -275,6 +276,9 @@ class PTREE_PT_figures(_Sidebar, bpy.types.Panel):
         if p.stat_est_tv >= 0:
             layout.label(text="Expected error: total variation at 8^3 bins, from the measured "
                          "convergence (docs/error_vs_time.md)")
+        if p.stat_relaxed:
+            layout.label(text="Relaxed: glyphs follow the density approximately; ptree_pdf is "
+                         "the density they targeted", icon='INFO')
         if p.stat_clipped_voxels > 0:
             layout.label(text="Negatives: Absolute, or Importance: Contour level, keeps them",
                          icon='INFO')

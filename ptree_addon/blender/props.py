@@ -151,6 +151,7 @@ class PTreeSettings(bpy.types.PropertyGroup):
         "stat_cached": BoolProperty(name="Cached", default=False),
         "stat_source": StringProperty(name="Source", default=""),
         "stat_est_tv": FloatProperty(name="Expected error", default=-1.0, precision=4),
+        "stat_relaxed": BoolProperty(name="Relaxed", default=False),
         "stat_clipped_voxels": IntProperty(name="Clipped voxels", default=0),
         "stat_clipped_fraction": FloatProperty(name="Clipped voxel fraction", default=0.0),
         "stat_clipped_mass": FloatProperty(name="Clipped mass fraction", default=0.0),

@@ -241,7 +241,7 @@ def write(context, s: Sampled, store: bool = True):
     figures = dict(built.stats(), sample_ms=1000.0 * sc.sample_seconds, count=int(pl.sample.count),
                    cached=s.cached, write_ms=1000.0 * (time.perf_counter() - t0),
                    source=pl.source.ident, est_tv=_estimated_error(built, pl.sample),
-                   values=pl.values)
+                   relaxed=bool(sc.meta.get("relaxed")), values=pl.values)
     _remember(obj, pl)
     follow.remember(obj, pl)
     # the source's box, so a picture frames the whole volume (render.framing)
@@ -334,8 +334,8 @@ def _estimated_error(built, samp):
     """Distribution error (TV at 8^k bins) a scatter of this size and pattern is expected to
     have, from the convergence measured in docs/error_vs_time.md and this volume's own bin
     masses (memoised with the tree). None where the fit does not apply (slices, smoothing
-    orders above 0)."""
-    if samp.slice_axis is not None or samp.order != 0 or samp.region != "VOLUME":
+    orders above 0, the relax)."""
+    if samp.slice_axis is not None or samp.order != 0 or samp.region != "VOLUME" or samp.relax:
         return None
     from .. import convergence
     try:
@@ -355,6 +355,7 @@ def store_figures(p, f):
     p.stat_cached = f["cached"]
     p.stat_source = f["source"]
     p.stat_est_tv = -1.0 if f.get("est_tv") is None else f["est_tv"]
+    p.stat_relaxed = bool(f.get("relaxed"))
     c = f.get("clipped") or {"voxels": 0, "fraction": 0.0, "mass": 0.0}
     p.stat_clipped_voxels = min(c["voxels"], 2**31 - 1)
     p.stat_clipped_fraction = c["fraction"]
@@ -372,5 +373,7 @@ def summary(f) -> str:
     how = "cached tree" if f["cached"] else f"built in {f['build_ms']:.0f} ms"
     est = "" if f.get("est_tv") is None else f"; expected distribution error {f['est_tv']:.2g}"
     clip = f"; {clipped_text(f['clipped'])}" if f.get("clipped") else ""
+    relaxed = "; relaxed: the density is followed approximately (ptree_pdf is the density " \
+              "targeted)" if f.get("relaxed") else ""
     return (f"{f['count']} glyphs in {f['sample_ms']:.0f} ms ({how}; {f['leaves']} leaves, "
-            f"{f['bytes'] / 2**20:.1f} MiB, tree error {f['error']:.2g}{est}){clip}")
+            f"{f['bytes'] / 2**20:.1f} MiB, tree error {f['error']:.2g}{est}){clip}{relaxed}")

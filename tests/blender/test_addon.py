@@ -374,3 +374,19 @@ def test_figures_include_the_expected_distribution_error(scene, tmp_path):
         convergence.estimated_tv(2000, "sobol", 3, 8, masses=p), rel=1e-6)
     bpy.ops.ptree.glyph_slice(count=100)
     assert scene.ptree.stat_est_tv == -1.0               # no fit for slices
+
+
+def test_relax_from_the_operator_says_the_density_is_approximate(scene, tmp_path):
+    values = two_blobs(16)
+    volume_object(tmp_path, values)
+    bpy.ops.ptree.scatter_glyphs(count=600, relax=True)
+    p = scene.ptree
+    assert p.relax and p.stat_relaxed and p.stat_count == 600
+    assert p.stat_est_tv == -1.0                 # the convergence fit is for exact sampling
+    assert len(instances_of(outputs()[0])) == 600
+    from ptree_addon.blender import scatter as service
+    line = service.summary({"count": 600, "sample_ms": 1.0, "cached": True, "leaves": 1,
+                            "bytes": 0, "error": 0.0, "relaxed": True})
+    assert "relaxed" in line and "approximately" in line
+    bpy.ops.ptree.scatter_glyphs(count=600, relax=False)
+    assert not scene.ptree.stat_relaxed

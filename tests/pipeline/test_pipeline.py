@@ -251,3 +251,50 @@ def test_smoothed_slice_stays_on_the_plane_with_the_conditional_pdf():
     fixed = [np.nan, np.nan, 0.4 * 8]
     joint = built.tree.density(sc.meta["index_points"], order=1)
     np.testing.assert_allclose(sc.pdf, joint / built.tree.marginal(fixed, order=1), rtol=1e-5)
+
+
+def _collisions(positions, pdf, n, k=3):
+    from scipy.spatial import cKDTree
+    d = cKDTree(positions).query(positions, k=2)[0][:, 1]
+    return float(np.mean(d < 0.5 * (n * pdf.astype(np.float64)) ** (-1.0 / k)))
+
+
+def test_relax_keeps_count_glyphs_without_clumps_and_says_its_pdf_is_the_target():
+    """The relax (sample elimination of 3 x count candidates) in world space: exactly count
+    glyphs, none in an empty voxel, ptree_pdf the density they targeted (the tree's, at their
+    points), far fewer glyphs closer than half their local spacing than the plain Sobol' ones
+    (which have 10-20%), judged in world units on a sheared, anisotropic grid."""
+    v = _blob((16, 12, 10))
+    M = _affine()
+    g = _grid(v, M)
+    built = pipeline.build(g, pipeline.BuildSettings(orient="NONE"))
+    n = 3000
+    plain = pipeline.scatter(built, pipeline.SampleSettings(count=n, seed=4))
+    relaxed = pipeline.scatter(built, pipeline.SampleSettings(count=n, seed=4, relax=True))
+    assert relaxed.positions.shape == (n, 3)
+    assert relaxed.meta["relaxed"] and relaxed.meta["candidates"] == 3 * n
+    x = _index_points(g, relaxed.positions)
+    j = np.minimum(np.floor(x).astype(int), np.array(v.shape) - 1)
+    assert np.all(v[j[:, 0], j[:, 1], j[:, 2]] > 0), "a glyph in an empty voxel"
+    voxel_volume = abs(np.linalg.det(M[:3, :3]))
+    want = v[j[:, 0], j[:, 1], j[:, 2]] / (v.sum(dtype=np.float64) * voxel_volume)
+    np.testing.assert_allclose(relaxed.pdf, want, rtol=1e-5)
+    assert _collisions(plain.positions, plain.pdf, n) > 0.05
+    assert _collisions(relaxed.positions, relaxed.pdf, n) < 0.01
+
+
+def test_relax_on_a_slice_spaces_glyphs_by_area():
+    v = _blob((16, 12, 10))
+    built = pipeline.build(_grid(v), pipeline.BuildSettings(orient="NONE"))
+    n = 1500
+    sc = pipeline.scatter(built, pipeline.SampleSettings(count=n, seed=2, slice_axis="Z",
+                                                         slice_position=0.5, relax=True))
+    assert sc.positions.shape == (n, 3) and np.all(sc.positions[:, 2] == sc.positions[0, 2])
+    assert _collisions(sc.positions[:, :2], sc.pdf, n, k=2) < 0.03
+
+
+@pytest.mark.parametrize("other", [{"animate": True}, {"frames": "1-4"}])
+def test_relax_is_refused_for_animations(other):
+    from ptree_addon import settings
+    with pytest.raises(pipeline.SettingsError, match="flicker"):
+        settings.check({"relax": True, **other})
