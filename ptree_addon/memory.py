@@ -51,13 +51,15 @@ def glyphs_that_fit(gib) -> int:
     return budget_bytes(gib) // BYTES_PER_GLYPH
 
 
-def count_refusal(count: int, gib) -> str:
-    """Why ``count`` glyphs do not fit the budget, or "" when they do."""
-    need = int(count) * BYTES_PER_GLYPH
+def count_refusal(count: int, gib, candidates: int = 1) -> str:
+    """Why ``count`` glyphs do not fit the budget, or "" when they do; ``candidates`` points
+    are drawn per glyph (the relax draws 3)."""
+    need = int(count) * candidates * BYTES_PER_GLYPH
     if need <= budget_bytes(gib):
         return ""
     parts = ", ".join(f"{what} {b}" for what, b in GLYPH_BYTES.items())
-    return (f"{int(count):,} glyphs need about {size_text(need)} ({BYTES_PER_GLYPH} bytes each: "
-            f"{parts}), over the memory budget of {describe(gib)}; {glyphs_that_fit(gib):,} "
-            f"fit: lower the count, or {FIX}")
+    each = f" (the relax draws {candidates} a glyph)" if candidates > 1 else ""
+    return (f"{int(count):,} glyphs need about {size_text(need)} ({BYTES_PER_GLYPH} bytes each"
+            f"{each}: {parts}), over the memory budget of {describe(gib)}; "
+            f"{glyphs_that_fit(gib) // candidates:,} fit: lower the count, or {FIX}")
 

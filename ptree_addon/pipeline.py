@@ -305,7 +305,7 @@ def _to_world(M: np.ndarray, x: np.ndarray) -> np.ndarray:
     return p
 
 
-RELAX_CANDIDATES = 3     # candidates per kept glyph for the relax (Yuksel's 3-5)
+RELAX_CANDIDATES = table.RELAX_CANDIDATES     # candidates per kept glyph (Yuksel's 3-5)
 
 
 def _relax(x, pdf_world, n: int, M, k: int):

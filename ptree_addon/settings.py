@@ -279,6 +279,9 @@ def group(*names: str) -> tuple:
     return tuple(s for s in SETTINGS if s.group in names)
 
 
+RELAX_CANDIDATES = 3     # candidates drawn per kept glyph by the relax (pipeline, memory)
+
+
 def defaults(rows=SETTINGS) -> dict:
     return {s.name: s.default for s in rows}
 
@@ -297,7 +300,8 @@ def check(values: dict, rows=None) -> dict:
         raise SettingsError("relax picks glyphs by their neighbours anew in every frame, so "
                             "they would flicker: turn relax off for an animation or --frames")
     if "count" in out and "budget" in out:       # refused before any work, with what fits
-        refusal = memory.count_refusal(out["count"], out["budget"])
+        refusal = memory.count_refusal(out["count"], out["budget"],
+                                       RELAX_CANDIDATES if out.get("relax") else 1)
         if refusal:
             raise SettingsError(refusal)
     return out

@@ -61,6 +61,14 @@ def test_a_count_over_the_budget_is_refused_with_the_figure_and_what_fits():
     assert "raise --budget / Budget in the panel" in msg
 
 
+def test_the_relax_counts_its_three_candidates_a_glyph():
+    fits = (2 * GIB) // memory.BYTES_PER_GLYPH // 3
+    table.check({"count": fits, "budget": 2.0, "relax": True})
+    with pytest.raises(table.SettingsError, match=rf"relax draws 3 a glyph.*; {fits:,} fit"):
+        table.check({"count": fits + 1, "budget": 2.0, "relax": True})
+    table.check({"count": fits + 1, "budget": 2.0})              # without it, that fits
+
+
 def test_the_pipeline_refuses_the_count_before_sampling():
     s = pipeline.SampleSettings(count=10**9, budget=1.0)
     with pytest.raises(table.SettingsError, match="glyphs need about"):
