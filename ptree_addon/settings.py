@@ -148,7 +148,7 @@ SETTINGS: tuple = (
     Setting("relax", "sampling", "bool", False, "Relax", "Remove clumps: keep Count glyphs "
             "of 3 x Count candidates by sample elimination (Yuksel 2015). The glyphs then follow "
             "the density only approximately: ptree_pdf is the density they targeted. Slower "
-            "(about 0.3 s for 10^4, 5 s for 10^5); not for animations"),
+            "(about 0.6 s for 10^4, 8 s for 10^5); not for animations"),
     Setting("order", "sampling", "enum", 0, "Smoothing", "Reconstruction the glyph density "
             "follows",
             items=_items(("0", "Voxels", "Constant per voxel: exact to the grid (glyphs show "
