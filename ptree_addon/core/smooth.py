@@ -212,7 +212,7 @@ def spread(tree, x: np.ndarray, axes, order: int) -> None:
             jj *= w
             jj += low
             # mirror at the face crossed (never more than one voxel out), then below high
-            np.subtract(low, jj, out=tm)              # as VoxelBox.mirror: low + (low - x)
+            np.subtract(low, jj, out=tm)              # mirrored: low + (low - x)
             tm += low
             np.copyto(jj, tm, where=jj < low)
             np.subtract(jj, high, out=tm)

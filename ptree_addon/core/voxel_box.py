@@ -129,14 +129,6 @@ class VoxelBox:
         voxel j, -1/2 at ``low``)."""
         return (np.asarray(xa, dtype=np.float64) - self.bounds[a, 0]) / self.width[a] - 0.5
 
-    def mirror(self, a: int, xa: np.ndarray) -> np.ndarray:
-        """World coordinates that left the box on axis a by less than its width, mirrored back at
-        the face they crossed; one that rounds onto ``high`` goes one ulp below it."""
-        low, high = (float(b) for b in self.bounds[a])
-        xa = np.where(xa < low, low + (low - xa), xa)
-        xa = np.where(xa > high, high - (xa - high), xa)
-        return np.clip(xa, low, np.nextafter(high, -np.inf))
-
     def near_end(self, a: int) -> float:
         """A y in [0, 1) below which ``place`` (corner + y, scaled) cannot round onto the next
         voxel's start: every rounding on the way is below 64 ulps of the box's coordinates and

@@ -150,6 +150,22 @@ def test_density_integrates_to_one_and_tent_interpolates(order):
 
 
 @pytest.mark.parametrize("order", [1, 2])
+def test_a_one_voxel_axis_is_constant_along_it(order):
+    """Mirrored at both faces, a one-voxel axis repeats its voxel forever, so (1) is constant
+    along it: the 3D density with a middle axis of one voxel is the 2D density of the other two
+    over that axis's extent, at any coordinate on it (an independent check of the folding there,
+    which the taps of a one-voxel axis reach by the general branch of ``fold``)."""
+    g2 = random_grid((4, 3), seed=5)
+    flat = ProbabilityTree.from_grid(g2, bounds=[[0.0, 2.0], [-1.0, 0.5]])
+    thin = ProbabilityTree.from_grid(g2[:, None, :], bounds=[[0.0, 2.0], [3.0, 3.25], [-1.0, 0.5]])
+    pts = np.random.default_rng(4).random((200, 2)) * [2.0, 1.5] + [0.0, -1.0]
+    want = flat.density(pts, order=order) / 0.25
+    for y in (3.0, 3.01, 3.125, 3.24):
+        got = thin.density(np.c_[pts[:, 0], np.full(200, y), pts[:, 1]], order=order)
+        np.testing.assert_allclose(got, want, rtol=1e-12)
+
+
+@pytest.mark.parametrize("order", [1, 2])
 def test_adaptive_leaves_smooth_with_the_finest_voxel(order):
     """tolerance > 0: the samples follow the *tree's* density convolved at voxel width."""
     g = np.random.default_rng(3).random((16, 12)) + 1.0
