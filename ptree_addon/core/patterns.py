@@ -12,7 +12,6 @@ a seed gives the same points on every machine and every numpy line.
 from __future__ import annotations
 
 import functools
-import functools
 import os
 
 import numpy as np

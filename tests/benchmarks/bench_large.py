@@ -1,8 +1,8 @@
 """Large volumes: what reading, building and sampling cost, in time and memory. Prints numbers.
 
-    .venv-bpy50/bin/python tests/benchmarks/bench_large.py            # everything (~4 GB peak, 30 s)
-    .venv-bpy50/bin/python tests/benchmarks/bench_large.py --n 256    # a smaller dense volume
-    .venv-bpy50/bin/python tests/benchmarks/bench_large.py --skip-dense   # the sparse part only
+    .venv-test-bpy50/bin/python tests/benchmarks/bench_large.py            # everything (~4 GB peak, 30 s)
+    .venv-test-bpy50/bin/python tests/benchmarks/bench_large.py --n 256    # a smaller dense volume
+    .venv-test-bpy50/bin/python tests/benchmarks/bench_large.py --skip-dense   # the sparse part only
 
 1. Dense: an n^3 (default 512^3) float grid of two smooth blobs with empty space
    (tests/benchmarks/volumes.py) written with ``write_vdb``, then ``read_vdb``, ``pipeline.build``
