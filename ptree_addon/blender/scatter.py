@@ -298,9 +298,40 @@ def live_slice(context):
         src = sources.resolve(context, checked(v))
         if not output.find_outputs(src.ident, "SLICE"):
             return
-        scatter(context, v, "SLICE", store=False)
+        s = sample(context, v, "SLICE")
+        write(context, s, store=False)
+        step = neighbour_layers(s)
+        # only where an event loop runs them: a timer left pending in the bpy module (4.5)
+        # stops the interpreter from exiting
+        if step is not None and not bpy.app.background:
+            bpy.app.timers.register(step, first_interval=0.0)
     except PTreeError as e:
         print(f"ptree: slice not updated: {e}")
+
+
+def neighbour_layers(s: Sampled):
+    """A timer step that restricts the tree to the voxel layers next to an axis slice's, one
+    layer a call, in the idle time between events: a slider dragged by a layer then finds its
+    plane tree made (restricting one layer of a 128^2 plane costs about 4 ms, a third of a live
+    update). None when there is nothing to make (planes at any angle, slabs: no plane trees)."""
+    samp = s.plan.sample
+    if samp.slice_axis is None or samp.slab > 0 or s.plan.values.get("plane_object"):
+        return None
+    tree = s.built.tree
+    a = pipeline.AXES.index(samp.slice_axis)
+    na = int(tree.shape[a])
+    j = min(int(float(samp.slice_position) * na), na - 1)
+    reach = 1 if int(samp.order) == 0 else 2     # the smoothed conditional mixes 2-3 layers
+    todo = [j + d for d in sorted(range(-reach, reach + 1), key=abs) if d and 0 <= j + d < na]
+
+    def step():
+        try:
+            tree.plane({a: todo.pop(0)})
+        except Exception as e:             # never into Blender's timer loop
+            print(f"ptree: neighbouring slice layer not prepared: {e}")
+            return None
+        return 0.0 if todo else None
+    return step if todo else None
 
 
 def _glyph(v):

@@ -37,6 +37,7 @@ import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ptree_addon import pipeline  # noqa: E402
+from ptree_addon.blender import scatter as service  # noqa: E402
 from ptree_addon.io import vdb  # noqa: E402
 from tests.benchmarks.native import native_group  # noqa: E402
 from tests.benchmarks.volumes import blobs  # noqa: E402
@@ -98,6 +99,29 @@ class Native:
         t = time.perf_counter() - t0
         self.got[count] = got
         return t
+
+
+class Idle:
+    """The live slice's idle-time timer steps (``scatter.neighbour_layers``), kept instead of
+    left to ``bpy.app.timers`` (which the bpy module never runs), to be run by hand where
+    Blender would run them: between two slider events."""
+
+    def __init__(self):
+        self.steps = []
+        inner = service.neighbour_layers
+
+        def keep(s):
+            step = inner(s)
+            if step is not None:
+                self.steps.append(step)
+            return None                   # nothing for bpy.app.timers
+        service.neighbour_layers = keep
+
+    def run(self):
+        for step in self.steps:
+            while step() is not None:
+                pass
+        self.steps = []
 
 
 class Steps:
@@ -186,6 +210,9 @@ def main():
     output = [o for o in bpy.data.objects if o.get("ptree_output") == "SCATTER"][0]
     steps.take()
 
+    idle = Idle()
+    n_layers = int(service.sample(bpy.context, service.scene_values(bpy.context.scene),
+                                  "SLICE").built.tree.shape[2])
     t = {}            # row -> list of seconds
     per_step = {}     # row -> {step -> list of seconds}
 
@@ -211,6 +238,15 @@ def main():
         dt = timed(lambda: setattr(p, "slice_position", float(next(positions))))
         add(row, dt, steps.take())
         per_step[row].setdefault("instancing", []).append(timed(view_layer.update))
+        # a drag by one layer: the neighbouring layers' plane trees were prepared in the idle
+        # time before it (Blender runs the live slice's timer between events; here by hand)
+        idle.run()
+        row = "live slice 10000 drag"
+        layer = (int(p.slice_position * n_layers) + 1) % n_layers
+        dt = timed(lambda: setattr(p, "slice_position", (layer + 0.5) / n_layers))
+        add(row, dt, steps.take())
+        per_step[row].setdefault("instancing", []).append(timed(view_layer.update))
+        idle.run()
 
     med = {row: statistics.median(v) for row, v in t.items()}
     steps_med = {row: {k: statistics.median(v) for k, v in d.items()}
@@ -227,7 +263,7 @@ def main():
     print()
     print(f"  {'':<44} {'ours':>8} {'native':>8} {'ratio':>6} {'w/o tree.sample':>16}")
     for row, nat in (("re-scatter 10000", 10_000), ("re-scatter 100000", 100_000),
-                     ("live slice 10000", 10_000)):
+                     ("live slice 10000", 10_000), ("live slice 10000 drag", 10_000)):
         ours, theirs = med[row], med[f"native {nat}"]
         rest = ours - steps_med[row].get("sample", 0.0)
         extra = ""
@@ -236,14 +272,16 @@ def main():
             extra = f"   (+ {ms * inst:.1f} ms glyph instancing at the redraw)"
         label = {"re-scatter 10000": "re-scatter 10^4, in the scene (operator)",
                  "re-scatter 100000": "re-scatter 10^5, in the scene (operator)",
-                 "live slice 10000": "live slice update 10^4 (slider)"}[row]
+                 "live slice 10000": "live slice update 10^4 (slider)",
+                 "live slice 10000 drag": "  the same, dragged by one layer"}[row]
         print(f"  {label:<44} {ms * ours:8.1f} {ms * theirs:8.1f} {ours / theirs:6.2f} "
               f"{rest / theirs:16.2f}{extra}")
     print(f"  (native got {native.got.get(10_000)} and {native.got.get(100_000)} points)")
     print()
     cols = STEPS + ("instancing", "other")
     print("  per step, ms (medians): " + " ".join(f"{c:>10}" for c in cols))
-    for row in ("re-scatter 10000", "re-scatter 100000", "live slice 10000"):
+    for row in ("re-scatter 10000", "re-scatter 100000", "live slice 10000",
+                "live slice 10000 drag"):
         d = steps_med[row]
         known = sum(d.get(c, 0.0) for c in STEPS)
         if row.startswith("re-scatter"):    # the operator's time holds the instancing

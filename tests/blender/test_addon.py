@@ -390,3 +390,44 @@ def test_relax_from_the_operator_says_the_density_is_approximate(scene, tmp_path
     assert "relaxed" in line and "approximately" in line
     bpy.ops.ptree.scatter_glyphs(count=600, relax=False)
     assert not scene.ptree.stat_relaxed
+
+
+@pytest.mark.parametrize("order, reach", [(0, 1), (1, 2)])
+def test_a_live_slice_prepares_its_neighbouring_layers(scene, tmp_path, order, reach):
+    """After a live update the next layers' plane trees are made in idle time (a timer, one
+    layer a call), so a slider dragged by a layer finds them: the step restricts exactly the
+    layers within reach (two for smoothing, which mixes neighbouring layers), nearest first,
+    and a slice drawn there afterwards is the same as one drawn without the prefetch."""
+    from ptree_addon.blender import scatter as service
+    volume_object(tmp_path, two_blobs())
+    bpy.ops.ptree.scatter_glyphs(count=100)
+    bpy.ops.ptree.glyph_slice(slice_axis='Z', slice_position=0.4, count=200, order=str(order))
+    s = service.sample(bpy.context, service.scene_values(scene), "SLICE")
+    tree = s.built.tree
+    na = tree.shape[2]
+    j = min(int(0.4 * na), na - 1)
+    before = set(tree._planes._planes)
+    step = service.neighbour_layers(s)
+    made = []
+    while step is not None:
+        keys = set(tree._planes._planes)
+        again = step()
+        made += sorted(set(tree._planes._planes) - keys)
+        if again is None:
+            break
+    want = [((2, j + d),) for d in sorted(range(-reach, reach + 1), key=abs) if d]
+    assert set(made) | (before & set(want)) == set(want)
+    scene.ptree.slice_position = (j + 1.5) / na          # the next layer: its tree is there
+    sl = [o for o in outputs() if o["ptree_output"] == "SLICE"][0]
+    got = positions(sl).copy()
+    pipeline.CACHE.clear()                               # and the same glyphs without it
+    scene.ptree.slice_position = (j + 1.5) / na + 1e-9
+    np.testing.assert_allclose(positions(sl), got, atol=1e-6)
+
+
+def test_no_prefetch_for_slabs(scene, tmp_path):
+    from ptree_addon.blender import scatter as service
+    volume_object(tmp_path, two_blobs())
+    bpy.ops.ptree.glyph_slice(slice_axis='Z', slice_position=0.4, count=100, slab=0.1)
+    s = service.sample(bpy.context, service.scene_values(scene), "SLICE")
+    assert service.neighbour_layers(s) is None
