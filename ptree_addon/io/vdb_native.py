@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import os
 import re
+import sys
 
 from .errors import ReadError
 from .vdb_header import KINDS
@@ -40,16 +41,17 @@ def import_openvdb():
     """Import and return the openvdb module; ``ReadError`` if there is none.
 
     Blender 4.x/5.x bundles openvdb but keeps it off ``sys.path`` until
-    ``bpy.utils.expose_bundled_modules()``; older builds ship ``pyopenvdb``. (bpy is asked only
-    to put its bundled modules on the path; no Blender data is read here.)
+    ``bpy.utils.expose_bundled_modules()``; older builds ship ``pyopenvdb``. This layer never
+    imports bpy: a process that has loaded it (the Blender layer, the batch, a bpy-wheel script)
+    is asked to put its bundled modules on the path; no Blender data is read here.
     """
-    try:
-        import bpy  # noqa: F401
-        expose = getattr(bpy.utils, "expose_bundled_modules", None)
-        if expose is not None:
+    expose = getattr(getattr(sys.modules.get("bpy"), "utils", None), "expose_bundled_modules",
+                     None)
+    if expose is not None:
+        try:
             expose()
-    except Exception:   # no bpy, or a bpy that cannot expose: try the plain imports anyway
-        pass
+        except Exception:   # a bpy that cannot expose: try the plain imports anyway
+            pass
     errors = []
     for name in ("openvdb", "pyopenvdb"):
         try:
