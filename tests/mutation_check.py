@@ -82,8 +82,8 @@ MUTATIONS = [
      "the mirrored grid repeats the wrong voxel beyond a face"),
     # smoothing by the inverse CDF of the in-voxel position, and the relax (issue 16)
     ("spread_ignores_position",
-     r"_inverse_kernel_cdf\(c, order, tt, tm, lh\)",
-     "_inverse_kernel_cdf(c * 0.0 + 0.5, order, tt, tm, lh)",
+     r"tt\[:\] = kernel_inverse_cdf\(c, order\)",
+     "tt[:] = kernel_inverse_cdf(c * 0.0 + 0.5, order)",
      "every smoothed sample goes to its voxel's centre (the kernel's median), not through the "
      "inverse CDF of its own position"),
     ("spread_from_the_voxel_corner",
@@ -91,8 +91,8 @@ MUTATIONS = [
      r"\1jj += 0.0",
      "the kernel is centred on the voxel's lower corner, not its centre"),
     ("spread_tent_sign",
-     r"np\.negative\(out, out=out, where=low_half\)",
-     "np.negative(out, out=out, where=~low_half)",
+     r"return np\.where\(low, -a, a\)",
+     "return np.where(low, a, -a)",
      "the lower half of the kernel's CDF maps to the upper side"),
     ("relax_weights_ignore_distance",
      r"out_w\.append\(\(1\.0 - dist / \(2\.0 \* rr\)\) \*\* ALPHA\)",

@@ -190,22 +190,20 @@ def spread(tree, x: np.ndarray, axes, order: int) -> None:
         return
     m = min(n_pts, _SPREAD_CHUNK)
     col, j, t, tmp = (np.empty(m) for _ in range(4))
-    low_half = np.empty(m, dtype=bool)
     for a in axes:
         low, w, n = float(box.bounds[a, 0]), float(box.width[a]), int(box.n[a])
         high = float(box.bounds[a, 1])
         top = float(np.nextafter(high, -np.inf))
         for s0 in range(0, n_pts, m):
             e = min(s0 + m, n_pts)
-            c, jj, tt, tm, lh = col[:e - s0], j[:e - s0], t[:e - s0], tmp[:e - s0], \
-                low_half[:e - s0]
+            c, jj, tt, tm = col[:e - s0], j[:e - s0], t[:e - s0], tmp[:e - s0]
             np.subtract(x[s0:e, a], low, out=c)
             c /= w                                     # voxel coordinate: voxel j is [j, j + 1)
             np.floor(c, out=jj)
             np.clip(jj, 0.0, float(n - 1), out=jj)
             c -= jj                                    # y, uniform in [0, 1) given j
             np.clip(c, 0.0, ONE_MINUS_EPSILON, out=c)
-            _inverse_kernel_cdf(c, order, tt, tm, lh)
+            tt[:] = kernel_inverse_cdf(c, order)        # monotone: keeps the strata
             np.clip(tt, -edge, edge, out=tt)
             jj += 0.5
             jj += tt
@@ -223,23 +221,6 @@ def spread(tree, x: np.ndarray, axes, order: int) -> None:
 
 
 _SPREAD_CHUNK = 1 << 14
-
-
-def _inverse_kernel_cdf(y, order: int, out, tmp, low_half) -> None:
-    """``bspline.kernel_inverse_cdf(y, order)`` into ``out`` with scratch, for order 1 and 2:
-    the tent by its square root, the quadratic by its cube root outside |t| < 1/2 and the
-    trigonometric root of the inner cubic (one Newton step) inside."""
-    np.less(y, 0.5, out=low_half)
-    np.subtract(1.0, y, out=tmp)
-    np.minimum(y, tmp, out=tmp)                       # the tail mass m, in [0, 1/2]
-    if order == 1:
-        tmp *= 2.0
-        np.sqrt(tmp, out=tmp)
-        np.subtract(1.0, tmp, out=out)                # |t| = 1 - sqrt(2 m)
-    else:
-        out[:] = kernel_inverse_cdf(tmp, 2)           # t <= 0 for the lower tail m
-        np.negative(out, out=out)                     # |t|
-    np.negative(out, out=out, where=low_half)
 
 
 def split_uniform(u0: np.ndarray, probs: np.ndarray):
