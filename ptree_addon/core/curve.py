@@ -35,7 +35,7 @@ tree (``tree.table``), without a global sort: the box's sub-boxes of one level a
 the curve and each one's cells sorted locally. Each point costs one ``searchsorted`` and 2^k
 density lookups (its cell's parts): 2.2-3.3x the descent's time with ``sobol``. Slices
 (``fixed=``, exact, order 0) get a table per voxel layer over the free axes, the last
-``PlaneTables.MAX_PLANES`` kept.
+``PLANES_KEPT`` kept (a ``restrict.PlaneCache``).
 """
 from __future__ import annotations
 
@@ -171,28 +171,11 @@ def plane_table(tree, fixed_idx: dict) -> "BoxCurveTable":
 
 
 # ------------------------------------------------------------------------------ the tables
-class PlaneTables:
-    """The curve tables of the slices asked for last (``MAX_PLANES`` of them), kept with the
-    tree; ``get`` returns None for a layer without mass."""
+PLANES_KEPT = 16      # per-layer tables kept with a tree (restrict.PlaneCache)
 
-    MAX_PLANES = 16
 
-    def __init__(self):
-        self._tables: dict = {}
-
-    def get(self, tree, fixed_idx: dict):
-        key = tuple(sorted(fixed_idx.items()))
-        table = self._tables.pop(key, None)
-        if table is None:
-            table = plane_table(tree, fixed_idx)
-            while len(self._tables) >= self.MAX_PLANES:
-                self._tables.pop(next(iter(self._tables)))
-        self._tables[key] = table          # the most recent last
-        return table if table.flat.size else None
-
-    @property
-    def nbytes(self) -> int:
-        return sum(t.nbytes for t in self._tables.values())
+def table_bytes(table) -> int:
+    return table.nbytes
 
 
 def dims(k: int) -> int:

@@ -88,14 +88,14 @@ def _plane_masses(value, rlevel, extent):
 
 
 class PlaneCache:
-    """The restricted trees of the last ``capacity`` planes of one tree, least recently used out.
+    """Per-plane results ``make({axis: voxel index})`` of one tree, the last ``capacity`` planes
+    kept, least recently used out; ``size(result)`` is what one holds in bytes. The tree keeps
+    its restricted trees here (``make`` = ``restrict``: (restricted ``Levels``, the plane's
+    marginal density)); the curve pattern its per-layer tables."""
 
-    ``get({axis: voxel index})`` gives (restricted ``Levels``, the plane's marginal density).
-    """
-
-    def __init__(self, lv: Levels, width: np.ndarray, capacity: int = PLANES_KEPT):
-        self._levels = lv
-        self._width = width
+    def __init__(self, make, capacity: int = PLANES_KEPT, size=None):
+        self._make = make
+        self._size = _levels_bytes if size is None else size
         self._capacity = capacity
         self._planes: OrderedDict = OrderedDict()
 
@@ -105,7 +105,7 @@ class PlaneCache:
         if hit is not None:
             self._planes.move_to_end(key)
             return hit
-        result = restrict(self._levels, fixed_idx, self._width)
+        result = self._make(fixed_idx)
         self._planes[key] = result
         if len(self._planes) > self._capacity:
             self._planes.popitem(last=False)
@@ -116,4 +116,8 @@ class PlaneCache:
 
     @property
     def nbytes(self) -> int:
-        return sum(lv.nbytes for lv, _ in self._planes.values())
+        return sum(self._size(r) for r in self._planes.values())
+
+
+def _levels_bytes(result) -> int:
+    return result[0].nbytes

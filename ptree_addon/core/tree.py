@@ -20,6 +20,8 @@ tables, kept and counted in ``nbytes``): nothing else of its insides.
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from . import checks
@@ -31,7 +33,7 @@ from .build import build
 from .descend import descend, lookup
 from .errors import PTreeError
 from .levels import Levels
-from .restrict import PlaneCache
+from .restrict import PlaneCache, restrict
 from .voxel_box import VoxelBox
 
 
@@ -78,7 +80,7 @@ class ProbabilityTree:
         self.tolerance = tol
         self._levels, error = build(grid, box.voxel_volume, tol, shared=shared)
         self.error = float(error)
-        self._planes = PlaneCache(self._levels, box.width)
+        self._planes = PlaneCache(functools.partial(restrict, self._levels, width=box.width))
         self._smooth_cache: dict = {}      # lookup tables of ``smooth`` (made on first use)
         return self
 
@@ -259,9 +261,10 @@ class ProbabilityTree:
         free = [a for a in range(k) if a not in fixed_idx]
         if not exact or order or not free:
             return None
-        planes = self.table("curve planes", _curve.PlaneTables)
-        table = planes.get(self, fixed_idx)
-        if table is None:
+        planes = self.table("curve planes", lambda: PlaneCache(
+            functools.partial(_curve.plane_table, self), _curve.PLANES_KEPT, _curve.table_bytes))
+        table = planes.get(fixed_idx)
+        if not table.flat.size:
             raise PTreeError(checks.zero_plane_message(f))
         u = _patterns.sobol_rows(n, _curve.dims(len(free)), seed)
         x, pdf = _curve.place(self, table, u, free, fixed_idx)
