@@ -99,7 +99,7 @@ def _main(argv=None) -> int:
     scene = bpy.context.scene
     role = "SLICE" if args.slice or values.get("plane_object") else "SCATTER"
     try:
-        _set_source(bpy, scene, args, values)
+        set_source(bpy, scene, args, values)
         for row in table.SETTINGS:            # --glyph-object NAME and the like
             if row.kind == "datablock" and isinstance(values[row.name], str):
                 values[row.name] = scatter.datablock(row, values[row.name])
@@ -210,7 +210,7 @@ def _volume_format(path: str) -> str:
     return fmt
 
 
-def _set_source(bpy, scene, args, v) -> None:
+def set_source(bpy, scene, args, v) -> None:
     """Point the settings ``v`` at the requested source (adding a volume object for a file)."""
     from ptree_addon.blender.sources import SourceError
     if args.volume and _volume_format(args.volume) != "vdb":

@@ -53,7 +53,7 @@ class FrameRunner:
         self.scene = bpy.context.scene
         v = job.table_values()
         args = Namespace(**{k: job.source.get(k) for k in ("volume", "object", "image", "stack")})
-        batch._set_source(bpy, self.scene, args, v)
+        batch.set_source(bpy, self.scene, args, v)
         for row in table.SETTINGS:
             if row.kind == "datablock" and isinstance(v[row.name], str):
                 v[row.name] = scatter.datablock(row, v[row.name])
@@ -101,7 +101,7 @@ class FrameRunner:
         t0 = time.perf_counter()
         frame = int(frame)
         res = {"frame": frame, "ok": False, "error": "", "outputs": {}, "inputs": {},
-               "glyphs": 0, "worker": f"{outputs._host()}:{os.getpid()}"}
+               "glyphs": 0, "worker": f"{outputs.host()}:{os.getpid()}"}
         cur, why = self._sample(frame)
         if cur is None:
             res["error"] = why

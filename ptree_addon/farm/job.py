@@ -15,6 +15,7 @@ import shlex
 from dataclasses import asdict, dataclass, field
 
 from .. import settings as table
+from ..cli import frame_path   # Blender's # padding (pure: workers need not import batch)
 
 # rows that say how frames are run, never what they are: outside the settings hash
 RUN_ROWS = ("frames", "out", "workers", "dask", "blender", "chunk", "retries", "redo")
@@ -41,16 +42,6 @@ def plain(values: dict) -> dict:
             v = v.name
         out[name] = v
     return out
-
-
-def frame_path(pattern: str, frame: int) -> str:
-    """As ``batch.frame_path`` (Blender's # padding); here so workers need not import batch."""
-    runs = list(re.finditer(r"#+", pattern))
-    if runs:
-        r = runs[-1]
-        return pattern[:r.start()] + f"{frame:0{len(r.group())}d}" + pattern[r.end():]
-    stem, ext = os.path.splitext(pattern)
-    return f"{stem}{frame:04d}{ext}"
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,7 @@ import socket
 TAG = ".ptree-tmp-"
 
 
-def _host() -> str:
+def host() -> str:
     return re.sub(r"[^A-Za-z0-9_.]", "_", socket.gethostname() or "host")
 
 
@@ -24,7 +24,7 @@ def temp_path(final: str, pid: int = None) -> str:
     """Where a process writes ``final`` before renaming it."""
     d, base = os.path.split(final)
     ext = os.path.splitext(base)[1]
-    return os.path.join(d, f".{base}{TAG}{_host()}-{os.getpid() if pid is None else pid}{ext}")
+    return os.path.join(d, f".{base}{TAG}{host()}-{os.getpid() if pid is None else pid}{ext}")
 
 
 def publish(temp: str, final: str) -> str:
@@ -52,7 +52,7 @@ def temps(final: str) -> list:
 
 
 def _pid(temp: str):
-    m = re.search(re.escape(TAG) + re.escape(_host()) + r"-(\d+)", os.path.basename(temp))
+    m = re.search(re.escape(TAG) + re.escape(host()) + r"-(\d+)", os.path.basename(temp))
     return int(m.group(1)) if m else None
 
 
