@@ -95,7 +95,7 @@ def _main(argv=None) -> int:
     from ptree_addon.core.errors import PTreeError
     if not hasattr(bpy.types.Scene, "ptree"):
         addon.register()
-    from ptree_addon.blender import render, scatter
+    from ptree_addon.blender import figures, render, scatter
     scene = bpy.context.scene
     role = "SLICE" if args.slice or values.get("plane_object") else "SCATTER"
     try:
@@ -110,7 +110,7 @@ def _main(argv=None) -> int:
     except PTreeError as e:
         print(f"ptree batch: error: {e}", file=sys.stderr)
         return EXIT_DATA
-    print(f"ptree batch: {obj.name}: {scatter.summary(f)}")
+    print(f"ptree batch: {obj.name}: {figures.summary(f)}")
     if frames:
         return _run_frames(bpy, scene, obj, values, frames)
     if values["render"]:

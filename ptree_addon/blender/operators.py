@@ -9,7 +9,7 @@ from bpy.props import EnumProperty, FloatProperty
 
 from .. import failures, pipeline, settings as table
 from ..core.errors import PTreeError
-from . import output, props, scatter, sources
+from . import figures, output, props, scatter, sources
 
 
 class BuildJob(threading.Thread):
@@ -98,7 +98,7 @@ class _ScatterBase:
                 setattr(self, name, value)
 
     def describe(self, v, f) -> str:
-        return scatter.summary(f)
+        return figures.summary(f)
 
     def execute(self, context):
         try:
@@ -221,8 +221,8 @@ class PTREE_OT_glyph_slice(_ScatterBase, bpy.types.Operator):
 
     def describe(self, v, f) -> str:
         if v.get("plane_object") is not None:
-            return f"slice on {v['plane_object'].name}: " + scatter.summary(f)
-        return f"slice {v['slice_axis']} = {v['slice_position']:.3f}: " + scatter.summary(f)
+            return f"slice on {v['plane_object'].name}: " + figures.summary(f)
+        return f"slice {v['slice_axis']} = {v['slice_position']:.3f}: " + figures.summary(f)
 
     def draw(self, context):
         layout = self.layout

@@ -18,6 +18,7 @@ from .. import memory, pipeline, settings as table
 from ..core.errors import PTreeError
 from . import glyphs, material, nodes, output, render, sources
 from . import follow, geometry      # plane objects and regions
+from .figures import store_figures, summary  # noqa: F401 (summary: re-exported, scripts)
 
 
 # ----------------------------------------------------------------------- settings in and out
@@ -374,37 +375,3 @@ def _estimated_error(built, samp):
                                         masses=built.bin_masses)
     except PTreeError:
         return None
-
-
-def store_figures(p, f):
-    p.stat_leaves = f["leaves"]
-    p.stat_kib = f["bytes"] / 1024.0
-    p.stat_error = f["error"]
-    p.stat_build_ms = f["build_ms"]
-    p.stat_sample_ms = f["sample_ms"]
-    p.stat_count = f["count"]
-    p.stat_cached = f["cached"]
-    p.stat_source = f["source"]
-    p.stat_est_tv = -1.0 if f.get("est_tv") is None else f["est_tv"]
-    p.stat_relaxed = bool(f.get("relaxed"))
-    c = f.get("clipped") or {"voxels": 0, "fraction": 0.0, "mass": 0.0}
-    p.stat_clipped_voxels = min(c["voxels"], 2**31 - 1)
-    p.stat_clipped_fraction = c["fraction"]
-    p.stat_clipped_mass = c["mass"]
-
-
-def clipped_text(c) -> str:
-    """What negatives CLIP dropped, for the status bar and the batch's output line."""
-    return (f"negatives clipped: {c['voxels']:,} voxels ({c['fraction']:.0%}), "
-            f"{c['mass']:.0%} of the |value| mass; Negatives: Absolute or Importance: "
-            "Contour level keeps them")
-
-
-def summary(f) -> str:
-    how = "cached tree" if f["cached"] else f"built in {f['build_ms']:.0f} ms"
-    est = "" if f.get("est_tv") is None else f"; expected distribution error {f['est_tv']:.2g}"
-    clip = f"; {clipped_text(f['clipped'])}" if f.get("clipped") else ""
-    relaxed = "; relaxed: the density is followed approximately (ptree_pdf is the density " \
-              "targeted)" if f.get("relaxed") else ""
-    return (f"{f['count']} glyphs in {f['sample_ms']:.0f} ms ({how}; {f['leaves']} leaves, "
-            f"{f['bytes'] / 2**20:.1f} MiB, tree error {f['error']:.2g}{est}){clip}{relaxed}")
