@@ -95,7 +95,7 @@ def _main(argv=None) -> int:
     from ptree_addon.core.errors import PTreeError
     if not hasattr(bpy.types.Scene, "ptree"):
         addon.register()
-    from ptree_addon.blender import figures, render, scatter
+    from ptree_addon.blender import figures, scatter
     scene = bpy.context.scene
     role = "SLICE" if args.slice or values.get("plane_object") else "SCATTER"
     try:
@@ -113,6 +113,13 @@ def _main(argv=None) -> int:
     print(f"ptree batch: {obj.name}: {figures.summary(f)}")
     if frames:
         return _run_frames(bpy, scene, obj, values, frames)
+    return _render_and_save(bpy, scene, obj, values)
+
+
+def _render_and_save(bpy, scene, obj, values) -> int:
+    """The one frame's --render picture and --out .blend, in that order."""
+    from ptree_addon.blender import render
+    from ptree_addon.core.errors import PTreeError
     if values["render"]:
         try:
             path = render.workbench(bpy.context, obj, os.path.abspath(values["render"]),

@@ -291,11 +291,26 @@ def sample(tree, importance, region: Region, index_to_world, n: int, pattern: st
     guess = float(np.prod(hi - lo)) / crop_volume
     drawn = draw_until(n, d, pattern, seed, propose, guess,
                        min_trials=0 if aligned is not None else MIN_TRIALS)
-    total = float(values.sum())
     meta = {"region": region.kind, "crop": (j0.tolist(), j1.tolist()),
             "crop_voxels": int(np.prod(j1 - j0)), "acceptance": n / max(drawn.tried, 1),
             "trials": drawn.tried}
-    if aligned is not None:
+    box = (blo, bhi) if aligned is not None else None
+    mass, occupied = _mass(values, drawn, box, j0, j1, shape, order, meta)
+    if not mass > 0:
+        raise RegionError(f"the region {region.label!r} holds no glyph density")
+    meta["mass"] = mass
+    meta["support"] = (max(occupied, 1e-12) * det, 3)
+    x = drawn.values[:, :3]
+    return x, drawn.values[:, 3] / mass / det, meta
+
+
+def _mass(values, drawn, box, j0, j1, shape, order, meta):
+    """The region's share of the density and the occupied voxels in it: exact for a ``box``
+    along the axes (a separable sum of B-spline integrals), else estimated from the draws
+    (with its relative standard error in ``meta``)."""
+    total = float(values.sum())
+    if box is not None:
+        blo, bhi = box
         W = [axis_weights(int(j0[a]), int(j1[a]), int(shape[a]), float(blo[a]), float(bhi[a]),
                           order) for a in range(3)]
         mass = float(np.einsum("ijk,i,j,k->", values, *W)) / total
@@ -309,9 +324,4 @@ def sample(tree, importance, region: Region, index_to_world, n: int, pattern: st
         meta["mass_estimated"] = True
         meta["mass_rel_stderr"] = math.sqrt(max(1.0 - mass, 0.0) / (mass * drawn.evaluated))
         occupied = float(np.count_nonzero(values)) * drawn.accepted / drawn.evaluated
-    if not mass > 0:
-        raise RegionError(f"the region {region.label!r} holds no glyph density")
-    meta["mass"] = mass
-    meta["support"] = (max(occupied, 1e-12) * det, 3)
-    x = drawn.values[:, :3]
-    return x, drawn.values[:, 3] / mass / det, meta
+    return mass, occupied

@@ -215,6 +215,7 @@ def leaf_ids(lv: Levels, j: np.ndarray):
     return block, bits, lid
 
 
+# long: the descent's hot leaf step; a split would pass it all its in-place scratch buffers
 def _place(lv: Levels, j, u, box, axes, work: _Work, x, pdf, at: int = 0) -> None:
     """Positions and densities (``pdf`` None: none) at the end of a walk: every sample as if in
     a voxel leaf (one gather per table for all the placed axes at once), then the samples in

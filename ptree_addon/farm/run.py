@@ -136,8 +136,13 @@ def _run(args, values, frames, out, err) -> int:
     setup, overheads = _dispatch(job, todo, values, slots, on_result, out)
     progress.close()
     outputs.clear_temps(finals)
-    wall = time.perf_counter() - t0
-    ran = progress.done + progress.failed
+    return _report(frames, failed, progress.done + progress.failed,
+                   time.perf_counter() - t0, setup, overheads, out, err)
+
+
+def _report(frames, failed, ran, wall, setup, overheads, out, err) -> int:
+    """The run's closing lines (frames a minute, start-up and task overheads, the failures);
+    exit 1 if any frame failed."""
     extra = f"; worker start-up {sum(setup) / len(setup):.2f} s each ({len(setup)})" \
         if setup else ""
     if overheads:

@@ -212,6 +212,7 @@ def _series(pydicom, path: str):
     return folder, _geometry(chosen, folder, notes), notes
 
 
+# long: the series' geometry checks in order, each refusal naming the slices it saw
 def _geometry(sl, folder, notes):
     first = sl[0]
     for s in sl[1:]:

@@ -85,6 +85,7 @@ def inspect(path) -> dict:
             "axes": "x, y, z: RAS+ (right, anterior, superior)"}
 
 
+# long: one file's checks in the order a damaged file meets them, then its z slabs read
 def read_nifti(path, *, frame: Optional[int] = None, downsample: int = 1,
                budget: Optional[int] = None) -> Grid:
     """The image (or volume ``frame`` of a 4D image) as a ``Grid`` in the file's world space.

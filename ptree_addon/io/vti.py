@@ -296,6 +296,7 @@ def inspect(path) -> dict:
             "axes": "x, y, z: the image's own axes (Direction)"}
 
 
+# long: one file's checks in the order a damaged file meets them, then its data decoded
 def read_vti(path, array: Optional[str] = None, *, downsample: int = 1,
              budget: Optional[int] = None, frame: Optional[int] = None) -> Grid:
     """One array of a ``.vti`` file as a ``Grid`` (see the module's notes). Every failure
