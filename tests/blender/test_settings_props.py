@@ -85,3 +85,62 @@ def test_out_of_range_operator_argument_is_refused_not_clamped():
     with pytest.raises(RuntimeError, match="count must be >= 1"):
         bpy.ops.ptree.scatter_glyphs(count=0)
     assert len(bpy.data.objects) == n
+
+
+def test_panel_settings_missing_from_the_operators_are_only_the_ui_only_ones():
+    # generated properties, not rows: a panel setting a script cannot pass fails here
+    group = _rna_names(bpy.types.Scene.bl_rna.properties["ptree"].fixed_type)
+    ops = _rna_names(bpy.ops.ptree.scatter_glyphs.get_rna_type()) \
+        | _rna_names(bpy.ops.ptree.glyph_slice.get_rna_type())
+    panel_rows = {s.name for s in table.SETTINGS} & group
+    assert panel_rows - ops == {"slice_live"}
+
+
+class _Recording(dict):
+    """Settings that note every name read from them."""
+    def __init__(self, *a, **k):
+        super().__init__(*a, **k)
+        self.read = set()
+
+    def __getitem__(self, name):
+        self.read.add(name)
+        return super().__getitem__(name)
+
+    def get(self, name, default=None):
+        self.read.add(name)
+        return super().get(name, default)
+
+
+def _sources(tmp_path):
+    """A scene with one source of each kind: kind -> how to point the panel at it."""
+    from tests.blender.test_addon import two_blobs, volume_object
+    from tests.io.test_image import write_png
+    obj = volume_object(tmp_path, two_blobs(12), name="Rec")
+    img = bpy.data.images.new("rec", 8, 6)
+    stack = tmp_path / "stack"
+    stack.mkdir()
+    for z in range(3):
+        write_png(stack / f"s{z:02d}.png", np.full((8, 6, 4), 0.25 * (z + 1)))
+    return obj, {"VOLUME": {}, "IMAGE": {"image": img}, "STACK": {"stack_folder": str(stack)},
+                 "FILE": {"file_path": obj.data.filepath}}
+
+
+@pytest.mark.parametrize("kind", table.SOURCES)
+def test_a_source_reads_only_build_settings(kind, tmp_path):
+    # what a source's reader is given must be in the tree-cache key, or a change to it would
+    # silently reuse a stale tree; the memory budget only refuses (it never changes the grid)
+    from ptree_addon.blender import scatter, sources
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    pipeline.CACHE.clear()
+    obj, given = _sources(tmp_path)
+    bpy.context.view_layer.objects.active = obj
+    v = _Recording(scatter.scene_values(bpy.context.scene), source=kind, **given[kind])
+    src = sources.resolve(bpy.context, v)
+    v.read.clear()
+    grid = src.read()
+    assert grid.values.size > 0
+    key_names = {name for name, _ in table.cache_key(kind, v)[1:]}
+    assert key_names == {s.name for s in table.build_rows(kind)}
+    assert "downsample" in v.read, "the recording saw nothing: read() no longer reads v"
+    outside = v.read - key_names - {"budget"}
+    assert not outside, f"{kind} read() uses settings outside the cache key: {sorted(outside)}"

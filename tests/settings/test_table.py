@@ -139,3 +139,22 @@ def test_cli_refuses_out_of_range_values(argv, match, capsys):
             if argv[0] != "--voxel-size" else batch.main(["--stack", "/nonexistent"] + argv)
     assert e.value.code == batch.EXIT_ARGS
     assert match in capsys.readouterr().err
+
+
+# the only panel rows that are not operator arguments: each is UI state, not a scatter input.
+# A row given operator=False by mistake (so scripts cannot pass it) fails here.
+UI_ONLY = {"slice_live"}
+
+
+def test_panel_rows_that_are_no_operator_argument_are_exactly_the_ui_only_ones():
+    assert {s.name for s in table.SETTINGS if s.panel and not s.operator} == UI_ONLY
+
+
+def test_the_tables_choices_are_the_fields_modes():
+    # the fields check their modes against tuples of their own (fields is below the table):
+    # the same identifiers, so a choice added to a row is not refused by the fields (and the
+    # fields' order is kept: their refusals list it)
+    from ptree_addon import fields
+    assert set(table.BY_NAME["negatives"].choices) == set(fields.NEGATIVES)
+    assert table.BY_NAME["orient"].choices == fields.ORIENT
+    assert table.BY_NAME["importance"].choices == fields.IMPORTANCE
