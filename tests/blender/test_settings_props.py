@@ -144,3 +144,24 @@ def test_a_source_reads_only_build_settings(kind, tmp_path):
     assert "downsample" in v.read, "the recording saw nothing: read() no longer reads v"
     outside = v.read - key_names - {"budget"}
     assert not outside, f"{kind} read() uses settings outside the cache key: {sorted(outside)}"
+
+
+def test_glyph_slice_axis_and_position_are_aliases(tmp_path):
+    # the names the slice operator was first specified with (README scripts may use them)
+    from tests.blender.test_addon import outputs, positions, two_blobs, volume_object
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    pipeline.CACHE.clear()
+    volume_object(tmp_path, two_blobs(16), name="Alias")
+    p = bpy.context.scene.ptree
+
+    def slice_glyphs(**kw):
+        p.slice_axis, p.slice_position = "Z", 0.5        # the panel's own slice, not asked for
+        assert bpy.ops.ptree.glyph_slice(count=300, **kw) == {'FINISHED'}
+        (obj,) = outputs()
+        assert (p.slice_axis, round(p.slice_position, 6)) == ("X", 0.3)   # what was done
+        return positions(obj)
+
+    named = slice_glyphs(slice_axis="X", slice_position=0.3)
+    alias = slice_glyphs(axis="X", position=0.3)
+    assert len(named) == 300
+    np.testing.assert_array_equal(alias, named)
