@@ -1,8 +1,8 @@
 """Every scatter setting, once: the table the panel, the operators, the batch CLI, the pipeline's
 settings records and the tree-cache key are all generated from.
 
-Pure Python (no bpy, no numpy at import): ``blender/props.py`` turns rows into bpy properties,
-``batch.py`` into argparse options, ``pipeline`` into frozen records with validation, and
+Pure Python (no bpy, no numpy of its own): ``blender/props.py`` turns rows into bpy properties,
+``cli.py`` into argparse options, ``pipeline`` into frozen records with validation, and
 ``cache_key`` keeps every build-relevant setting in the key by construction. Adding a setting is
 one row here plus the code that uses it.
 

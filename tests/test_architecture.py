@@ -8,7 +8,8 @@ draws, and the size rules of issue 10.
   ``failures.py``, ``convergence.py``, ``plane_slice.py``, ``regions.py`` and the rest of
   ``farm/``; a new module is pure unless it is added to the list.
 - **core imports numpy only** (and the standard library, and core itself); ``io/`` and
-  ``fields/`` import of ours only ``core.errors`` and ``memory``.
+  ``fields/`` import of ours only ``core.errors`` and ``memory``; the settings side
+  (``settings``, ``setting_row``, ``cli``, ``cache``, ``memory``) imports no numpy itself.
 - **No private use across modules**: ``module._name`` or ``from module import _name`` of
   another module of ours (a package's submodules may read their own package's ``__init__``
   tunables, e.g. ``fields._SLAB``).
@@ -153,6 +154,15 @@ def test_io_and_fields_import_of_ours_only_core_errors_and_memory(layer):
             if module not in allowed:
                 bad.append(f"{_rel(path)}:{node.lineno} imports {module} {names or ''}")
     assert not bad, f"{layer} reaches up:\n" + "\n".join(bad)
+
+
+def test_the_settings_side_imports_no_numpy_of_its_own():
+    # the table, its rows, the CLI and the caches are plain Python (docs/DESIGN.md's table)
+    bad = [f"{rel}:{node.lineno}" for rel in ("settings.py", "setting_row.py", "cli.py",
+                                               "cache.py", "memory.py")
+           for module, _, node in _imports(_dotted(ROOT / rel))
+           if module.partition(".")[0] == "numpy"]
+    assert not bad, "numpy imported by: " + ", ".join(bad)
 
 
 # -------------------------------------------------------------------------- private names
