@@ -95,11 +95,11 @@ def _main(argv=None) -> int:
     from ptree_addon.core.errors import PTreeError
     if not hasattr(bpy.types.Scene, "ptree"):
         addon.register()
-    from ptree_addon.blender import render, scatter
+    from ptree_addon.blender import figures, scatter
     scene = bpy.context.scene
     role = "SLICE" if args.slice or values.get("plane_object") else "SCATTER"
     try:
-        _set_source(bpy, scene, args, values)
+        set_source(bpy, scene, args, values)
         for row in table.SETTINGS:            # --glyph-object NAME and the like
             if row.kind == "datablock" and isinstance(values[row.name], str):
                 values[row.name] = scatter.datablock(row, values[row.name])
@@ -110,9 +110,16 @@ def _main(argv=None) -> int:
     except PTreeError as e:
         print(f"ptree batch: error: {e}", file=sys.stderr)
         return EXIT_DATA
-    print(f"ptree batch: {obj.name}: {scatter.summary(f)}")
+    print(f"ptree batch: {obj.name}: {figures.summary(f)}")
     if frames:
         return _run_frames(bpy, scene, obj, values, frames)
+    return _render_and_save(bpy, scene, obj, values)
+
+
+def _render_and_save(bpy, scene, obj, values) -> int:
+    """The one frame's --render picture and --out .blend, in that order."""
+    from ptree_addon.blender import render
+    from ptree_addon.core.errors import PTreeError
     if values["render"]:
         try:
             path = render.workbench(bpy.context, obj, os.path.abspath(values["render"]),
@@ -210,7 +217,7 @@ def _volume_format(path: str) -> str:
     return fmt
 
 
-def _set_source(bpy, scene, args, v) -> None:
+def set_source(bpy, scene, args, v) -> None:
     """Point the settings ``v`` at the requested source (adding a volume object for a file)."""
     from ptree_addon.blender.sources import SourceError
     if args.volume and _volume_format(args.volume) != "vdb":
