@@ -9,7 +9,8 @@ one row here plus the code that uses it.
 A row's ``kind`` says how it is stored: ``int``, ``float``, ``bool``, ``str``, ``path`` (a file or
 folder), ``vector`` (``size`` floats), ``enum`` (``items`` of (identifier, label, description);
 ``cast=int`` stores identifiers like "0" in Blender and gives ints to the pipeline) and
-``datablock`` (a pointer in the panel, a datablock *name* for operators and the CLI).
+``datablock`` (a pointer in the panel, a datablock *name* for operators and the CLI; ``datablock``
+names the kind: IMAGE, OBJECT or MATERIAL).
 """
 from __future__ import annotations
 
@@ -201,6 +202,9 @@ SETTINGS: tuple = (
             min=0.0, max=1.0, subtype="FACTOR"),
     Setting("align_axis", "glyph", "enum", "Z", "Align axis",
             "The glyph's own axis that points along the orientation", items=AXIS_ITEMS),
+    Setting("glyph_material", "glyph", "datablock", None, "Material", "The glyphs' material "
+            "(empty = the add-on's \"PTree Glyph Value\": viridis by value); changing it "
+            "recolours the output at once", datablock="MATERIAL", cli=("--material",)),
     # -- slice: glyphs on a plane or slab by unification
     Setting("slice_axis", "slice", "enum", "Z", "Axis",
             "The volume's own axis the plane is normal to", items=SLICE_AXIS_ITEMS,

@@ -197,6 +197,7 @@ class PTREE_PT_glyph(_Sidebar, bpy.types.Panel):
             col.prop(p, "align_axis")
         col.prop(p, "scale_by")
         col.prop(p, "scale_by_value")
+        col.prop(p, "glyph_material")
         layout.operator("ptree.add_legend", icon='COLOR')
 
 

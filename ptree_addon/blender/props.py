@@ -28,9 +28,15 @@ def _poll_placing(self, obj):
     return not obj.get("ptree_output") and obj.type != 'VOLUME'
 
 
+def _poll_material(self, mat):
+    # not the legend's own ink, paper and bar materials
+    return not mat.get("ptree_legend")
+
+
 _POLLS = {"image_object": _poll_mesh, "glyph_object": _poll_glyph,
+          "glyph_material": _poll_material,
           "plane_object": _poll_placing, "region_object": _poll_placing}
-_ID_TYPES = {"IMAGE": "Image", "OBJECT": "Object"}
+_ID_TYPES = {"IMAGE": "Image", "OBJECT": "Object", "MATERIAL": "Material"}
 
 
 def _limits(s, hard: bool) -> dict:
@@ -122,12 +128,20 @@ def _size_edited(self, context):
     scatter.live_look(context)
 
 
+def _auto_size(self, context):
+    # Auto size back on: every output gets its own auto size again at once
+    from . import scatter
+    scatter.auto_size_on(context)
+
+
 def _update(s):
     if s.group == "slice" and s.name != "slice_live":
         return _live_slice
     if s.name == "glyph_size":
         return _size_edited
-    if s.group == "glyph" and s.name != "glyph_size_auto":
+    if s.name == "glyph_size_auto":
+        return _auto_size
+    if s.group == "glyph":
         return _live_look
     return None
 

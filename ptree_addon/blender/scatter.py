@@ -21,7 +21,7 @@ from . import follow, geometry      # plane objects and regions
 
 
 # ----------------------------------------------------------------------- settings in and out
-_COLLECTIONS = {"IMAGE": "images", "OBJECT": "objects"}
+_COLLECTIONS = {"IMAGE": "images", "OBJECT": "objects", "MATERIAL": "materials"}
 
 
 def datablock(s, name: str):
@@ -208,6 +208,7 @@ class Sampled:
     built: "pipeline.GridTree"
     points: "pipeline.Scatter"
     cached: bool
+    auto_size: float = None       # the glyph size Auto size gives this output
 
 
 def sample(context, v: dict, role: str = "SCATTER", volume_object=None,
@@ -220,10 +221,12 @@ def sample(context, v: dict, role: str = "SCATTER", volume_object=None,
     M = _placement(pl, built)
     sc = pipeline.scatter(built, pl.sample, index_to_world=M,
                           **geometry.inputs(context, pl.role, pl.values))
+    # always computed (a count of a layer at most): an output keeps its own auto size, so the
+    # panel's one Size never carries a slice's size onto the volume scatter (live_look)
+    auto = float(pipeline.auto_glyph_size(built, pl.sample, M, sc.meta.get("support")))
     if pl.values["glyph_size_auto"]:
-        pl.values["glyph_size"] = float(pipeline.auto_glyph_size(built, pl.sample, M,
-                                                                 sc.meta.get("support")))
-    return Sampled(pl, built, sc, cached)
+        pl.values["glyph_size"] = auto
+    return Sampled(pl, built, sc, cached, auto)
 
 
 def write(context, s: Sampled, store: bool = True):
@@ -232,7 +235,7 @@ def write(context, s: Sampled, store: bool = True):
     written back to the panel when ``store``."""
     pl, built, sc = s.plan, s.built, s.points
     glyph_obj = _glyph(pl.values)
-    mat = material.ensure_material()
+    mat = _material(pl.values)
     t0 = time.perf_counter()
     obj = output.write(context, pl.source, pl.role, sc,
                        configure=lambda o: _apply_glyph_inputs(o, pl.values, glyph_obj, mat),
@@ -242,6 +245,8 @@ def write(context, s: Sampled, store: bool = True):
                    cached=s.cached, write_ms=1000.0 * (time.perf_counter() - t0),
                    source=pl.source.ident, est_tv=_estimated_error(built, pl.sample),
                    relaxed=bool(sc.meta.get("relaxed")), values=pl.values)
+    if s.auto_size is not None:
+        obj[AUTO_SIZE_PROP] = s.auto_size
     _remember(obj, pl)
     follow.remember(obj, pl)
     # the source's box, so a picture frames the whole volume (render.framing)
@@ -253,6 +258,7 @@ def write(context, s: Sampled, store: bool = True):
 
 
 ANIMATE_PROP = "ptree_animate"
+AUTO_SIZE_PROP = "ptree_auto_size"      # the output's own auto glyph size (scatter.write)
 VALUES_PROP = "ptree_values"
 
 
@@ -273,8 +279,10 @@ def scatter(context, v: dict, role: str = "SCATTER", store: bool = True, volume_
 
 
 def live_look(context):
-    """Glyph settings (shape, size, align axis, scale by value) changed in the panel: set them
-    on the existing output's modifier at once, without re-sampling. Errors go to the console."""
+    """Glyph settings (shape, size, align axis, scale by value, material) changed in the
+    panel: set them on the existing outputs' modifiers at once, without re-sampling. With Auto
+    size on, each output keeps its own auto size (a slice's is not the volume scatter's).
+    Errors go to the console."""
     if STORING:
         return
     try:
@@ -285,9 +293,35 @@ def live_look(context):
             return
         glyph_obj = _glyph(v)
         for obj in objs:
-            _apply_glyph_inputs(obj, v, glyph_obj, None)
+            _apply_glyph_inputs(obj, _own_size(obj, v), glyph_obj, _material(v))
     except PTreeError as e:
         print(f"ptree: glyphs not updated: {e}")
+
+
+def _own_size(obj, v: dict) -> dict:
+    """``v`` with the glyph size this output gets: its own auto size while Auto size is on."""
+    auto = obj.get(AUTO_SIZE_PROP)
+    if v["glyph_size_auto"] and auto is not None:
+        return dict(v, glyph_size=float(auto))
+    return v
+
+
+def auto_size_on(context):
+    """Auto size turned on in the panel: every output gets its own auto size at once, and the
+    panel's Size shows the volume scatter's (else the slice's)."""
+    if STORING or not context.scene.ptree.glyph_size_auto:
+        return
+    try:
+        src = sources.resolve(context, checked(scene_values(context.scene)))
+        objs = sorted(output.find_outputs(src.ident),
+                      key=lambda o: o.get("ptree_output") != "SCATTER")
+    except PTreeError as e:
+        print(f"ptree: glyphs not updated: {e}")
+        return
+    sizes = [o[AUTO_SIZE_PROP] for o in objs if o.get(AUTO_SIZE_PROP) is not None]
+    if sizes:
+        store_values(context.scene, {"glyph_size": float(sizes[0])})
+    live_look(context)
 
 
 def live_slice(context):
@@ -343,18 +377,24 @@ def _glyph(v):
     return glyphs.ensure_glyph(v["glyph"])
 
 
+def _material(v):
+    """The glyphs' material: the Material setting, else the add-on's viridis one."""
+    return v.get("glyph_material") or material.ensure_material()
+
+
 def _apply_glyph_inputs(obj, v, glyph_obj, mat):
     """Set modifier inputs the panel changed since they were last applied, so tweaks made on
     the modifier itself survive a re-scatter."""
     glyph = v["glyph"] if v["glyph"] != "OBJECT" else f"OBJECT:{glyph_obj.name_full}"
     now = {"glyph": glyph, "size": round(float(v["glyph_size"]), 7),
-           "scale_by_value": round(float(v["scale_by_value"]), 7), "align_axis": v["align_axis"]}
+           "scale_by_value": round(float(v["scale_by_value"]), 7), "align_axis": v["align_axis"],
+           "material": mat.name_full if mat is not None else ""}
     last = obj.get("ptree_glyph_inputs")
     last = dict(last) if last is not None else {}
     changed = {k for k in now if last.get(k) != now[k]}
     nodes.attach_modifier(
         obj, glyph=glyph_obj if "glyph" in changed or not last else None,
-        material=mat if not last else None,
+        material=mat if "material" in changed or not last else None,
         size=v["glyph_size"] if "size" in changed else None,
         scale_by_value=v["scale_by_value"] if "scale_by_value" in changed else None,
         align_axis=v["align_axis"] if "align_axis" in changed else None)

@@ -67,3 +67,73 @@ def test_panel_size_reaches_the_modifier_without_resampling(scene, tmp_path):
     # and the explicit size holds on the next scatter with another count
     bpy.ops.ptree.scatter_glyphs(count=900)
     assert _size(outputs()[0]) == pytest.approx(0.37)
+
+
+def _by_role():
+    return {o["ptree_output"]: o for o in outputs()}
+
+
+def test_a_slice_does_not_resize_the_volume_scatter(scene, tmp_path):
+    volume_object(tmp_path, two_blobs(), voxel=0.1)
+    assert bpy.ops.ptree.scatter_glyphs(count=2000) == {'FINISHED'}
+    assert bpy.ops.ptree.glyph_slice(slice_axis="Z", slice_position=0.3) == {'FINISHED'}
+    out = _by_role()
+    s_scatter, s_slice = _size(out["SCATTER"]), _size(out["SLICE"])
+    assert s_scatter != pytest.approx(s_slice, rel=0.05)    # a plane's spacing is not a volume's
+    p = bpy.context.scene.ptree
+    assert p.glyph_size_auto and p.glyph_size == pytest.approx(s_slice)   # the panel: the slice
+    p0 = positions(out["SCATTER"]).copy()
+    p.align_axis = "X"                    # a live-look change: each output keeps its own size
+    assert _size(out["SCATTER"]) == pytest.approx(s_scatter)
+    assert _size(out["SLICE"]) == pytest.approx(s_slice)
+    assert np.array_equal(positions(out["SCATTER"]), p0)
+    p.glyph = "CONE"
+    assert _size(out["SCATTER"]) == pytest.approx(s_scatter)
+    # an explicit size is one size for every output ...
+    p.glyph_size = 0.123
+    assert not p.glyph_size_auto
+    assert _size(out["SCATTER"]) == pytest.approx(0.123)
+    assert _size(out["SLICE"]) == pytest.approx(0.123)
+    # ... and Auto size back on restores each output's own at once, without re-sampling
+    p.glyph_size_auto = True
+    assert _size(out["SCATTER"]) == pytest.approx(s_scatter)
+    assert _size(out["SLICE"]) == pytest.approx(s_slice)
+    assert p.glyph_size == pytest.approx(s_scatter)          # the panel shows the scatter's
+    assert p.glyph_size_auto                                  # showing it kept Auto on
+    assert np.array_equal(positions(out["SCATTER"]), p0)
+
+
+def test_auto_size_on_restores_an_output_made_with_an_explicit_size(scene, tmp_path):
+    volume_object(tmp_path, two_blobs(), voxel=0.1)
+    bpy.ops.ptree.scatter_glyphs(count=500, glyph_size=0.4)     # explicit: Auto off
+    obj = outputs()[0]
+    p = bpy.context.scene.ptree
+    assert not p.glyph_size_auto and _size(obj) == pytest.approx(0.4)
+    auto = obj["ptree_auto_size"]                  # its auto size was kept all the same
+    assert 0 < auto != pytest.approx(0.4)
+    p.glyph_size_auto = True
+    assert _size(obj) == pytest.approx(auto)
+
+
+def test_panel_material_recolours_the_output_at_once(scene, tmp_path):
+    from ptree_addon.blender import material, nodes
+    volume_object(tmp_path, two_blobs(), voxel=0.1)
+    bpy.ops.ptree.scatter_glyphs(count=300)
+    obj = outputs()[0]
+    mod = obj.modifiers[nodes.MODIFIER_NAME]
+    assert nodes.get_modifier_input(mod, "Material") == material.ensure_material()  # default
+    p0, mesh = positions(obj).copy(), obj.data.name
+    mine = bpy.data.materials.new("Mine")
+    p = bpy.context.scene.ptree
+    p.glyph_material = mine
+    assert nodes.get_modifier_input(mod, "Material") == mine
+    assert obj.data.name == mesh and np.array_equal(positions(obj), p0)    # not re-sampled
+    bpy.ops.ptree.scatter_glyphs(count=400)            # kept by the next scatter
+    assert nodes.get_modifier_input(mod, "Material") == mine
+    p.glyph_material = None                            # empty: the add-on's viridis again
+    assert nodes.get_modifier_input(mod, "Material") == material.ensure_material()
+    # and from a script, by name
+    bpy.ops.ptree.scatter_glyphs(count=400, glyph_material="Mine")
+    assert nodes.get_modifier_input(mod, "Material") == mine
+    with pytest.raises(RuntimeError, match="glyph_material: no material named 'Nope'"):
+        bpy.ops.ptree.scatter_glyphs(count=400, glyph_material="Nope")
