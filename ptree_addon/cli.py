@@ -144,6 +144,16 @@ def cli_values(args) -> dict:
         v["region"] = "OBJECT"                # --region-object NAME: inside its box
     if args.slice:
         v["slice_axis"], v["slice_position"] = args.slice
+    if (args.slice or v.get("plane_object")) and (args.region is not None or v["region_object"]):
+        given = "--region" if args.region is not None else "--region-object"
+        cut = "--slice" if args.slice else "--plane-object"
+        raise table.SettingsError(
+            f"{given} restricts the volume scatter, not a slice: a slice ({cut}) already lies "
+            f"where its plane cuts the volume; drop {given}, or drop {cut} to scatter inside "
+            "the region")
+    if v["render"] and not v["render"].lower().endswith(".png"):
+        raise table.SettingsError(f"--render writes a PNG picture: give a file name ending in "
+                                  f".png, got {v['render']!r}")
     if (args.slice or v.get("plane_object")) and args.scale_by_value is None:
         v["scale_by_value"] = 0.0             # a slice's glyphs all one size: readable
     if v["legend"] and not v["render"]:

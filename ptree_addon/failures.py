@@ -35,7 +35,8 @@ def failure_text(e: BaseException, doing: str = "") -> str:
 
 def unwritable(path: str, option: str, need: int = 0) -> str:
     """Why ``path`` (given as ``option``) cannot be written, or "" when it can: the folder must
-    exist and take a new file, an existing file must be writable, and the disk must have
+    exist and take a new file, an existing file must be a regular one (never a device or a fifo:
+    saving renames over it) and writable, and the disk must have
     ``need`` bytes free. Checked by creating (and removing) a file beside it."""
     if not path:
         return ""
@@ -43,6 +44,9 @@ def unwritable(path: str, option: str, need: int = 0) -> str:
     folder = os.path.dirname(full)
     if os.path.isdir(full):
         return f"{option} {path!r} is a folder; give a file name"
+    if os.path.exists(full) and not os.path.isfile(full):
+        return (f"{option} {path!r} exists and is not a regular file (a device, a fifo or a "
+                "socket); give the name of a new or an ordinary file")
     if not os.path.isdir(folder):
         return f"{option} {path!r}: the folder {folder!r} does not exist; create it first"
     if os.path.exists(full) and not os.access(full, os.W_OK):

@@ -194,7 +194,8 @@ SETTINGS: tuple = (
             "Size the glyphs from their spacing (the volume or plane they fill over the count), "
             "so they read at any scale; off: the Size below", cli=None),  # CLI: auto unless --size
     Setting("glyph_size", "glyph", "float", 0.05, "Size", "Glyph size in world units (setting "
-            "it turns Auto size off)", min=0.0, soft_max=1.0, subtype="DISTANCE", precision=4,
+            "it turns Auto size off)", min=0.0, min_exclusive=True, soft_min=1e-6, soft_max=1.0,
+            subtype="DISTANCE", precision=4,
             cli=("--size", "--glyph-size")),
     Setting("scale_by_value", "glyph", "float", 1.0, "Scale by value",
             "How much the size follows the Scale by attribute (0 = all glyphs the same size; "

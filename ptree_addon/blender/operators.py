@@ -213,6 +213,12 @@ class PTREE_OT_glyph_slice(_ScatterBase, bpy.types.Operator):
 
     def values(self, context) -> dict:
         v = scatter.operator_values(self, context)
+        given = self.properties.is_property_set
+        if (given("region") and v["region"] != "VOLUME") or \
+                (given("region_object") and v["region_object"] is not None):
+            raise table.SettingsError("region restricts the volume scatter, not a slice: a "
+                                      "slice already lies where its plane cuts the volume; "
+                                      "give no region to glyph_slice")
         for alias, name in (("axis", "slice_axis"), ("position", "slice_position")):
             if self.properties.is_property_set(alias) \
                     and not self.properties.is_property_set(name):

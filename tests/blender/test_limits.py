@@ -46,6 +46,7 @@ def _objects():
     (dict(budget=-1.0), "budget must be >= 0, got -1.0"),
     (dict(count=20000, budget=0.001), "20,000 glyphs need about 11.6 MiB"),
     (dict(downsample=65), "downsample must be >= 1 and <= 64, got 65"),
+    (dict(glyph_size=0.0), "glyph_size must be > 0, got 0.0"),
 ])
 def test_operator_refuses_out_of_range_arguments(volume, kw, match):
     before = _objects()
@@ -136,3 +137,13 @@ def test_operator_reports_out_of_memory_in_the_status_bar(volume, monkeypatch):
     with pytest.raises(RuntimeError, match=r"out of memory \(Unable to allocate 3 GiB\)"):
         bpy.ops.ptree.scatter_glyphs(count=100)
     assert _objects() == before
+
+
+@pytest.mark.parametrize("kw", [dict(region="CAMERA"), dict(region_object="plume")])
+def test_a_slice_refuses_a_region_it_would_ignore(volume, kw):
+    before = _objects()
+    with pytest.raises(RuntimeError, match="region restricts the volume scatter, not a slice"):
+        bpy.ops.ptree.glyph_slice(slice_axis="Z", slice_position=0.5, **kw)
+    assert _objects() == before
+    assert bpy.ops.ptree.glyph_slice(slice_axis="Z", slice_position=0.5,
+                                     region="VOLUME") == {'FINISHED'}

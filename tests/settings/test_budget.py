@@ -119,6 +119,51 @@ def test_an_output_that_is_a_folder_or_too_big_for_the_disk(tmp_path, vdb_file, 
     assert not list(tmp_path.glob(".ptree_write_check_*"))       # the probe is removed
 
 
+def test_an_output_that_is_a_fifo_is_refused(tmp_path, vdb_file, capsys):
+    import os
+    fifo = tmp_path / "pipe.blend"
+    os.mkfifo(fifo)                       # never a /dev file: saving renames over the target
+    for opt in ("--out", "--render"):
+        target = str(fifo) if opt == "--out" else str(tmp_path / "pic.png")
+        if opt == "--render":
+            os.mkfifo(target)
+        code, err = _refused(["--volume", vdb_file, opt, target], capsys)
+        assert code == batch.EXIT_DATA, err
+        assert f"{opt} {target!r} exists and is not a regular file (a device, a fifo" in err
+        assert err.count("\n") == 1 and "Traceback" not in err
+    # an existing regular file is still fine to replace
+    ordinary = tmp_path / "old.blend"
+    ordinary.write_bytes(b"")
+    assert failures.unwritable(str(ordinary), "--out") == ""
+
+
+# ------------------------------------------------------------ values the batch would ignore
+@pytest.mark.parametrize("argv, match", [
+    (["--slice", "Z=0.4", "--region", "CAMERA"],
+     "--region restricts the volume scatter, not a slice: a slice (--slice) already lies"),
+    (["--slice", "Z=0.4", "--region-object", "Box"],
+     "--region-object restricts the volume scatter, not a slice: a slice (--slice)"),
+    (["--plane-object", "Plane", "--region", "OBJECT", "--region-object", "Box"],
+     "drop --region, or drop --plane-object to scatter inside the region"),
+    (["--size", "0"], "glyph_size must be > 0, got 0.0"),
+    (["--size", "-0.1"], "glyph_size must be > 0, got -0.1"),
+    (["--render", "x.jpg"], "--render writes a PNG picture: give a file name ending in .png, "
+     "got 'x.jpg'"),
+])
+def test_cli_refuses_values_it_would_ignore_or_that_show_nothing(vdb_file, capsys, argv, match):
+    code, err = _refused(["--volume", vdb_file] + argv, capsys)
+    assert code == batch.EXIT_ARGS and match in err, err
+    assert "Traceback" not in err
+
+
+def test_cli_still_takes_a_region_without_a_slice_and_a_png(vdb_file, capsys):
+    from ptree_addon import cli
+    args = cli.parser().parse_args(["--volume", vdb_file, "--region", "CAMERA", "--render",
+                                    "pic.PNG", "--size", "1e-4"])
+    v = cli.cli_values(args)
+    assert v["region"] == "CAMERA" and v["glyph_size"] == 1e-4 and not v["glyph_size_auto"]
+
+
 # ----------------------------------------------------------------------- grids and the budget
 def test_grid_refusal_names_the_budget_setting_and_the_downsample_that_fits():
     with pytest.raises(BudgetError) as e:
