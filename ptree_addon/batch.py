@@ -27,8 +27,8 @@ def _import_addon():
 _import_addon()
 from ptree_addon import settings as table  # noqa: E402
 # the command line itself, generated from the settings table (re-exported: batch.parser(), ...)
-from ptree_addon.cli import (EXIT_ARGS, EXIT_DATA, EXIT_OK, cli_values,  # noqa: E402,F401
-                             frame_path, parse_frames, parser)
+from ptree_addon.cli import (EXIT_ARGS, EXIT_DATA, EXIT_OK, cli_text,  # noqa: E402,F401
+                             cli_values, frame_path, parse_frames, parser)
 
 
 def _argv(argv):
@@ -48,7 +48,7 @@ def main(argv=None) -> int:
     try:
         return _main(argv)
     except PTreeError as e:
-        print(f"ptree batch: error: {e}", file=sys.stderr)
+        print(f"ptree batch: error: {cli_text(e)}", file=sys.stderr)
     except failures.EXPECTED_BATCH as e:
         print(f"ptree batch: error: {failures.failure_text(e)}", file=sys.stderr)
     return EXIT_DATA
@@ -108,7 +108,7 @@ def _main(argv=None) -> int:
             scene.frame_set(frames[0])
         obj, f = scatter.scatter(bpy.context, values, role)
     except PTreeError as e:
-        print(f"ptree batch: error: {e}", file=sys.stderr)
+        print(f"ptree batch: error: {cli_text(e)}", file=sys.stderr)
         return EXIT_DATA
     print(f"ptree batch: {obj.name}: {scatter.summary(f)}")
     if frames:
@@ -120,7 +120,7 @@ def _main(argv=None) -> int:
                                     engine=values["engine"], view=values["view"],
                                     legend=values["legend"])
         except PTreeError as e:
-            print(f"ptree batch: error: {e}", file=sys.stderr)
+            print(f"ptree batch: error: {cli_text(e)}", file=sys.stderr)
             return EXIT_DATA
         print(f"ptree batch: rendered {path}")
     if values["out"]:

@@ -174,6 +174,18 @@ def cli_values(args) -> dict:
     return v
 
 
+# a refusal written for scripts (keyword arguments) as the CLI's flags say it
+_CLI_FORMS = (("negatives='ABS' or 'CLIP'", "--negatives ABS or CLIP"),)
+
+
+def cli_text(e) -> str:
+    """An error's message with the script-argument forms it names as CLI flags."""
+    text = str(e)
+    for script, flag in _CLI_FORMS:
+        text = text.replace(script, flag)
+    return text
+
+
 def parse_frames(text: str) -> list:
     """``A-B[:STEP]`` (or one frame ``A``) as the list of frames, in order; several such parts
     separated by commas (``1-4,9,20-25``, as Flamenco's chunks are written; Blender's ``A..B``

@@ -57,6 +57,16 @@ def test_batch_line_reports_what_clip_dropped(tmp_path, em_map):
         r.stderr[-2000:]
 
 
+def test_batch_negatives_error_names_the_cli_flag(tmp_path, em_map):
+    path, _ = em_map
+    r = batch(["--volume", path, "--count", "50", "--orient", "NONE", "--negatives", "ERROR"],
+              tmp_path)
+    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr[-2000:]
+    err = r.stderr.strip().splitlines()[-1]
+    assert err.startswith("ptree batch: error: ") and "negative entries" in err, err
+    assert "use --negatives ABS or CLIP" in err and "negatives='ABS'" not in err, err
+
+
 def _volume(path):
     bpy.ops.wm.read_factory_settings(use_empty=True)
     pipeline.CACHE.clear()
