@@ -74,6 +74,73 @@ def slice_():
     assert len(sl.data.vertices) == 200 and np.ptp(positions(sl)[:, 2]) == 0.0
 
 
+def _size(obj):
+    # the installed extension's own nodes module (bl_ext.user_default.ptree_addon...)
+    nodes = next(m for n, m in sys.modules.items() if n.endswith("ptree_addon.blender.nodes"))
+    mod = next(m for m in obj.modifiers if m.type == 'NODES')
+    return nodes.modifier_inputs(mod)["Size"]
+
+
+def _centre():
+    vol = bpy.data.objects["plume"]
+    return np.array(vol.matrix_world.translation) + np.mean(
+        [list(c) for c in vol.bound_box], axis=0)
+
+
+def auto_size():
+    assert bpy.ops.ptree.scatter_glyphs(count=5000, orient="VECTOR") == {'FINISHED'}
+    p, sc, sl = bpy.context.scene.ptree, outputs("SCATTER")[0], outputs("SLICE")[0]
+    extent = max(bpy.data.objects["plume"].dimensions)
+    assert p.glyph_size_auto and extent / 200 <= _size(sc) <= extent / 20, (_size(sc), extent)
+    assert abs(_size(sl) / _size(sc) - 1) > 0.05, (_size(sl), _size(sc))   # two sizes
+    assert abs(_size(sc) / sc["ptree_auto_size"] - 1) < 1e-6
+    assert abs(_size(sl) / sl["ptree_auto_size"] - 1) < 1e-6
+    p.align_axis = "X"      # live look: each output keeps its own size (the panel shows one)
+    assert abs(_size(sc) - sc["ptree_auto_size"]) < 1e-7, (_size(sc), _size(sl))
+    assert abs(_size(sl) - sl["ptree_auto_size"]) < 1e-7, (_size(sc), _size(sl))
+    p.glyph_size = 0.2
+    assert not p.glyph_size_auto and abs(_size(sc) - 0.2) < 1e-7
+    p.glyph_size_auto = True                # back on: each output's own at once
+    assert abs(_size(sc) - sc["ptree_auto_size"]) < 1e-7
+    assert abs(_size(sl) - sl["ptree_auto_size"]) < 1e-7
+    p.align_axis = 'Z'
+
+
+def plane_slice():
+    c = _centre()
+    tilt = bpy.data.objects.new("Tilt", None)
+    bpy.context.scene.collection.objects.link(tilt)
+    tilt.location, tilt.rotation_euler = c, (np.radians(30), 0.0, 0.0)
+    bpy.context.view_layer.update()
+    assert bpy.ops.ptree.glyph_slice(plane_object="Tilt", count=300) == {'FINISHED'}
+    sl = outputs("SLICE")[0]
+    n = np.array(tilt.matrix_world.to_3x3().col[2])
+    d = (positions(sl) - np.array(tilt.matrix_world.translation)) @ n
+    assert len(d) == 300 and np.abs(d).max() < 1e-4 * max(bpy.data.objects["plume"].dimensions)
+    bpy.context.scene.ptree.plane_object = None
+
+
+def region():
+    c = _centre()
+    bpy.ops.mesh.primitive_cube_add(size=1.0, location=tuple(c))
+    box = bpy.context.active_object
+    box.name = "Box"
+    bpy.context.view_layer.objects.active = bpy.data.objects["plume"]
+    assert bpy.ops.ptree.scatter_glyphs(count=400, region_object="Box") == {'FINISHED'}
+    p = positions(outputs("SCATTER")[0])
+    assert len(p) == 400 and np.all(np.abs(p - c) <= 0.5 + 1e-5), p.min(0)
+    bpy.context.scene.ptree.region = 'VOLUME'
+
+
+def legend_contour():
+    assert bpy.ops.ptree.add_legend() == {'FINISHED'}
+    assert any(o.get("ptree_legend") for o in bpy.data.objects)
+    assert bpy.ops.ptree.scatter_glyphs(count=300, importance="CONTOUR",
+                                        contour_sigma=1.0) == {'FINISHED'}
+    assert len(outputs("SCATTER")[0].data.vertices) == 300
+    bpy.context.scene.ptree.importance = 'VALUE'
+
+
 def save_reopen():
     p = {o.name: positions(o).copy() for o in outputs()}
     path = os.path.join(OUT, "real.blend")
@@ -107,7 +174,9 @@ def bad_file():
 
 
 for name, fn in (("install", install), ("scatter", scatter), ("slice", slice_),
-                 ("save_reopen", save_reopen), ("bad_file", bad_file)):
+                 ("auto_size", auto_size), ("plane_slice", plane_slice), ("region", region),
+                 ("legend_contour", legend_contour), ("save_reopen", save_reopen),
+                 ("bad_file", bad_file)):
     check(name, fn)
 try:
     bpy.ops.extensions.package_uninstall(repo_index=bpy.context.preferences.extensions.repos

@@ -169,7 +169,8 @@ def test_extension_in_real_blender(work):
     r = blender(["-b", "--factory-startup", "-P", "tests/blender/realblender_addon_check.py",
                  "--", z, str(d / "plume.vdb"), str(d)])
     assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-2000:]
-    for name in ("install", "scatter", "slice", "save_reopen", "bad_file"):
+    for name in ("install", "scatter", "slice", "auto_size", "plane_slice", "region",
+                 "legend_contour", "save_reopen", "bad_file"):
         assert f"PASS {name}" in r.stdout
 
 
