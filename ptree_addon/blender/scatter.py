@@ -235,7 +235,7 @@ def write(context, s: Sampled, store: bool = True):
     written back to the panel when ``store``."""
     pl, built, sc = s.plan, s.built, s.points
     glyph_obj = _glyph(pl.values)
-    mat = _material(pl.values)
+    mat = pl.values["glyph_material"] = _material(pl.values)     # the panel shows the one used
     t0 = time.perf_counter()
     obj = output.write(context, pl.source, pl.role, sc,
                        configure=lambda o: _apply_glyph_inputs(o, pl.values, glyph_obj, mat),

@@ -1,5 +1,6 @@
 """Make docs/panel.png in a real Blender 5.2 window (Xvfb): the plume, a scatter and a slice with
-the panel's defaults (Auto size), the sidebar on the Glyphs tab. Run by hand:
+the panel's defaults (5000 glyphs each, Auto size), the sidebar on the Glyphs tab; the ready
+file gives each output's auto size. Run by hand:
 
     REAL_BLENDER_DISPLAY=57 ../shared/tools/real-blender gui-start -P tests/blender/realblender_panel_shot.py
     (then dismiss the splash and click the Glyphs tab with `real-blender xdo`, and `real-blender shot`)
@@ -36,12 +37,15 @@ def act():
                 bpy.context.view_layer.objects.active = obj
                 for o in bpy.data.objects:
                     o.select_set(o == obj)
-                print(bpy.ops.ptree.scatter_glyphs(count=5000))
-                print(bpy.ops.ptree.glyph_slice(slice_axis='Z', slice_position=0.4, count=3000))
+                print(bpy.ops.ptree.scatter_glyphs())           # the defaults: 5000 glyphs
+                print(bpy.ops.ptree.glyph_slice(slice_axis='Z', slice_position=0.4))
                 main = [r for r in area.regions if r.type == 'WINDOW'][0]
                 with bpy.context.temp_override(window=win, area=area, region=main):
                     bpy.ops.view3d.view_selected()
-    open("/tmp/ptree_panel_shot_ready", "w").write("ok")
+    sizes = {o.name: round(o["ptree_auto_size"], 4) for o in bpy.data.objects
+             if o.get("ptree_output")}
+    open("/tmp/ptree_panel_shot_ready", "w").write(f"ok {sizes} "
+                                                   f"{max(bpy.data.objects['plume'].dimensions)}")
     return None
 
 bpy.app.timers.register(setup, first_interval=0.5)

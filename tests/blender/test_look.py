@@ -122,6 +122,7 @@ def test_panel_material_recolours_the_output_at_once(scene, tmp_path):
     obj = outputs()[0]
     mod = obj.modifiers[nodes.MODIFIER_NAME]
     assert nodes.get_modifier_input(mod, "Material") == material.ensure_material()  # default
+    assert bpy.context.scene.ptree.glyph_material == material.ensure_material()   # shown
     p0, mesh = positions(obj).copy(), obj.data.name
     mine = bpy.data.materials.new("Mine")
     p = bpy.context.scene.ptree
@@ -132,6 +133,8 @@ def test_panel_material_recolours_the_output_at_once(scene, tmp_path):
     assert nodes.get_modifier_input(mod, "Material") == mine
     p.glyph_material = None                            # empty: the add-on's viridis again
     assert nodes.get_modifier_input(mod, "Material") == material.ensure_material()
+    bpy.ops.ptree.scatter_glyphs(count=400)            # and the panel names it again
+    assert p.glyph_material == material.ensure_material()
     # and from a script, by name
     bpy.ops.ptree.scatter_glyphs(count=400, glyph_material="Mine")
     assert nodes.get_modifier_input(mod, "Material") == mine
