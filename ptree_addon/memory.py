@@ -4,22 +4,29 @@ Pure Python (no numpy, no bpy at import): ``settings.check`` refuses a count who
 not fit, with the figure and the count that fits; the readers and ``pipeline.build`` refuse a
 grid over the same budget (``io.grid.check_budget``).
 
-Bytes per glyph, measured with bpy 5.0.1 on 2 x 10^6 glyphs (tracemalloc for the sampler, RSS
-for Blender; orders 0-2, gradient orientation, the costliest):
+Bytes per glyph: peak RSS (``/usr/bin/time -f %M``) of ``python -m ptree_addon.batch --volume
+blend_examples/plume.vdb --count 1000000`` (bpy 5.0.1 wheel, 2 cores) minus the same command at
+10^3 glyphs, over 10^6 (a small volume, so the grid and the tree do not count):
 
-* positions and attributes the scatter returns (float32 position, value, pdf, direction and
-  scale, and the float64 index points): 60;
-* the sampling buffers besides them (the uniform points, the tree descent, the gradient
-  interpolation): 370 at the peak (``pipeline.scatter`` peaked at 421 in all);
-* the points mesh with its four attributes and the evaluated instances: 180 (157-210 kept after
-  the scatter); while a re-scatter replaces an output, the old mesh is still there.
+* sampling and the points mesh: 105 (order 0 and 2 alike; 97 with --orient VECTOR);
+* saving the .blend (--out): 159 in all (157 at 4 x 10^6: linear);
+* where the glyphs are drawn: the depsgraph's evaluated instances 215 more (measured by
+  iterating ``evaluated_depsgraph_get().object_instances``), and a Workbench ``--render`` at
+  320x240 (software GL, whose buffers are in RSS) 986-994 in all, with or without --out.
+
+The figures below are those with about 25% margin: a batch without a picture needs
+``BYTES_PER_GLYPH``; glyphs drawn (a viewport: the panel and scripts with a window; --render)
+``DRAWN_BYTES_PER_GLYPH``. An earlier estimate of 610 for both was 4x high for the first and
+short for the second.
 """
 from __future__ import annotations
 
 GIB = 1 << 30
 
-GLYPH_BYTES = {"sampling buffers": 370, "positions and attributes": 60, "points mesh": 180}
-BYTES_PER_GLYPH = sum(GLYPH_BYTES.values())
+GLYPH_BYTES = {"sampling and the points mesh": 135, "saving the .blend": 65}
+DRAWN_GLYPH_BYTES = {"evaluated instances": 270, "drawing them": 780}
+BYTES_PER_GLYPH = sum(GLYPH_BYTES.values())                                   # 200
+DRAWN_BYTES_PER_GLYPH = BYTES_PER_GLYPH + sum(DRAWN_GLYPH_BYTES.values())     # 1435
 
 SETTING = "--budget / Budget in the panel"
 FIX = f"raise {SETTING}"
@@ -47,19 +54,26 @@ def size_text(n: float) -> str:
     return f"{n / 1024:.3g} KiB"
 
 
-def glyphs_that_fit(gib) -> int:
-    return budget_bytes(gib) // BYTES_PER_GLYPH
+def bytes_per_glyph(drawn: bool = False) -> int:
+    return DRAWN_BYTES_PER_GLYPH if drawn else BYTES_PER_GLYPH
 
 
-def count_refusal(count: int, gib, candidates: int = 1) -> str:
+def glyphs_that_fit(gib, drawn: bool = False) -> int:
+    return budget_bytes(gib) // bytes_per_glyph(drawn)
+
+
+def count_refusal(count: int, gib, candidates: int = 1, drawn: bool = False) -> str:
     """Why ``count`` glyphs do not fit the budget, or "" when they do; ``candidates`` points
-    are drawn per glyph (the relax draws 3)."""
-    need = int(count) * candidates * BYTES_PER_GLYPH
+    are drawn per glyph (the relax draws 3); ``drawn``: the glyphs are shown in a viewport or
+    rendered (their instances cost far more than the points)."""
+    each = bytes_per_glyph(drawn)
+    need = int(count) * candidates * each
     if need <= budget_bytes(gib):
         return ""
-    parts = ", ".join(f"{what} {b}" for what, b in GLYPH_BYTES.items())
-    each = f" (the relax draws {candidates} a glyph)" if candidates > 1 else ""
-    return (f"{int(count):,} glyphs need about {size_text(need)} ({BYTES_PER_GLYPH} bytes each"
-            f"{each}: {parts}), over the memory budget of {describe(gib)}; "
-            f"{glyphs_that_fit(gib) // candidates:,} fit: lower the count, or {FIX}")
-
+    rows = dict(GLYPH_BYTES, **(DRAWN_GLYPH_BYTES if drawn else {}))
+    parts = ", ".join(f"{what} {b}" for what, b in rows.items())
+    relax = f" (the relax draws {candidates} a glyph)" if candidates > 1 else ""
+    shown = ", drawn in a viewport or a render" if drawn else ""
+    return (f"{int(count):,} glyphs need about {size_text(need)} ({each} bytes each{shown}"
+            f"{relax}: {parts}), over the memory budget of {describe(gib)}; "
+            f"{glyphs_that_fit(gib, drawn) // candidates:,} fit: lower the count, or {FIX}")

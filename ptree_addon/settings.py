@@ -291,9 +291,11 @@ def defaults(rows=SETTINGS) -> dict:
     return {s.name: s.default for s in rows}
 
 
-def check(values: dict, rows=None) -> dict:
+def check(values: dict, rows=None, drawn=None) -> dict:
     """``values`` (name -> pipeline value) validated row by row, plus the checks that need two
-    settings; returns the canonical values. Unknown names are refused."""
+    settings; returns the canonical values. Unknown names are refused. ``drawn``: the glyphs
+    will be shown in a viewport or rendered (their memory per glyph is far more); None = when
+    a ``render`` is asked."""
     unknown = set(values) - set(BY_NAME)
     if unknown:
         raise SettingsError(f"unknown setting(s) {sorted(unknown)}; known: {sorted(BY_NAME)}")
@@ -306,7 +308,8 @@ def check(values: dict, rows=None) -> dict:
                             "they would flicker: turn relax off for an animation or --frames")
     if "count" in out and "budget" in out:       # refused before any work, with what fits
         refusal = memory.count_refusal(out["count"], out["budget"],
-                                       RELAX_CANDIDATES if out.get("relax") else 1)
+                                       RELAX_CANDIDATES if out.get("relax") else 1,
+                                       bool(out.get("render")) if drawn is None else drawn)
         if refusal:
             raise SettingsError(refusal)
     return out

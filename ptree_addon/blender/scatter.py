@@ -112,9 +112,12 @@ def values_from_json(text: str) -> dict:
 
 
 def checked(v: dict) -> dict:
-    """``v`` validated against the table (refused with the limit, never clamped)."""
+    """``v`` validated against the table (refused with the limit, never clamped). The glyphs
+    count as drawn (memory.DRAWN_BYTES_PER_GLYPH) where a window shows them or a render is
+    asked."""
     plain = {k: x for k, x in v.items() if table.BY_NAME[k].kind != "datablock"}
-    return dict(v, **table.check(plain))
+    drawn = bool(v.get("render")) or not bpy.app.background
+    return dict(v, **table.check(plain, drawn=drawn))
 
 
 def build_settings(v: dict) -> "pipeline.BuildSettings":

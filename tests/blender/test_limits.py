@@ -44,7 +44,8 @@ def _objects():
     (dict(iso_width=-1.0, importance="ISOSURFACE"), "iso_width must be > 0, got -1.0"),
     (dict(gamma=0.0), "gamma must be > 0"),
     (dict(budget=-1.0), "budget must be >= 0, got -1.0"),
-    (dict(count=20000, budget=0.001), "20,000 glyphs need about 11.6 MiB"),
+    # the bpy wheel has no window: the glyphs are not drawn (200 bytes each, memory.py)
+    (dict(count=20000, budget=0.001), r"20,000 glyphs need about 3.81 MiB \(200 bytes each:"),
     (dict(downsample=65), "downsample must be >= 1 and <= 64, got 65"),
     (dict(glyph_size=0.0), "glyph_size must be > 0, got 0.0"),
 ])

@@ -61,6 +61,20 @@ def test_a_count_over_the_budget_is_refused_with_the_figure_and_what_fits():
     assert "raise --budget / Budget in the panel" in msg
 
 
+def test_drawn_glyphs_cost_what_was_measured_for_a_render():
+    # memory.py: 159 bytes a glyph measured for the batch with --out, 994 for --render (10^6)
+    assert 159 * 1.2 <= memory.BYTES_PER_GLYPH <= 159 * 1.5
+    assert 994 * 1.2 <= memory.DRAWN_BYTES_PER_GLYPH <= 994 * 1.5
+    fits = (2 * GIB) // memory.DRAWN_BYTES_PER_GLYPH
+    table.check({"count": fits, "budget": 2.0, "render": "x.png"})
+    table.check({"count": fits + 1, "budget": 2.0})                  # not drawn: fits
+    for v, kw in (({"render": "x.png"}, {}), ({}, {"drawn": True})):
+        with pytest.raises(table.SettingsError) as e:
+            table.check(dict(v, count=fits + 1, budget=2.0), **kw)
+        assert "drawn in a viewport or a render" in str(e.value)
+        assert f"; {fits:,} fit" in str(e.value) and "evaluated instances 270" in str(e.value)
+
+
 def test_the_relax_counts_its_three_candidates_a_glyph():
     fits = (2 * GIB) // memory.BYTES_PER_GLYPH // 3
     table.check({"count": fits, "budget": 2.0, "relax": True})
@@ -85,7 +99,9 @@ def test_cli_count_over_the_budget_exits_2_before_any_work(vdb_file, capsys):
 @pytest.mark.parametrize("argv, match", [
     (["--iso-width", "-1"], "iso_width must be > 0, got -1.0"),
     (["--budget", "-0.5"], "budget must be >= 0, got -0.5"),
-    (["--count", "100", "--budget", "0.00001"], "100 glyphs need about 59.6 KiB"),
+    (["--count", "100", "--budget", "0.00001"], "100 glyphs need about 19.5 KiB"),
+    (["--count", "100", "--budget", "0.0001", "--render", "x.png"],
+     "100 glyphs need about 122 KiB (1250 bytes each, drawn in a viewport or a render"),
     (["--count", "2.5"], "expected a whole number"), (["--count", "100x"], "got '100x'"),
 ])
 def test_cli_refusals_exit_2_with_the_limit(vdb_file, capsys, argv, match):
