@@ -248,6 +248,8 @@ class PTREE_PT_region(_Sidebar, bpy.types.Panel):
                 col.label(text="The scene has no active camera", icon='ERROR')
             col.prop(p, "region_near")
             col.prop(p, "region_far")
+        if p.region != "VOLUME":
+            col.label(text="For Scatter glyphs: a slice is not restricted", icon='INFO')
 
 
 class PTREE_PT_figures(_Sidebar, bpy.types.Panel):
