@@ -9,7 +9,8 @@ one row here plus the code that uses it.
 A row's ``kind`` says how it is stored: ``int``, ``float``, ``bool``, ``str``, ``path`` (a file or
 folder), ``vector`` (``size`` floats), ``enum`` (``items`` of (identifier, label, description);
 ``cast=int`` stores identifiers like "0" in Blender and gives ints to the pipeline) and
-``datablock`` (a pointer in the panel, a datablock *name* for operators and the CLI).
+``datablock`` (a pointer in the panel, a datablock *name* for operators and the CLI; ``datablock``
+names the kind: IMAGE, OBJECT or MATERIAL).
 """
 from __future__ import annotations
 
@@ -193,7 +194,8 @@ SETTINGS: tuple = (
             "Size the glyphs from their spacing (the volume or plane they fill over the count), "
             "so they read at any scale; off: the Size below", cli=None),  # CLI: auto unless --size
     Setting("glyph_size", "glyph", "float", 0.05, "Size", "Glyph size in world units (setting "
-            "it turns Auto size off)", min=0.0, soft_max=1.0, subtype="DISTANCE", precision=4,
+            "it turns Auto size off)", min=0.0, min_exclusive=True, soft_min=1e-6, soft_max=1.0,
+            subtype="DISTANCE", precision=4,
             cli=("--size", "--glyph-size")),
     Setting("scale_by_value", "glyph", "float", 1.0, "Scale by value",
             "How much the size follows the Scale by attribute (0 = all glyphs the same size; "
@@ -201,6 +203,9 @@ SETTINGS: tuple = (
             min=0.0, max=1.0, subtype="FACTOR"),
     Setting("align_axis", "glyph", "enum", "Z", "Align axis",
             "The glyph's own axis that points along the orientation", items=AXIS_ITEMS),
+    Setting("glyph_material", "glyph", "datablock", None, "Material", "The glyphs' material "
+            "(empty = the add-on's \"PTree Glyph Value\": viridis by value); changing it "
+            "recolours the output at once", datablock="MATERIAL", cli=("--material",)),
     # -- slice: glyphs on a plane or slab by unification
     Setting("slice_axis", "slice", "enum", "Z", "Axis",
             "The volume's own axis the plane is normal to", items=SLICE_AXIS_ITEMS,
@@ -286,9 +291,11 @@ def defaults(rows=SETTINGS) -> dict:
     return {s.name: s.default for s in rows}
 
 
-def check(values: dict, rows=None) -> dict:
+def check(values: dict, rows=None, drawn=None) -> dict:
     """``values`` (name -> pipeline value) validated row by row, plus the checks that need two
-    settings; returns the canonical values. Unknown names are refused."""
+    settings; returns the canonical values. Unknown names are refused. ``drawn``: the glyphs
+    will be shown in a viewport or rendered (their memory per glyph is far more); None = when
+    a ``render`` is asked."""
     unknown = set(values) - set(BY_NAME)
     if unknown:
         raise SettingsError(f"unknown setting(s) {sorted(unknown)}; known: {sorted(BY_NAME)}")
@@ -301,7 +308,8 @@ def check(values: dict, rows=None) -> dict:
                             "they would flicker: turn relax off for an animation or --frames")
     if "count" in out and "budget" in out:       # refused before any work, with what fits
         refusal = memory.count_refusal(out["count"], out["budget"],
-                                       RELAX_CANDIDATES if out.get("relax") else 1)
+                                       RELAX_CANDIDATES if out.get("relax") else 1,
+                                       bool(out.get("render")) if drawn is None else drawn)
         if refusal:
             raise SettingsError(refusal)
     return out

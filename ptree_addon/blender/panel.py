@@ -197,6 +197,7 @@ class PTREE_PT_glyph(_Sidebar, bpy.types.Panel):
             col.prop(p, "align_axis")
         col.prop(p, "scale_by")
         col.prop(p, "scale_by_value")
+        col.prop(p, "glyph_material")
         layout.operator("ptree.add_legend", icon='COLOR')
 
 
@@ -247,6 +248,8 @@ class PTREE_PT_region(_Sidebar, bpy.types.Panel):
                 col.label(text="The scene has no active camera", icon='ERROR')
             col.prop(p, "region_near")
             col.prop(p, "region_far")
+        if p.region != "VOLUME":
+            col.label(text="For Scatter glyphs: a slice is not restricted", icon='INFO')
 
 
 class PTREE_PT_figures(_Sidebar, bpy.types.Panel):

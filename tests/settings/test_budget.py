@@ -61,6 +61,20 @@ def test_a_count_over_the_budget_is_refused_with_the_figure_and_what_fits():
     assert "raise --budget / Budget in the panel" in msg
 
 
+def test_drawn_glyphs_cost_what_was_measured_for_a_render():
+    # memory.py: 159 bytes a glyph measured for the batch with --out, 994 for --render (10^6)
+    assert 159 * 1.2 <= memory.BYTES_PER_GLYPH <= 159 * 1.5
+    assert 994 * 1.2 <= memory.DRAWN_BYTES_PER_GLYPH <= 994 * 1.5
+    fits = (2 * GIB) // memory.DRAWN_BYTES_PER_GLYPH
+    table.check({"count": fits, "budget": 2.0, "render": "x.png"})
+    table.check({"count": fits + 1, "budget": 2.0})                  # not drawn: fits
+    for v, kw in (({"render": "x.png"}, {}), ({}, {"drawn": True})):
+        with pytest.raises(table.SettingsError) as e:
+            table.check(dict(v, count=fits + 1, budget=2.0), **kw)
+        assert "drawn in a viewport or a render" in str(e.value)
+        assert f"; {fits:,} fit" in str(e.value) and "evaluated instances 270" in str(e.value)
+
+
 def test_the_relax_counts_its_three_candidates_a_glyph():
     fits = (2 * GIB) // memory.BYTES_PER_GLYPH // 3
     table.check({"count": fits, "budget": 2.0, "relax": True})
@@ -85,7 +99,9 @@ def test_cli_count_over_the_budget_exits_2_before_any_work(vdb_file, capsys):
 @pytest.mark.parametrize("argv, match", [
     (["--iso-width", "-1"], "iso_width must be > 0, got -1.0"),
     (["--budget", "-0.5"], "budget must be >= 0, got -0.5"),
-    (["--count", "100", "--budget", "0.00001"], "100 glyphs need about 59.6 KiB"),
+    (["--count", "100", "--budget", "0.00001"], "100 glyphs need about 19.5 KiB"),
+    (["--count", "100", "--budget", "0.0001", "--render", "x.png"],
+     "100 glyphs need about 122 KiB (1250 bytes each, drawn in a viewport or a render"),
     (["--count", "2.5"], "expected a whole number"), (["--count", "100x"], "got '100x'"),
 ])
 def test_cli_refusals_exit_2_with_the_limit(vdb_file, capsys, argv, match):
@@ -117,6 +133,51 @@ def test_an_output_that_is_a_folder_or_too_big_for_the_disk(tmp_path, vdb_file, 
     assert "free, the file needs about" in msg
     assert failures.unwritable(str(tmp_path / "x.blend"), "--out", need=1) == ""
     assert not list(tmp_path.glob(".ptree_write_check_*"))       # the probe is removed
+
+
+def test_an_output_that_is_a_fifo_is_refused(tmp_path, vdb_file, capsys):
+    import os
+    fifo = tmp_path / "pipe.blend"
+    os.mkfifo(fifo)                       # never a /dev file: saving renames over the target
+    for opt in ("--out", "--render"):
+        target = str(fifo) if opt == "--out" else str(tmp_path / "pic.png")
+        if opt == "--render":
+            os.mkfifo(target)
+        code, err = _refused(["--volume", vdb_file, opt, target], capsys)
+        assert code == batch.EXIT_DATA, err
+        assert f"{opt} {target!r} exists and is not a regular file (a device, a fifo" in err
+        assert err.count("\n") == 1 and "Traceback" not in err
+    # an existing regular file is still fine to replace
+    ordinary = tmp_path / "old.blend"
+    ordinary.write_bytes(b"")
+    assert failures.unwritable(str(ordinary), "--out") == ""
+
+
+# ------------------------------------------------------------ values the batch would ignore
+@pytest.mark.parametrize("argv, match", [
+    (["--slice", "Z=0.4", "--region", "CAMERA"],
+     "--region restricts the volume scatter, not a slice: a slice (--slice) already lies"),
+    (["--slice", "Z=0.4", "--region-object", "Box"],
+     "--region-object restricts the volume scatter, not a slice: a slice (--slice)"),
+    (["--plane-object", "Plane", "--region", "OBJECT", "--region-object", "Box"],
+     "drop --region, or drop --plane-object to scatter inside the region"),
+    (["--size", "0"], "glyph_size must be > 0, got 0.0"),
+    (["--size", "-0.1"], "glyph_size must be > 0, got -0.1"),
+    (["--render", "x.jpg"], "--render writes a PNG picture: give a file name ending in .png, "
+     "got 'x.jpg'"),
+])
+def test_cli_refuses_values_it_would_ignore_or_that_show_nothing(vdb_file, capsys, argv, match):
+    code, err = _refused(["--volume", vdb_file] + argv, capsys)
+    assert code == batch.EXIT_ARGS and match in err, err
+    assert "Traceback" not in err
+
+
+def test_cli_still_takes_a_region_without_a_slice_and_a_png(vdb_file, capsys):
+    from ptree_addon import cli
+    args = cli.parser().parse_args(["--volume", vdb_file, "--region", "CAMERA", "--render",
+                                    "pic.PNG", "--size", "1e-4"])
+    v = cli.cli_values(args)
+    assert v["region"] == "CAMERA" and v["glyph_size"] == 1e-4 and not v["glyph_size_auto"]
 
 
 # ----------------------------------------------------------------------- grids and the budget
