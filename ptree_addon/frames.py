@@ -4,20 +4,40 @@ A reader returns only a frame's active box, and the tree splits that box at its 
 a simulation's smoke grows, every split plane moves and every glyph with it. Padding each frame
 to the smallest dyadic block (aligned to a power of two in the file's own index space) that
 holds its box makes the splits those of one global lattice: a frame's tree differs from the
-last one's only where the density did. Zero padding costs the tree nothing (it collapses).
+last one's only where the density did. Zero padding costs the tree's leaves nothing (it
+collapses), but the padded grid is dense: its memory is checked against the budget before the
+padding is made (``anchored(..., budget=)``).
+
+The add-on reads every frame of an animated volume this way (``blender/sources.py``, when the
+``animate`` setting is on: the panel's *Follow the timeline*, the batch's ``--frames``, the
+farm's frames); a scatter that does not animate reads the active box only, as before.
 """
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import Optional
 
 import numpy as np
 
-from .io.grid import Grid
+from .core.errors import PTreeError
+from .io.errors import BudgetError
+from .io.grid import Grid, check_budget
 
 
 def dyadic_block(lo: int, hi: int) -> tuple:
-    """The smallest [start, start + size) with size a power of two and start a multiple of
-    size that holds the voxels lo .. hi (inclusive)."""
+    """The smallest [start, start + size) with size a power of two that holds the voxels
+    lo .. hi (inclusive), with start a multiple of size; or, for a box that holds both -1 and 0
+    (which no such block does), the block [-s, s) with s a power of two: its midpoint split is
+    at 0 and its halves are blocks of the first kind, so its split planes are still those of
+    the one lattice (every plane at a multiple of a power of two)."""
+    lo, hi = int(lo), int(hi)
+    if hi < lo:
+        raise PTreeError(f"dyadic_block: empty range {lo} .. {hi}")
+    if lo < 0 <= hi:
+        s = 1
+        while s < max(-lo, hi + 1):
+            s *= 2
+        return -s, 2 * s
     size = 1
     while True:
         start = (lo // size) * size
@@ -26,18 +46,44 @@ def dyadic_block(lo: int, hi: int) -> tuple:
         size *= 2
 
 
-def anchored(grid: Grid) -> Grid:
-    """``grid`` padded with zeros to the dyadic block of its active box in the file's index
-    space (``meta['bbox_min']``, ``bbox_max``, in units of the downsampled voxel); the same grid
-    where the reader gives no box."""
+def padded_shape(grid: Grid) -> Optional[tuple]:
+    """The shape ``anchored`` pads ``grid`` to, or None where it leaves the grid as it is."""
+    box = _blocks(grid)
+    return None if box is None else tuple(size for _, size, _ in box)
+
+
+def _blocks(grid: Grid):
     lo, hi = grid.meta.get("bbox_min"), grid.meta.get("bbox_max")
-    if lo is None or hi is None or grid.values.ndim != 3:
-        return grid
+    if lo is None or hi is None or np.ndim(grid.values) != 3:
+        return None
     f = int(grid.meta.get("downsample", 1))
     # in voxels of the grid as read (a downsampled voxel is f file voxels)
     lo_v = [int(x) // f for x in lo]
+    return [dyadic_block(lv, lv + s - 1) + (lv,) for lv, s in zip(lo_v, grid.values.shape)]
+
+
+def anchored(grid: Grid, budget: Optional[int] = None) -> Grid:
+    """``grid`` padded with zeros to the dyadic block of its active box in the file's index
+    space (``meta['bbox_min']``, ``bbox_max``, in file voxels; with a downsampling f the block
+    is one of the downsampled voxels, starting at ``bbox_min // f``); the same grid where the
+    reader gives no box. ``budget`` (bytes; None = automatic): the padded grid and the build
+    over it must fit (``pipeline.BUILD_COPIES`` float32 copies, the build's own check), refused
+    before the padding is allocated with a ``BudgetError`` saying so."""
+    box = _blocks(grid)
+    if box is None:
+        return grid
+    starts, sizes, lo_v = zip(*box)
     n = grid.values.shape
-    starts, sizes = zip(*(dyadic_block(l, l + s - 1) for l, s in zip(lo_v, n)))
+    from .pipeline import BUILD_COPIES
+    channels = 1 if grid.vectors is None else 4
+    try:
+        check_budget(sizes, itemsize=4 * channels, copies=BUILD_COPIES, budget=budget,
+                     path=grid.source, grid=grid.name)
+    except BudgetError as e:
+        raise BudgetError(
+            f"an animated frame is padded from its active box "
+            f"{'x'.join(map(str, n))} to the block {'x'.join(map(str, sizes))} of one lattice "
+            f"(so glyphs stay put from frame to frame): {e.args[0]}", e.factor) from None
     before = [l - st for l, st in zip(lo_v, starts)]
     pad = [(b, size - b - s) for b, size, s in zip(before, sizes, n)]
     values = np.pad(grid.values, pad)

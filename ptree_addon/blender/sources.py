@@ -12,7 +12,7 @@ from typing import Callable, Optional
 import bpy
 import numpy as np
 
-from .. import memory, settings as table
+from .. import frames, memory, settings as table
 from ..core.errors import PTreeError
 from ..io.grid import Grid
 from . import image_read, volume_read
@@ -91,14 +91,23 @@ def _volume(context, v, settings_key, obj=None, frame=None) -> Source:
     world = matrix(obj.matrix_world)
 
     def read():
+        budget = memory.budget_bytes(v["budget"])
         g = volume_read.read_volume_object(obj, v["grid"], vector, frame=frame,
-                                           downsample=int(v["downsample"]),
-                                           budget=memory.budget_bytes(v["budget"]))
+                                           downsample=int(v["downsample"]), budget=budget)
+        g = _on_lattice(g, v, budget)
         # keep the object-space map so a moved object reuses the cached tree
         g.meta["index_to_object"] = np.linalg.inv(world) @ g.index_to_world
         return g
     return Source("VOLUME", obj.name, f"VOLUME:{obj.name}", key, read, obj,
                   placement=lambda: matrix(obj.matrix_world))
+
+
+def _on_lattice(g: Grid, v: dict, budget: int) -> Grid:
+    """An animated scatter's frame on the sequence's one lattice (``frames.anchored``: padded
+    to the dyadic block of its active box, the budget checked on the padded shape), so the
+    tree's split planes stay put from frame to frame; any other scatter's grid as read (the
+    ``animate`` setting is in the cache key, so the two never share a tree)."""
+    return frames.anchored(g, budget) if v.get("animate") else g
 
 
 def _image(v, settings_key) -> Source:
@@ -182,8 +191,10 @@ def _file(context, v, settings_key, frame=None) -> Source:
     scale = float(v["unit_scale"])
 
     def read():
+        budget = memory.budget_bytes(v["budget"])
         g = formats.read(path, fmt=fmt, frame=index, downsample=int(v["downsample"]),
-                         budget=memory.budget_bytes(v["budget"]))
+                         budget=budget)
+        g = _on_lattice(g, v, budget)
         # the file's own placement; the unit scale is applied on top (placement below)
         g.meta["index_to_object"] = g.index_to_world.copy()
         g.index_to_world = np.diag([scale, scale, scale, 1.0]) @ g.index_to_world

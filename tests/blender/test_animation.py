@@ -57,8 +57,21 @@ def _glyphs():
     return [o for o in outputs() if o.get("ptree_output") == "SCATTER"][0]
 
 
+def anchored_scatter(path, count, seed):
+    """A frame's scatter by the pipeline itself: the file read, padded to its dyadic block
+    (frames.anchored, the one lattice), built and sampled with the panel's settings."""
+    from ptree_addon.blender import scatter
+    from ptree_addon.frames import anchored
+    v = scatter.checked(dict(scatter.scene_values(bpy.context.scene), count=count, seed=seed,
+                             animate=True))
+    g = anchored(vdb.read_vdb(path, "density"))
+    built = pipeline.build(g, scatter.build_settings(v))
+    return pipeline.scatter(built, scatter.sample_settings(v, "SCATTER"),
+                            index_to_world=g.index_to_world)
+
+
 def test_each_frame_is_exactly_that_frames_scatter(scene, tmp_path):
-    obj = sequence_object(write_sequence(tmp_path))
+    sequence_object(write_sequence(tmp_path))
     assert bpy.ops.ptree.scatter_glyphs(count=500, seed=3, animate=True) == {'FINISHED'}
     out = _glyphs()
     assert np.array_equal(point_attr(out, "ptree_id").astype(int), np.arange(500))
@@ -66,18 +79,111 @@ def test_each_frame_is_exactly_that_frames_scatter(scene, tmp_path):
     for f in (4, 2, 6):
         scene.frame_set(f)
         by_frame[f] = positions(out).copy()
-    # the same frame scattered directly (not animated) gives the same points, bit for bit:
-    # the animated output is that frame's density, sampled with the same uniform points
+    # the frame's file read, padded to one lattice, built and sampled by the pipeline gives the
+    # same points, bit for bit: the animated output is that frame's density, sampled with the
+    # same uniform points
     for f, p in by_frame.items():
-        scene.frame_set(f)
-        bpy.context.view_layer.objects.active = obj
-        tmp = bpy.ops.ptree.scatter_glyphs(count=500, seed=3, animate=False)
-        assert tmp == {'FINISHED'}
-        assert np.array_equal(positions(_glyphs()), p), f
+        sc = anchored_scatter(str(tmp_path / f"seq_{f:04d}.vdb"), 500, 3)
+        assert np.array_equal(sc.positions.astype(np.float32), p), f
     # the blob drifts +1 voxel (0.1) per frame along x: so do the glyphs, on average
     mx = {f: p[:, 0].mean() for f, p in by_frame.items()}
     assert mx[6] - mx[4] == pytest.approx(0.2, abs=0.02)
     assert mx[4] - mx[2] == pytest.approx(0.2, abs=0.02)
+
+
+def test_a_scatter_that_does_not_animate_reads_the_active_box_only(scene, tmp_path):
+    """Not animated, nothing changes: the tree is over the file's active box as read."""
+    sequence_object(write_sequence(tmp_path))
+    assert bpy.ops.ptree.scatter_glyphs(count=500, seed=3, animate=False) == {'FINISHED'}
+    g = vdb.read_vdb(str(tmp_path / "seq_0001.vdb"), "density")
+    from ptree_addon.blender import scatter
+    v = scatter.checked(dict(scatter.scene_values(bpy.context.scene), count=500, seed=3))
+    built = pipeline.build(g, scatter.build_settings(v))
+    sc = pipeline.scatter(built, scatter.sample_settings(v, "SCATTER"),
+                          index_to_world=g.index_to_world)
+    assert np.array_equal(positions(_glyphs()), sc.positions.astype(np.float32))
+
+
+def growing_blob(n, f):
+    """A blob about a fixed centre whose radius grows 4% a frame (its active box grows by a
+    voxel every frame or two, so every midpoint of the box moves)."""
+    i, j, k = np.meshgrid(*(np.arange(n) + 0.5,) * 3, indexing="ij")
+    r2 = (i - 0.45 * n) ** 2 + (j - 0.55 * n) ** 2 + (k - 0.5 * n) ** 2
+    s = 0.12 * n * 1.04 ** f
+    v = np.exp(-r2 / (2 * s * s))
+    v[v < 0.05] = 0.0
+    return v.astype(np.float32)
+
+
+def still_fraction(p0, p1, pdf0, n):
+    """Glyphs (matched by ptree_id) that moved less than half their local spacing."""
+    spacing = (n * pdf0.astype(np.float64)) ** (-1.0 / 3.0)
+    return float(np.mean(np.linalg.norm(p1.astype(np.float64) - p0, axis=1) < 0.5 * spacing))
+
+
+def test_an_animated_tree_is_on_the_dyadic_block_and_glyphs_stay_put(scene, tmp_path):
+    """A blob growing about a fixed centre: the animated frames' trees are over the dyadic
+    block of their active box (one lattice), and glyphs stay put from frame to frame.
+
+    The bound: the blob's own scaling moves a glyph at distance r from the centre by
+    0.04 r a frame, under 0.1 of its local spacing everywhere in the blob, so a glyph that
+    moves more than half a spacing jumped (crossed a split whose side the mass changed).
+    The goal (issue 13) is 0.8 on every pair; the fraction of N glyphs varies from seed to seed
+    by at most 0.5 / sqrt(N) (a Bernoulli standard deviation), so a true coherence of 0.9
+    shows as >= 0.9 - 4 * 0.5 / sqrt(N) with any seed. The active box alone (the tree over
+    the box as read, every split plane moving as it grows) must do worse on the same frames:
+    that is what the lattice is for."""
+    from ptree_addon.blender import animation
+    from ptree_addon.frames import dyadic_block
+    n, frames, count = 24, 8, 4000
+    for f in range(1, frames + 1):
+        vdb.write_vdb(str(tmp_path / f"grow_{f:04d}.vdb"), {"density": growing_blob(n, f)},
+                      voxel_size=0.1)
+    scene.frame_end = frames
+    sequence_object(str(tmp_path / "grow_0001.vdb"), frames)
+    assert bpy.ops.ptree.scatter_glyphs(count=count, seed=5, animate=True) == {'FINISHED'}
+    out = _glyphs()
+    got, shapes = [], set()
+    for f in range(1, frames + 1):
+        s = animation.frame_sample(bpy.context, out, f)
+        g = s.built.grid
+        lo, hi = g.meta["bbox_min"], g.meta["bbox_max"]
+        block = tuple(dyadic_block(a, b) for a, b in zip(lo, hi))
+        assert g.meta["anchored_box"] == tuple(zip(*block)), f
+        assert g.values.shape == tuple(size for _, size in block), f
+        shapes.add(tuple(int(b) - int(a) + 1 for a, b in zip(lo, hi)))
+        got.append((s.points.positions.astype(np.float64), s.points.pdf))
+    assert len(shapes) >= 3                     # the active box did grow
+    lattice = [still_fraction(got[i][0], got[i + 1][0], got[i][1], count)
+               for i in range(frames - 1)]
+    floor = 0.9 - 4 * 0.5 / np.sqrt(count)
+    assert min(lattice) >= floor, lattice
+    box = []
+    for f in range(1, frames + 1):
+        g = vdb.read_vdb(str(tmp_path / f"grow_{f:04d}.vdb"), "density")
+        built = pipeline.build(g, pipeline.BuildSettings(orient="NONE"))
+        sc = pipeline.scatter(built, pipeline.SampleSettings(count=count, seed=5))
+        box.append((sc.positions.astype(np.float64), sc.pdf))
+    box = [still_fraction(box[i][0], box[i + 1][0], box[i][1], count)
+           for i in range(frames - 1)]
+    assert np.mean(lattice) > np.mean(box), (lattice, box)
+
+
+def test_an_over_budget_padding_is_refused_naming_it():
+    from ptree_addon.frames import anchored, dyadic_block
+    from ptree_addon.io.errors import BudgetError
+    from ptree_addon.io.grid import Grid
+    assert dyadic_block(5, 20) == (0, 32)
+    assert dyadic_block(-50, 50) == (-64, 128)     # holds 0: [-s, s), split at 0
+    assert dyadic_block(-50, -3) == (-64, 64)
+    g = Grid(values=np.ones((40, 40, 40), np.float32), index_to_world=np.eye(4),
+             meta={"bbox_min": (30, 30, 30), "bbox_max": (69, 69, 69)})
+    with pytest.raises(BudgetError, match="padded from its active box 40x40x40 to the block "
+                                          "128x128x128"):
+        anchored(g, budget=5 * 4 * 100 ** 3)
+    a = anchored(g, budget=None)
+    assert a.values.shape == (128, 128, 128) and a.values.sum() == g.values.sum()
+    assert np.allclose(a.index_to_world_points(np.array([[30.0, 30, 30]])), 0.0)
 
 
 def test_bake_renders_without_the_files_and_survives_save(scene, tmp_path):
