@@ -1,23 +1,51 @@
 """The tree cache: built trees per (source, build settings), most recent last; a cache, never
-data. Pure Python, no bpy: keys come from ``settings.cache_key`` and the source's identity."""
+data. Pure Python, no bpy: keys come from ``settings.cache_key`` and the source's identity.
+
+Two kinds of entry share one least-recently-used order:
+
+* a scatter's tree: at most ``capacity`` of them;
+* an animated frame's tree (its key holds ``("animate", True)``, the animation setting, which
+  is in every source's cache key): at most ``frame_capacity``, so scrubbing back and forth over
+  a short range rebuilds nothing, and, together with everything else cached, never more bytes
+  than the memory budget of the frame put last (the ``budget`` setting, ``memory.budget_bytes``,
+  passed by ``get_or_build``) nor ``max_bytes``.
+
+The newest entry always stays, whatever its size (the scatter about to use it holds it anyway).
+"""
 from __future__ import annotations
 
 from collections import OrderedDict
 from typing import Callable, Optional
 
+from .core.errors import PTreeError
+
+FRAME_KEY = ("animate", True)
+
+
+class CacheError(PTreeError):
+    """A cache made with bounds that cannot hold anything."""
+
 
 class TreeCache:
-    """At most ``capacity`` trees, and never more than ``max_bytes`` (the newest always stays).
+    """At most ``capacity`` scatter trees and ``frame_capacity`` animated frames' trees, and
+    never more than ``max_bytes`` in all (for an animated frame: its memory budget, when that
+    is lower); the newest always stays.
 
     An entry put with ``fresh=True`` was built by the click about to use it: the first
     ``take`` reports it as not cached (the figures show its build time), later ones as cached.
     """
 
-    def __init__(self, capacity: int = 4, max_bytes: int = 4 << 30):
+    def __init__(self, capacity: int = 4, max_bytes: int = 4 << 30, frame_capacity: int = 64):
+        for name, x in (("capacity", capacity), ("max_bytes", max_bytes),
+                        ("frame_capacity", frame_capacity)):
+            if not isinstance(x, int) or isinstance(x, bool) or x < 1:
+                raise CacheError(f"TreeCache: {name} must be a whole number >= 1, got {x!r}")
         self.capacity = capacity
         self.max_bytes = max_bytes
+        self.frame_capacity = frame_capacity
         self._items: OrderedDict = OrderedDict()
         self._fresh: set = set()
+        self._limit = None            # bytes: the budget of the animated frame put last
         self.hits = 0
         self.misses = 0
 
@@ -30,6 +58,11 @@ class TreeCache:
             return tuple(source_key)
         from dataclasses import asdict
         return tuple(source_key) + tuple(sorted(asdict(settings).items()))
+
+    @staticmethod
+    def is_frame(key) -> bool:
+        """Whether ``key`` is an animated frame's (its build settings say ``animate``)."""
+        return FRAME_KEY in tuple(key)
 
     def get(self, key):
         built = self._items.get(key)
@@ -45,11 +78,17 @@ class TreeCache:
         self._fresh.discard(key)
         return built, cached
 
-    def put(self, key, built, fresh: bool = False) -> None:
+    def put(self, key, built, fresh: bool = False, budget: Optional[int] = None) -> None:
+        """Keep ``built``; ``budget`` (bytes): the memory budget it was built under, which
+        bounds the bytes cached when ``key`` is an animated frame's."""
+        if budget is not None and (not isinstance(budget, int) or budget < 0):
+            raise CacheError(f"TreeCache.put: budget must be bytes >= 0, got {budget!r}")
         self._items[key] = built
         self._items.move_to_end(key)
         if fresh:
             self._fresh.add(key)
+        if self.is_frame(key):
+            self._limit = budget
         self._trim()
 
     def get_or_build(self, key, read: Callable, settings, progress: Optional[Callable] = None,
@@ -60,19 +99,37 @@ class TreeCache:
         from .pipeline import build
         self.misses += 1
         built = build(read(), settings, progress, budget)
-        self.put(key, built)
+        self.put(key, built, budget=budget)
         return built
 
+    @property
+    def byte_bound(self) -> int:
+        """The bytes the cache holds at most (besides its newest entry)."""
+        return self.max_bytes if self._limit is None else min(self.max_bytes, self._limit)
+
+    @property
+    def nbytes(self) -> int:
+        return sum(b.nbytes for b in self._items.values())
+
     def _trim(self):
-        while len(self._items) > self.capacity or (
-                len(self._items) > 1 and sum(b.nbytes for b in self._items.values())
-                > self.max_bytes):
-            old, _ = self._items.popitem(last=False)
-            self._fresh.discard(old)
+        def count(frames):
+            return sum(1 for k in self._items if self.is_frame(k) == frames)
+        while len(self._items) > 1:
+            newest = next(reversed(self._items))
+            over = [k for k in self._items if k != newest and (
+                (self.is_frame(k) and count(True) > self.frame_capacity)
+                or (not self.is_frame(k) and count(False) > self.capacity))]
+            if not over and self.nbytes > self.byte_bound:
+                over = [k for k in self._items if k != newest]
+            if not over:
+                return
+            del self._items[over[0]]          # the least recently used of those over
+            self._fresh.discard(over[0])
 
     def clear(self):
         self._items.clear()
         self._fresh.clear()
+        self._limit = None
 
     def __len__(self):
         return len(self._items)

@@ -155,7 +155,7 @@ class _ScatterBase:
             self.report({'ERROR'}, str(job.error))
             return {'CANCELLED'}
         # built by this click: the figures show its build time
-        pipeline.CACHE.put(job.key, job.built, fresh=True)
+        pipeline.CACHE.put(job.key, job.built, fresh=True, budget=job.budget)
         return self.execute(context)
 
 

@@ -302,3 +302,27 @@ def test_a_4d_nifti_animates_frame_by_frame(scene, tmp_path):
     os.remove(path)
     scene.frame_set(5)
     assert positions(out)[:, 0].mean() == pytest.approx(xs[5], abs=1e-6)
+
+
+def test_unbaked_frames_are_cached_under_the_memory_budget(scene, tmp_path):
+    """Scrubbing an unbaked animation keeps frames' trees by bytes under the budget setting:
+    all six when they fit (more than the four scatter trees the cache keeps), and never more
+    bytes than the budget when it is small (the newest frame always stays)."""
+    from ptree_addon import memory
+    sequence_object(write_sequence(tmp_path))
+    assert bpy.ops.ptree.scatter_glyphs(count=200, animate=True) == {'FINISHED'}
+    cache = pipeline.CACHE
+    for f in range(1, FRAMES + 1):
+        scene.frame_set(f)
+    frames = [k for k in cache._items if cache.is_frame(k)]
+    assert len(frames) == FRAMES
+    each = max(b.nbytes for b in cache._items.values())
+    gib = 2.5 * each / memory.GIB                        # room for two frames and a half
+    cache.clear()
+    bpy.context.view_layer.objects.active = bpy.data.objects["Seq"]
+    assert bpy.ops.ptree.scatter_glyphs(count=200, animate=True, budget=gib) == {'FINISHED'}
+    for f in range(1, FRAMES + 1):
+        scene.frame_set(f)
+        assert cache.nbytes <= memory.budget_bytes(gib), f
+        assert len(_glyphs().data.vertices) == 200, f
+    assert 1 <= len(cache) <= 2

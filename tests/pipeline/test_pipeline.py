@@ -298,3 +298,38 @@ def test_relax_is_refused_for_animations(other):
     from ptree_addon import settings
     with pytest.raises(pipeline.SettingsError, match="flicker"):
         settings.check({"relax": True, **other})
+
+
+class _Built:
+    def __init__(self, nbytes):
+        self.nbytes = nbytes
+
+
+def test_cache_bounds_animated_frames_by_their_memory_budget():
+    """Animated frames' trees (keys with ("animate", True)) are kept by bytes under the frame's
+    memory budget, not four at a time; other trees keep the count bound; the newest stays."""
+    from ptree_addon.cache import CacheError
+    cache = pipeline.TreeCache(capacity=4, max_bytes=1 << 40, frame_capacity=64)
+    frame = lambda f: ("VOLUME", "Smoke", f, ("animate", True))   # noqa: E731
+    for f in range(10):                      # 10 frames of 100 bytes under a 1000-byte budget
+        cache.put(frame(f), _Built(100), budget=1000)
+    assert len(cache) == 10 and cache.nbytes == 1000
+    cache.put(frame(10), _Built(100), budget=1000)
+    assert cache.nbytes <= 1000 and cache.get(frame(0)) is None and cache.get(frame(10))
+    cache.put(frame(11), _Built(100), budget=350)        # the budget lowered: 3 fit
+    assert cache.nbytes <= 350 and len(cache) == 3
+    assert [cache.get(frame(f)) is not None for f in (9, 10, 11)] == [True] * 3
+    cache.put(frame(12), _Built(5000), budget=350)       # over the budget alone: kept, alone
+    assert len(cache) == 1 and cache.get(frame(12))
+    for i in range(6):                                   # scatter trees: four at most
+        cache.put(("IMAGE", i), _Built(1))
+    assert sum(not cache.is_frame(k) for k in cache._items) == 4
+    small = pipeline.TreeCache(frame_capacity=2)
+    for f in range(5):
+        small.put(frame(f), _Built(1), budget=1 << 30)
+    assert len(small) == 2
+    for bad in (0, -1, 2.5, True):
+        with pytest.raises(CacheError):
+            pipeline.TreeCache(capacity=bad)
+    with pytest.raises(CacheError):
+        cache.put(frame(1), _Built(1), budget=-5)
