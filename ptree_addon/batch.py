@@ -4,7 +4,8 @@
         --out out.blend --render out.png
     python -m ptree_addon.batch --object Smoke --slice Z=0.4 --out out.blend    # bpy wheel
 
-Sources: ``--volume FILE`` (a .vdb adds a volume object for it; an MRC/CCP4 map, NIfTI, TIFF
+Sources: ``--volume FILE`` (a .vdb adds a volume object for it; with ``--sequence`` or a
+``####`` pattern, ``--volume cache/fluid_data_####.vdb``, the numbered sequence it belongs to; an MRC/CCP4 map, NIfTI, TIFF
 stack, DICOM series (a file of it or its folder) or VTK .vti is read by its content, the File
 source), ``--object NAME`` (a volume object
 of the opened scene), ``--image FILE`` (a 2D importance on the image plane), ``--stack FOLDER``
@@ -77,6 +78,13 @@ def _main(argv=None) -> int:
     except table.SettingsError as e:
         p.error(str(e))
     for path, what in ((args.volume, "volume"), (args.image, "image"), (args.stack, "stack")):
+        if what == "volume" and path is not None and is_pattern(path):
+            try:
+                pattern_files(path)          # at least one frame's file, or why not
+            except table.SettingsError as e:
+                print(f"ptree batch: error: {e}", file=sys.stderr)
+                return EXIT_DATA
+            continue
         if path is not None and not os.path.exists(path):
             print(f"ptree batch: error: {what} {path!r} does not exist", file=sys.stderr)
             return EXIT_DATA
@@ -176,6 +184,58 @@ def _run_frames(bpy, scene, obj, values, frames) -> int:
     return EXIT_OK
 
 
+def is_pattern(path: str) -> bool:
+    """Whether a --volume path names a sequence by a run of ``#`` in its file name."""
+    return "#" in os.path.basename(os.fspath(path))
+
+
+def pattern_files(pattern: str) -> dict:
+    """The files of a ``####`` sequence, frame number -> path: as Blender names frames, the run
+    of ``#`` is the frame number zero-padded to that many digits (more digits where the number
+    needs them), just before the extension (where Blender's volume sequences keep it). Refused
+    (a ``SettingsError``, a ValueError) for a pattern Blender could not read as a sequence or
+    one that matches no file."""
+    import re
+    pattern = os.fspath(pattern)
+    d, base = os.path.split(pattern)
+    runs = list(re.finditer(r"#+", base))
+    stem, ext = os.path.splitext(base)
+    if len(runs) != 1 or runs[0].end() != len(stem):
+        raise table.SettingsError(
+            f"--volume {pattern!r}: a sequence pattern has one run of # just before the "
+            "extension (the frame number, as Blender numbers a sequence's files), e.g. "
+            "cache/data/fluid_data_####.vdb")
+    r = runs[0]
+    width = r.end() - r.start()
+    want = re.compile(re.escape(base[:r.start()]) + r"(-?\d{%d,})" % width + re.escape(ext)
+                      + r"$")
+    try:
+        names = os.listdir(d or ".")
+    except OSError as e:
+        raise table.SettingsError(f"--volume {pattern!r}: cannot list the folder {d or '.'!r}: "
+                                  f"{e.strerror or e}") from None
+    found = {int(m.group(1)): os.path.join(d, name) for name in names
+             for m in [want.match(name)] if m}
+    if not found:
+        raise table.SettingsError(
+            f"--volume {pattern!r}: no frame file matches it (looked for "
+            f"{base[:r.start()]}{'0' * (width - 1)}1{ext} and the like in {d or '.'!r})")
+    return dict(sorted(found.items()))
+
+
+def _pattern_sequence(vol, pattern: str) -> str:
+    """Make ``vol`` read the ``####`` sequence ``pattern``: scene frame f reads the file
+    numbered f (start 1, offset 0, as long as the last file's number). The first file's path."""
+    found = pattern_files(pattern)
+    first = next(iter(found.values()))
+    vol.filepath = first
+    vol.is_sequence = True
+    vol.frame_start = 1
+    vol.frame_offset = 0
+    vol.frame_duration = max(max(found), 1)
+    return first
+
+
 def _sequence(bpy, vol, path: str) -> None:
     """Make ``vol`` read the numbered sequence ``path`` belongs to, as Blender's own import
     does: frame 1 reads the first file, as many frames as there are files."""
@@ -213,7 +273,13 @@ def _volume_format(path: str) -> str:
 def _set_source(bpy, scene, args, v) -> None:
     """Point the settings ``v`` at the requested source (adding a volume object for a file)."""
     from ptree_addon.blender.sources import SourceError
-    if args.volume and _volume_format(args.volume) != "vdb":
+    pattern = args.volume if args.volume and is_pattern(args.volume) else None
+    if pattern:
+        first = next(iter(pattern_files(pattern).values()))
+        if _volume_format(first) != "vdb":
+            raise SourceError(f"--volume {pattern!r}: a #### pattern names a VDB sequence; "
+                              f"{first!r} is not a .vdb file")
+    elif args.volume and _volume_format(args.volume) != "vdb":
         v["source"] = "FILE"                 # read by io.formats, placed by the file's affine
         v["file_path"] = os.path.abspath(args.volume)
         return
@@ -222,10 +288,15 @@ def _set_source(bpy, scene, args, v) -> None:
         if args.volume:
             path = os.path.abspath(args.volume)
             name = os.path.splitext(os.path.basename(path))[0]
+            if pattern:                           # fluid_data_####.vdb -> fluid_data
+                name = name.rstrip("#_-.") or "volume"
             vol = bpy.data.volumes.new(name)
-            vol.filepath = path
-            if v["sequence"]:
-                _sequence(bpy, vol, path)
+            if pattern:
+                _pattern_sequence(vol, path)
+            else:
+                vol.filepath = path
+                if v["sequence"]:
+                    _sequence(bpy, vol, path)
             obj = bpy.data.objects.new(name, vol)
             scene.collection.objects.link(obj)
         else:

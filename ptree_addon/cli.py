@@ -109,7 +109,9 @@ def parser():
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--volume", metavar="FILE", help="a volume file, its format read from its "
                      "content: OpenVDB .vdb, MRC/CCP4 .map/.mrc, NIfTI .nii/.nii.gz, TIFF/OME-TIFF, "
-                     "DICOM (a file of the series, or its folder), VTK .vti")
+                     "DICOM (a file of the series, or its folder), VTK .vti; a VDB sequence as "
+                     "cache/fluid_data_####.vdb (# = the frame number, padded) or one of its "
+                     "files with --sequence")
     src.add_argument("--object", metavar="NAME", help="a volume object in the opened scene")
     src.add_argument("--image", metavar="FILE", help="an image file: 2D importance")
     src.add_argument("--stack", metavar="FOLDER", help="a folder of image slices: 3D volume")

@@ -326,3 +326,36 @@ def test_unbaked_frames_are_cached_under_the_memory_budget(scene, tmp_path):
         assert cache.nbytes <= memory.budget_bytes(gib), f
         assert len(_glyphs().data.vertices) == 200, f
     assert 1 <= len(cache) <= 2
+
+
+def test_batch_takes_a_hash_pattern_for_a_sequence(tmp_path):
+    """--volume seq_####.vdb: the run of # is the frame number (frame f reads seq_000f.vdb, as
+    Blender names a sequence's files); the in-process frames and the farm's --points agree with
+    --sequence on the same files; a missing frame is named; no matching file is refused."""
+    from tests.blender.test_batch import batch
+    seq = tmp_path / "seq"
+    seq.mkdir()
+    for f in range(3, 9):                                  # numbered 3..8: frame f = file f
+        vdb.write_vdb(str(seq / f"seq_{f:04d}.vdb"), {"density": blob(16, 4.8 + f)},
+                      voxel_size=0.1)
+    os.remove(str(seq / "seq_0006.vdb"))
+    pattern = str(seq / "seq_####.vdb")
+    r = batch(["--volume", pattern, "--frames", "4-7", "--count", "100"], tmp_path)
+    assert r.returncode == 1, r.stderr[-3000:]
+    assert "frame 6:" in r.stderr and "seq_0006.vdb" in r.stderr and "[6]" in r.stderr
+    assert "frame 7: 100 glyphs" in r.stdout and "frame 4: 100 glyphs" in r.stdout
+    r = batch(["--volume", pattern, "--frames", "4-5", "--count", "100",
+               "--points", str(tmp_path / "pat_####.npz")], tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]
+    # --sequence on the first file: frame 1 reads seq_0003, so frame 2 reads seq_0004
+    r = batch(["--volume", str(seq / "seq_0003.vdb"), "--sequence", "--frames", "2-3",
+               "--count", "100", "--points", str(tmp_path / "seq_####.npz")], tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]
+    for mine, theirs in ((4, 2), (5, 3)):
+        a = np.load(str(tmp_path / f"pat_{mine:04d}.npz"))["positions"]
+        b = np.load(str(tmp_path / f"seq_{theirs:04d}.npz"))["positions"]
+        assert np.array_equal(a, b), (mine, theirs)
+    r = batch(["--volume", str(seq / "none_####.vdb"), "--frames", "1-2"], tmp_path)
+    assert r.returncode == 1 and "no frame file matches" in r.stderr, r.stderr[-2000:]
+    r = batch(["--volume", str(seq / "seq_##_x.vdb"), "--frames", "1-2"], tmp_path)
+    assert r.returncode == 1 and "just before the extension" in r.stderr, r.stderr[-2000:]
