@@ -145,14 +145,22 @@ def _main(argv=None) -> int:
 
 
 def _run_frames(bpy, scene, obj, values, frames) -> int:
-    """Each frame: the handler gives the output that frame's glyphs; render it when asked;
-    with --out, bake every frame into the saved .blend. A frame that fails gets no glyphs and
-    is listed; the others go on; exit 1 if any failed."""
+    """Each frame: its glyphs, rendered when asked. With --out (or a scene that renders with
+    motion blur, which needs the velocities) the frames are baked first, each sampled once, its
+    velocity from the asked neighbours only, and the renders then swap the baked meshes in;
+    otherwise the frame handler gives each frame its glyphs. A frame that fails gets no glyphs
+    and is listed; the others go on; exit 1 if any failed."""
     from ptree_addon.core.errors import PTreeError
     from ptree_addon.blender import animation, render
     failed = {}
+    bake = None
+    if values["out"] or scene.render.use_motion_blur:
+        bake = animation.Bake(bpy.context, obj, frames).run()
+        failed.update(bake.failed)
     for fr in frames:
         scene.frame_set(fr)                  # animation.on_frame_change runs here
+        if fr in failed:
+            continue
         if obj.get(animation.ERROR_PROP):
             failed[fr] = obj[animation.ERROR_PROP]
             continue
@@ -170,8 +178,6 @@ def _run_frames(bpy, scene, obj, values, frames) -> int:
             print(f"ptree batch: rendered {path}")
     if values["out"]:
         scene.frame_set(frames[0])
-        bake = animation.Bake(bpy.context, obj, frames).run()
-        failed.update({fr: why for fr, why in bake.failed.items() if fr not in failed})
         out = os.path.abspath(values["out"])
         bpy.ops.wm.save_as_mainfile(filepath=out, check_existing=False)
         print(f"ptree batch: saved {out} ({len(bake.meshes)} baked frames)")

@@ -61,20 +61,38 @@ def local_spacing(points, n: int, d: int = 3) -> np.ndarray:
         return (n * points.pdf.astype(np.float64)) ** (-1.0 / d)
 
 
-def velocity(prev, cur, nxt, fps: float, d: int = 3) -> np.ndarray:
+def neighbours(frame: int, frames) -> tuple:
+    """The frames a velocity at ``frame`` differences against: the asked frames just before
+    and after it in ``frames`` (None at an end of the range, or where ``frame`` is not asked),
+    so a velocity never reads a frame that was not asked for. With a step (1-48:2) they are
+    ``frame`` -+ 2."""
+    fs = sorted({int(f) for f in frames})
+    frame = int(frame)
+    if frame not in fs:
+        return None, None
+    i = fs.index(frame)
+    return (fs[i - 1] if i > 0 else None), (fs[i + 1] if i + 1 < len(fs) else None)
+
+
+def velocity(prev, cur, nxt, fps: float, d: int = 3, gaps=(1, 1)) -> np.ndarray:
     """World velocity per glyph (units per second) by central differences of the same glyph's
-    positions in the neighbouring frames (one-sided at the ends); zero where a glyph jumped:
-    moved more than ``JUMP`` local spacings in one frame, which following a flow it does not
-    (it crossed a split the density moved over and landed in an unrelated cell)."""
+    positions in the neighbouring asked frames, ``gaps`` frames before and after (one-sided at
+    the ends of the range: ``prev`` or ``nxt`` None; zero for a single frame); zero where a
+    glyph jumped: moved more than ``JUMP`` local spacings per frame, which following a flow it
+    does not (it crossed a split the density moved over and landed in an unrelated cell)."""
+    if fps <= 0 or not np.isfinite(fps):
+        raise PTreeError(f"velocity: frames per second must be positive, got {fps!r}")
+    if any(int(g) < 1 for g in gaps):
+        raise PTreeError(f"velocity: frame gaps must be >= 1, got {gaps!r}")
     p = cur.positions.astype(np.float64)
     n = p.shape[0]
     half = JUMP * local_spacing(cur, n, d)
     steps = []
-    for other, sign in ((prev, -1.0), (nxt, 1.0)):
+    for other, sign, gap in ((prev, -1.0, int(gaps[0])), (nxt, 1.0, int(gaps[1]))):
         if other is None or other.positions.shape[0] != n:
             steps.append(None)
             continue
-        dp = sign * (other.positions.astype(np.float64) - p)
+        dp = sign * (other.positions.astype(np.float64) - p) / gap
         ok = np.linalg.norm(dp, axis=1) <= half
         steps.append((dp, ok))
     v = np.zeros((n, 3))
@@ -104,10 +122,12 @@ def update_frame(context, obj, frame: int, with_velocity: bool) -> None:
     try:
         cur = frame_sample(context, obj, frame)
         if with_velocity:
+            # the neighbours inside the scene's frame range (what a render -a asks for)
+            sc = context.scene
             nb = []
-            for f in (frame - 1, frame + 1):
+            for f in neighbours(frame, range(sc.frame_start, sc.frame_end + 1)):
                 try:
-                    nb.append(frame_sample(context, obj, f))
+                    nb.append(None if f is None else frame_sample(context, obj, f))
                 except PTreeError:
                     nb.append(None)
             cur.points.meta["velocity"] = velocity(nb[0].points if nb[0] else None, cur.points,
@@ -182,8 +202,12 @@ class Bake:
         try:
             cur = self._get(f)
             if cur is not None:
-                cur.meta["velocity"] = velocity(self._get(f - 1), cur, self._get(f + 1),
-                                                self.fps, self.d)
+                # only the frames asked for: one-sided at the ends of the range
+                a, b = neighbours(f, self.frames)
+                cur.meta["velocity"] = velocity(
+                    None if a is None else self._get(a), cur,
+                    None if b is None else self._get(b), self.fps, self.d,
+                    gaps=(f - a if a is not None else 1, b - f if b is not None else 1))
                 mesh = output.build_mesh(baked_name(self.obj, f), cur)
                 mesh[FRAME_PROP] = int(f)
                 mesh[BAKED_OF] = self.obj.name
@@ -191,7 +215,8 @@ class Bake:
         except BaseException:
             self.cancel()
             raise
-        for old in [g for g in self.samples if g < f - 1]:   # a window of three frames
+        a, _ = neighbours(f, self.frames)
+        for old in [g for g in self.samples if a is not None and g < a]:  # a window of 3
             del self.samples[old]
         self.i += 1
 

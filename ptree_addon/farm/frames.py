@@ -5,9 +5,11 @@ add-on, adds the source as the batch does, and then runs any frame asked of it, 
 
 * the frame's scatter is ``scatter.sample`` at that frame, with the job's settings: the same
   call, so the same points, as the panel, the frame handler and the in-process batch make;
-* its ``velocity`` comes from the same glyph's positions in the neighbouring frames (frames
-  -1 and +1 are sampled too: a frame's result never depends on which frames a worker ran
-  before it; the last few samples are kept, so a run of consecutive frames samples each once);
+* its ``velocity`` comes from the same glyph's positions in the job's neighbouring frames
+  (``animation.neighbours``: the frames just before and after it in the job's range, sampled
+  too, one-sided at the ends; never a frame the job did not ask for): a frame's result never
+  depends on which frames a worker ran before it; the last few samples are kept, so a run of
+  consecutive frames samples each once;
 * ``--points``: the arrays (``farm.points``); ``--render``: the output written into the scene
   and rendered; each output under a temporary name, renamed when complete.
 
@@ -106,10 +108,14 @@ class FrameRunner:
         if cur is None:
             res["error"] = why
             return self._done(res, t0)
-        prev, nxt = self._sample(frame - 1)[0], self._sample(frame + 1)[0]
+        # the job's neighbouring frames only (one-sided at the ends of the range)
+        a, b = self._animation.neighbours(frame, self.job.frames)
+        prev = None if a is None else self._sample(a)[0]
+        nxt = None if b is None else self._sample(b)[0]
         pts = cur.points
         pts.meta["velocity"] = self._animation.velocity(
-            prev.points if prev else None, pts, nxt.points if nxt else None, self.fps, self.dims)
+            prev.points if prev else None, pts, nxt.points if nxt else None, self.fps, self.dims,
+            gaps=(frame - a if a is not None else 1, b - frame if b is not None else 1))
         finals = self.job.outputs(frame)
         try:
             if "points" in finals:
@@ -126,7 +132,7 @@ class FrameRunner:
             res["error"] = failures.failure_text(e, "writing the outputs")
             return self._done(res, t0)
         res.update(ok=True, glyphs=int(pts.positions.shape[0]),
-                   inputs=self._inputs((frame - 1, frame, frame + 1)))
+                   inputs=self._inputs([f for f in (a, frame, b) if f is not None]))
         return self._done(res, t0)
 
     @staticmethod

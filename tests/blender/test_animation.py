@@ -359,3 +359,44 @@ def test_batch_takes_a_hash_pattern_for_a_sequence(tmp_path):
     assert r.returncode == 1 and "no frame file matches" in r.stderr, r.stderr[-2000:]
     r = batch(["--volume", str(seq / "seq_##_x.vdb"), "--frames", "1-2"], tmp_path)
     assert r.returncode == 1 and "just before the extension" in r.stderr, r.stderr[-2000:]
+
+
+def test_velocities_read_only_the_frames_asked_for(scene, tmp_path, monkeypatch):
+    """A bake of frames 2-5 samples 2, 3, 4, 5 once each (one-sided differences at 2 and 5,
+    never frames 1 or 6); with a step of 2 the differences span 2 frames and give the same
+    speed; the frame handler under motion blur stays inside the scene's frame range."""
+    from ptree_addon.blender import animation
+    sequence_object(write_sequence(tmp_path))
+    assert bpy.ops.ptree.scatter_glyphs(count=300, seed=2, animate=True) == {'FINISHED'}
+    out = _glyphs()
+    asked = []
+    real = animation.frame_sample
+
+    def recording(context, obj, frame):
+        asked.append(int(frame))
+        return real(context, obj, frame)
+    monkeypatch.setattr(animation, "frame_sample", recording)
+    fps = scene.render.fps / scene.render.fps_base
+    bake = animation.Bake(bpy.context, out, range(2, 6)).run()
+    assert sorted(asked) == [2, 3, 4, 5] and not bake.failed
+    for f in (2, 5):                          # the ends: one-sided, still the blob's speed
+        vx = point_attr(_mesh_obj(bake.meshes[f]), "velocity", 3)[:, 0]
+        assert np.median(vx[vx != 0]) == pytest.approx(0.1 * fps, rel=0.25), f
+    asked.clear()
+    bake = animation.Bake(bpy.context, out, [2, 4, 6]).run()
+    assert sorted(asked) == [2, 4, 6]
+    vx = point_attr(_mesh_obj(bake.meshes[4]), "velocity", 3)[:, 0]
+    assert np.median(vx[vx != 0]) == pytest.approx(0.1 * fps, rel=0.25)
+    animation.clear_bake(out)
+    scene.render.use_motion_blur = True
+    scene.frame_start, scene.frame_end = 2, 4
+    asked.clear()
+    scene.frame_set(4)
+    assert sorted(asked) == [3, 4]            # 5 is past the scene's range: not read
+
+
+def _mesh_obj(mesh):
+    """A throwaway object showing ``mesh`` (point_attr reads an object's data)."""
+    o = bpy.data.objects.get("_probe") or bpy.data.objects.new("_probe", mesh)
+    o.data = mesh
+    return o
