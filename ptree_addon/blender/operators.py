@@ -301,8 +301,10 @@ class PTREE_OT_bake_glyph_animation(bpy.types.Operator):
         n, bad = len(bake.meshes), sorted(bake.failed)
         msg = f"baked {n} frame(s) of {bake.obj.name}"
         if bad:
-            self.report({'WARNING'}, msg + f"; no glyphs on frame(s) {bad}: "
-                        + bake.failed[bad[0]])
+            # each failed frame with its own reason (a missing file, a corrupt one, no grid)
+            self.report({'WARNING'}, msg + f"; no glyphs on frame(s) {bad}: " + "; ".join(
+                bake.failed[f] if bake.failed[f].startswith(f"frame {f}") else
+                f"frame {f}: {bake.failed[f]}" for f in bad))
         else:
             self.report({'INFO'}, msg)
 

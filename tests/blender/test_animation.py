@@ -400,3 +400,107 @@ def _mesh_obj(mesh):
     o = bpy.data.objects.get("_probe") or bpy.data.objects.new("_probe", mesh)
     o.data = mesh
     return o
+
+
+def _mesh_state():
+    return sorted((m.name, m.use_fake_user, len(m.vertices)) for m in bpy.data.meshes)
+
+
+def _frame_bytes(mesh):
+    """Every point attribute of a mesh, as bytes (positions included), by name."""
+    out = {}
+    for a in mesh.attributes:
+        if a.domain != 'POINT':
+            continue
+        width = {'FLOAT_VECTOR': 3, 'FLOAT': 1, 'INT': 1, 'FLOAT_COLOR': 4,
+                 'BOOLEAN': 1}.get(a.data_type)
+        assert width is not None, (a.name, a.data_type)
+        field = {'FLOAT_VECTOR': "vector", 'FLOAT_COLOR': "color"}.get(a.data_type, "value")
+        if a.name == "position":
+            field = "vector"
+        dt = {'INT': np.int32, 'BOOLEAN': bool}.get(a.data_type, np.float32)
+        buf = np.empty(len(a.data) * width, dt)
+        a.data.foreach_get(field, buf)
+        out[a.name] = buf.tobytes()
+    return out
+
+
+def test_a_bake_cancelled_after_some_frames_writes_nothing(scene, tmp_path):
+    """The Bake operator's modal run: two frames baked, then Esc: no baked mesh is left, the
+    output shows what it showed, the report says nothing was written."""
+    from types import SimpleNamespace
+    from ptree_addon.blender import animation, operators
+    sequence_object(write_sequence(tmp_path))
+    assert bpy.ops.ptree.scatter_glyphs(count=200, animate=True) == {'FINISHED'}
+    out = _glyphs()
+    before_mesh, before_points = out.data.name, positions(out).copy()
+    before = _mesh_state()
+    reports = []
+    op = SimpleNamespace(_job=animation.Bake(bpy.context, out, range(1, FRAMES + 1)),
+                         _end=lambda context: None,
+                         report=lambda kind, msg: reports.append((kind, msg)))
+    modal = operators.PTREE_OT_bake_glyph_animation.modal
+    for _ in range(2):
+        assert modal(op, bpy.context, SimpleNamespace(type='TIMER')) == {'RUNNING_MODAL'}
+    assert len(op._job.meshes) == 2                       # two frames were made, off-scene
+    assert modal(op, bpy.context, SimpleNamespace(type='ESC')) == {'CANCELLED'}
+    assert reports == [({'WARNING'}, "Bake cancelled: nothing was written")]
+    assert not [m for m in bpy.data.meshes if m.get(animation.BAKED_OF)]
+    assert _mesh_state() == before
+    assert out.data.name == before_mesh and np.array_equal(positions(out), before_points)
+
+
+def test_corrupt_and_gridless_frames_get_no_glyphs_and_a_reason(scene, tmp_path):
+    """Frame 3's file is garbage, frame 4's has no density grid: each gets no glyphs and a
+    reason naming the frame, the file and why; the bake reports both; frames 2 and 5 are
+    exactly what they were."""
+    from ptree_addon.blender import animation
+    sequence_object(write_sequence(tmp_path))
+    assert bpy.ops.ptree.scatter_glyphs(count=200, seed=4, animate=True) == {'FINISHED'}
+    out = _glyphs()
+    good = {}
+    for f in (2, 5):
+        scene.frame_set(f)
+        good[f] = positions(out).copy()
+    with open(tmp_path / "seq_0003.vdb", "r+b") as fh:       # a torn, overwritten file
+        fh.seek(64)
+        fh.write(os.urandom(256))
+        fh.truncate(400)
+    vdb.write_vdb(str(tmp_path / "seq_0004.vdb"), {"heat": blob(16, 8.8)}, voxel_size=0.1)
+    pipeline.CACHE.clear()
+    for f, why in ((3, "seq_0003.vdb"), (4, "'density'")):
+        scene.frame_set(f)
+        assert len(out.data.vertices) == 0, f
+        err = out["ptree_frame_error"]
+        assert err.startswith(f"frame {f}: ") and why in err, err
+    assert "heat" in out["ptree_frame_error"] or "no grid" in out["ptree_frame_error"]
+    for f in (2, 5):
+        scene.frame_set(f)
+        assert np.array_equal(positions(out), good[f]), f
+        assert "ptree_frame_error" not in out
+    bake = animation.Bake(bpy.context, out, range(1, FRAMES + 1)).run()
+    assert sorted(bake.failed) == [3, 4] and sorted(bake.meshes) == [1, 2, 5, 6]
+    assert "seq_0003.vdb" in bake.failed[3] and "'density'" in bake.failed[4]
+
+
+def test_save_and_reopen_keeps_every_frame_and_attribute_bit_for_bit(scene, tmp_path):
+    from ptree_addon.blender import animation
+    sequence_object(write_sequence(tmp_path))
+    scene.render.use_motion_blur = True
+    assert bpy.ops.ptree.scatter_glyphs(count=300, seed=7, animate=True) == {'FINISHED'}
+    assert bpy.ops.ptree.bake_glyph_animation() == {'FINISHED'}
+    out = _glyphs()
+    baked = {f: _frame_bytes(animation.baked_mesh(out, f)) for f in range(1, FRAMES + 1)}
+    assert all({"position", "ptree_id", "velocity", "ptree_pdf", "ptree_value"} <= set(b)
+               for b in baked.values())
+    path = str(tmp_path / "anim.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    for f in range(1, FRAMES + 1):
+        os.remove(str(tmp_path / f"seq_{f:04d}.vdb"))
+    pipeline.CACHE.clear()
+    bpy.ops.wm.open_mainfile(filepath=path)
+    out = _glyphs()
+    for f in range(1, FRAMES + 1):
+        bpy.context.scene.frame_set(f)
+        assert "ptree_frame_error" not in out, f
+        assert _frame_bytes(out.data) == baked[f], f            # every attribute, bit for bit
