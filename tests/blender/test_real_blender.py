@@ -223,36 +223,49 @@ def test_escape_cancels_a_build_and_leaves_nothing(work):
     assert r["figures"]["count"] == 500 and not r["figures"]["cached"], r
 
 
-def test_animation_renders_two_frames_in_real_blender(work):
-    """An animated scatter saved by the installed extension; a second Blender renders the file
-    with `-f 2 -f 5` and the add-on enabled: two pictures, the glyphs where each frame's blob is
-    (it drifts +0.1 along x per frame: 0.3 units, about 20 px at this camera)."""
-    d, z = work
+def _glyph_centres(paths):
+    """Per picture, the mean column of the pixels that differ from the background."""
     import bpy
     import numpy as np
-    from tests.blender.test_animation import write_sequence
-    seq = d / "seq"
-    seq.mkdir(exist_ok=True)
-    first = write_sequence(seq)
-    blend = d / "anim.blend"
-    r = blender(["-b", "--factory-startup", "-P", "tests/blender/realblender_anim_check.py",
-                 "--", z, first, str(blend)])
-    assert r.returncode == 0 and blend.exists(), r.stdout[-3000:] + r.stderr[-2000:]
-    r = blender(["-b", str(blend), "--addons", "bl_ext.user_default.ptree_addon",
-                 "-o", str(d / "frame_#"), "-f", "2", "-f", "5"])
-    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
     centre = {}
-    for f in (2, 5):
-        img = bpy.data.images.load(str(d / f"frame_{f}.png"))
+    for key, path in paths.items():
+        img = bpy.data.images.load(str(path))
         w, h = img.size
         px = np.empty(w * h * 4, np.float32)
         img.pixels.foreach_get(px)
         bpy.data.images.remove(img)
         rgb = px.reshape(h, w, 4)[..., :3]
         glyph = np.abs(rgb - rgb[0, 0]).max(axis=-1) > 0.05
-        assert glyph.mean() > 0.005, f"frame {f}: no glyphs in the picture"
-        centre[f] = np.nonzero(glyph)[1].mean()
-    assert centre[5] - centre[2] > 10, centre
+        assert glyph.mean() > 0.005, f"{path}: no glyphs in the picture"
+        centre[key] = np.nonzero(glyph)[1].mean()
+    return centre
+
+
+def test_animation_renders_two_frames_in_real_blender(work):
+    """An animated scatter of a 12-frame sequence saved by the installed extension; a second
+    Blender renders the file with `-f 3 -f 9` (the issue's ask) and the add-on enabled: two
+    pictures, the glyphs where each frame's blob is (it drifts +0.1 along x per frame: 0.6
+    units, about 25 px at this camera); then `-s 1 -e 12 -j 4 -a` renders frames 1, 5, 9, in
+    that order along x."""
+    d, z = work
+    from tests.blender.test_animation import write_sequence
+    seq = d / "seq12"
+    seq.mkdir(exist_ok=True)
+    first = write_sequence(seq, n=24, frames=12)
+    blend = d / "anim12.blend"
+    r = blender(["-b", "--factory-startup", "-P", "tests/blender/realblender_anim_check.py",
+                 "--", z, first, str(blend), "12"])
+    assert r.returncode == 0 and blend.exists(), r.stdout[-3000:] + r.stderr[-2000:]
+    r = blender(["-b", str(blend), "--addons", "bl_ext.user_default.ptree_addon",
+                 "-o", str(d / "frame_#"), "-f", "3", "-f", "9"])
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
+    centre = _glyph_centres({f: d / f"frame_{f}.png" for f in (3, 9)})
+    assert centre[9] - centre[3] > 15, centre
+    r = blender(["-b", str(blend), "--addons", "bl_ext.user_default.ptree_addon",
+                 "-o", str(d / "all_##"), "-s", "1", "-e", "12", "-j", "4", "-a"])
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
+    centre = _glyph_centres({f: d / f"all_{f:02d}.png" for f in (1, 5, 9)})
+    assert centre[1] < centre[5] < centre[9], centre
 
 
 def test_mantaflow_bake_reads_the_same_here_and_scatters_by_its_density(work):
