@@ -6,6 +6,7 @@ add-on writes with them (``norms.py``: ``ptree_value_norm``, ``ptree_scale_norm`
 instances the glyph on every vertex, never realising the instances (10^5..10^6 glyphs stay cheap):
 
     Object Info(Glyph, original space) -> Set Material -> Instance on Points <- points
+    points between frames (motion blur's sub-frames) = Set Position(velocity * time since frame)
     rotation = Align Rotation to Vector(ptree_direction) along X / Y / Z (Menu Switch)
     scale    = Size * mix(1, ptree_scale_norm, Scale by Value)   (1 where a mesh has no norm)
 
@@ -33,7 +34,7 @@ from . import norms
 GROUP_NAME = "PTree Glyphs"
 MODIFIER_NAME = "PTree Glyphs"
 VERSION_PROP = "ptree_glyphs_version"
-NODES_VERSION = 3                      # bump whenever the graph _build_nodes makes changes
+NODES_VERSION = 4                      # bump whenever the graph _build_nodes makes changes
 AXES = ("X", "Y", "Z")
 DEFAULT_AXIS = "Z"
 
@@ -43,6 +44,7 @@ DIRECTION_ATTR = "ptree_direction"
 VALUE_NORM_ATTR = norms.VALUE_NORM_ATTR
 SCALE_ATTR = norms.SCALE_ATTR
 SCALE_NORM_ATTR = norms.SCALE_NORM_ATTR
+VELOCITY_ATTR = "velocity"            # output.VELOCITY_ATTR: world units per second
 
 # (in_out, name, socket_type, interface settings), in interface order.
 _INTERFACE = (
@@ -151,12 +153,52 @@ def _build_nodes(tree):
     glyph = _glyph_geometry(g, group_in)
     scale = _glyph_scale(g, group_in)
     rotation = _glyph_rotation(g, group_in)
+    moved = _motion(g, group_in)
     instance = g.add("GeometryNodeInstanceOnPoints", 450, 0)
-    g.link(group_in, g.ids["Geometry"], instance, "Points")
+    g.link(moved, "Output", instance, "Points")
     g.link(glyph, "Geometry", instance, "Instance")
     g.link(rotation, "Output", instance, "Rotation")
     g.link(scale, "Value", instance, "Scale")
     g.link(instance, "Instances", group_out, g.out_id)
+
+
+def _motion(g, group_in):
+    """-> the points, moved along their ``velocity`` (world units per second) by the time since
+    the frame they are of, for motion blur. Cycles evaluates the scene at the shutter's
+    sub-frames (the frame handler then holds frame ``floor(t)``'s points, probed in 5.2:
+    frame_change_post runs at (4, 0.5) and (5, 0.5) for frame 5 with shutter 1): at time t the
+    points are ``p(floor t) + velocity * fract(t) / fps``, so every motion step sees the glyph
+    where it is at t and Cycles blurs each instance (matched by index: the same glyph is the same
+    instance in every frame). At a whole frame fract(t) = 0 and a Switch passes the points
+    through untouched (no per-point work); a mesh without ``velocity`` reads zeros."""
+    velocity = g.named_attribute(VELOCITY_ATTR, -1100, 700, "FLOAT_VECTOR")
+    time = g.add("GeometryNodeInputSceneTime", -1100, 900)
+    frac = g.add("ShaderNodeMath", -850, 950, label="fract(frame)", operation="FRACT")
+    g.link(time, "Frame", frac, "Value")
+    per_frame = g.add("ShaderNodeMath", -850, 800, label="seconds / frame",
+                      operation="DIVIDE")         # 1 / fps (Blender's divide by 0 gives 0)
+    g.link(time, "Seconds", per_frame, "Value")
+    g.link(time, "Frame", per_frame, "Value_001")
+    dt = g.add("ShaderNodeMath", -600, 900, label="seconds since the frame",
+               operation="MULTIPLY")
+    g.link(frac, "Value", dt, "Value")
+    g.link(per_frame, "Value", dt, "Value_001")
+    offset = g.add("ShaderNodeVectorMath", -350, 750, label="velocity * dt", operation="SCALE")
+    g.link(velocity, "Attribute", offset, "Vector")
+    g.link(dt, "Value", offset, "Scale")
+    setpos = g.add("GeometryNodeSetPosition", -100, 650)
+    g.link(group_in, g.ids["Geometry"], setpos, "Geometry")
+    g.link(offset, "Vector", setpos, "Offset")
+    between = g.add("FunctionNodeCompare", -350, 950, label="between frames",
+                    data_type="FLOAT", operation="NOT_EQUAL")
+    _socket(between.inputs, "B").default_value = 0.0
+    _socket(between.inputs, "Epsilon").default_value = 0.0
+    g.link(frac, "Value", between, "A")
+    switch = g.add("GeometryNodeSwitch", 150, 500, label="Motion", input_type="GEOMETRY")
+    g.link(between, "Result", switch, "Switch")
+    g.link(group_in, g.ids["Geometry"], switch, "False")
+    g.link(setpos, "Geometry", switch, "True")
+    return switch
 
 
 def _glyph_geometry(g, group_in):

@@ -504,3 +504,30 @@ def test_save_and_reopen_keeps_every_frame_and_attribute_bit_for_bit(scene, tmp_
         bpy.context.scene.frame_set(f)
         assert "ptree_frame_error" not in out, f
         assert _frame_bytes(out.data) == baked[f], f            # every attribute, bit for bit
+
+
+def _instance_positions(obj):
+    dg = bpy.context.evaluated_depsgraph_get()
+    dg.update()
+    got = [np.array(inst.matrix_world.translation) for inst in dg.object_instances
+           if inst.is_instance and inst.parent and inst.parent.original == obj]
+    return np.array(got)
+
+
+def test_between_frames_glyphs_move_along_their_velocity(scene, tmp_path):
+    """Motion blur's sub-frames: at frame 3 + 0.5 (the handler holds frame 3's points) the
+    glyph instances sit at position + velocity * 0.5 / fps; at a whole frame, at the position."""
+    sequence_object(write_sequence(tmp_path))
+    assert bpy.ops.ptree.scatter_glyphs(count=100, seed=1, animate=True) == {'FINISHED'}
+    assert bpy.ops.ptree.bake_glyph_animation() == {'FINISHED'}
+    out = _glyphs()
+    fps = scene.render.fps / scene.render.fps_base
+    scene.frame_set(3)
+    p, v = positions(out).astype(np.float64), point_attr(out, "velocity", 3)
+    assert np.abs(v).max() > 0
+    key = lambda a: a[np.lexsort(np.round(a, 4).T)]            # noqa: E731 (instance order)
+    np.testing.assert_allclose(key(_instance_positions(out)), key(p), atol=1e-5)
+    scene.frame_set(3, subframe=0.5)
+    assert np.array_equal(positions(out), p.astype(np.float32))   # still frame 3's points
+    np.testing.assert_allclose(key(_instance_positions(out)), key(p + v * 0.5 / fps),
+                               atol=1e-5)

@@ -316,3 +316,41 @@ def test_mantaflow_bake_reads_the_same_here_and_scatters_by_its_density(work):
     # 6 sd above the mean is a p-value far below 1e-6 for any dof here
     assert chi2 < dof + 6 * np.sqrt(2 * dof), (chi2, dof)
     assert counts[~keep].sum() <= expected[~keep].sum() + 6 * np.sqrt(expected[~keep].sum() + 1)
+
+
+def test_motion_blur_follows_the_velocity_in_real_blender(work):
+    """Cycles in the real 5.2 with motion blur (shutter 1 frame) on a baked animation: the node
+    group moves the glyphs along ``velocity`` at the shutter's sub-frames, so the picture is
+    streaked along the drift (x) and centred where the still frame's glyphs are (without the
+    offset the handler's whole frames would smear it back towards the previous frame)."""
+    d, z = work
+    import bpy
+    import numpy as np
+    from tests.benchmarks import motion_blur_picture as mb
+    seq = d / "mbseq"
+    mb.write(str(seq))
+    out = d / "mb.png"
+    r = blender(["-b", "--factory-startup", "-P", "tests/benchmarks/motion_blur_picture.py",
+                 "--", "render", z, str(seq), str(out)])
+    assert r.returncode == 0 and out.exists(), r.stdout[-3000:] + r.stderr[-2000:]
+    img = bpy.data.images.load(str(out))
+    w, h = img.size
+    px = np.empty(w * h * 4, np.float32)
+    img.pixels.foreach_get(px)
+    bpy.data.images.remove(img)
+    a = px.reshape(h, w, 4)[..., :3]
+    half = (w - 6) // 2
+    got = {}
+    for name, part in (("still", a[:, :half]), ("blur", a[:, half + 6:])):
+        lum = part.mean(axis=-1)
+        diff = np.abs(part - part[0, 0]).max(axis=-1)
+        wt = diff * (diff > 0.02)
+        cols = wt.sum(axis=0)
+        x = (cols * np.arange(half)).sum() / cols.sum()
+        # a streak along x: edges across x fade, edges across y stay
+        gx = np.abs(np.diff(lum, axis=1)).sum()
+        gy = np.abs(np.diff(lum, axis=0)).sum()
+        got[name] = (x, gx / gy)
+    (x0, r0), (x1, r1) = got["still"], got["blur"]
+    assert abs(x1 - x0) < 2.0, got                   # centred on the frame
+    assert r1 < 0.8 * r0, got        # streaked along x, the drift (measured: 0.62 against 0.89)
