@@ -531,3 +531,20 @@ def test_between_frames_glyphs_move_along_their_velocity(scene, tmp_path):
     assert np.array_equal(positions(out), p.astype(np.float32))   # still frame 3's points
     np.testing.assert_allclose(key(_instance_positions(out)), key(p + v * 0.5 / fps),
                                atol=1e-5)
+
+
+def test_the_farm_frames_are_the_animated_outputs_frames(scene, tmp_path):
+    """The batch's --frames (through the farm's workers) and the panel's animated output read
+    every frame on the same lattice: the same points, bit for bit."""
+    from tests.blender.test_batch import batch
+    first = write_sequence(tmp_path)
+    r = batch(["--volume", first, "--sequence", "--frames", "2-4", "--count", "300",
+               "--seed", "6", "--points", str(tmp_path / "g_####.npz")], tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]
+    sequence_object(first)
+    assert bpy.ops.ptree.scatter_glyphs(count=300, seed=6, animate=True) == {'FINISHED'}
+    out = _glyphs()
+    for f in (2, 3, 4):
+        scene.frame_set(f)
+        farm = np.load(str(tmp_path / f"g_{f:04d}.npz"))["positions"]
+        assert np.array_equal(positions(out), farm), f
