@@ -5,9 +5,9 @@
     python -m ptree_addon.batch --object Smoke --slice Z=0.4 --out out.blend    # bpy wheel
 
 Sources: ``--volume FILE`` (a .vdb adds a volume object for it; with ``--sequence`` or a
-``####`` pattern, ``--volume cache/fluid_data_####.vdb``, the numbered sequence it belongs to; an MRC/CCP4 map, NIfTI, TIFF
-stack, DICOM series (a file of it or its folder) or VTK .vti is read by its content, the File
-source), ``--object NAME`` (a volume object
+``####`` pattern, ``--volume cache/fluid_data_####.vdb``, the numbered sequence it belongs to;
+an MRC/CCP4 map, NIfTI, TIFF stack, DICOM series (a file of it or its folder) or VTK .vti is
+read by its content, the File source), ``--object NAME`` (a volume object
 of the opened scene), ``--image FILE`` (a 2D importance on the image plane), ``--stack FOLDER``
 (a folder of slices as a volume). Exit codes: 0 success, 2 bad arguments, 1 data errors (the
 message on stderr).
