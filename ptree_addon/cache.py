@@ -89,7 +89,7 @@ class TreeCache:
             self._fresh.add(key)
         if self.is_frame(key):
             self._limit = budget
-        self._trim()
+        self.trim()
 
     def get_or_build(self, key, read: Callable, settings, progress: Optional[Callable] = None,
                      budget: Optional[int] = None):
@@ -111,7 +111,10 @@ class TreeCache:
     def nbytes(self) -> int:
         return sum(b.nbytes for b in self._items.values())
 
-    def _trim(self):
+    def trim(self):
+        """Drop the least recently used entries over the bounds. ``put`` does; a tree grows
+        after it was put (what sampling memoises on it: the gradient field, plane trees), so
+        the scatter service calls this again once it has sampled."""
         def count(frames):
             return sum(1 for k in self._items if self.is_frame(k) == frames)
         while len(self._items) > 1:

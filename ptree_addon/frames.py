@@ -2,10 +2,10 @@
 
 A reader returns only a frame's active box, and the tree splits that box at its midpoints: when
 a simulation's smoke grows, every split plane moves and every glyph with it. Padding each frame
-to the smallest dyadic block (aligned to a power of two in the file's own index space) that
-holds its box makes the splits those of one global lattice: a frame's tree differs from the
-last one's only where the density did. Zero padding costs the tree's leaves nothing (it
-collapses), but the padded grid is dense: its memory is checked against the budget before the
+to the smallest block of the dyadic lattice (``dyadic_block``: a power-of-two size, aligned to
+half of it in the file's own index space) that holds its box makes the splits those of one
+global lattice: a frame's tree differs from the last one's only where the density did. Zero
+padding costs the tree's leaves nothing (it collapses), but the padded grid is dense: its memory is checked against the budget before the
 padding is made (``anchored(..., budget=)``).
 
 The add-on reads every frame of an animated volume this way (``blender/sources.py``, when the
@@ -25,22 +25,22 @@ from .io.grid import Grid, check_budget
 
 
 def dyadic_block(lo: int, hi: int) -> tuple:
-    """The smallest [start, start + size) with size a power of two that holds the voxels
-    lo .. hi (inclusive), with start a multiple of size; or, for a box that holds both -1 and 0
-    (which no such block does), the block [-s, s) with s a power of two: its midpoint split is
-    at 0 and its halves are blocks of the first kind, so its split planes are still those of
-    the one lattice (every plane at a multiple of a power of two)."""
+    """The smallest [start, start + size) that holds the voxels lo .. hi (inclusive) with size a
+    power of two 2^k and start a multiple of 2^(k-1) (any start for size 1): the tree splits it
+    at its midpoint, a multiple of 2^(k-1), and its halves at multiples of 2^(k-2) and so on,
+    so every split plane is one of the one lattice (the planes at the multiples of the powers of
+    two in the file's index space), whatever the box. Asking start to be a multiple of the size
+    itself would give the same planes but no block at all for a box holding -1 and 0, and a
+    block up to unboundedly many times the box for one straddling a large power of two
+    ([1000, 1100] -> [0, 2048)); this block is at most 4 times the box's extent (here
+    [896, 1152))."""
     lo, hi = int(lo), int(hi)
     if hi < lo:
         raise PTreeError(f"dyadic_block: empty range {lo} .. {hi}")
-    if lo < 0 <= hi:
-        s = 1
-        while s < max(-lo, hi + 1):
-            s *= 2
-        return -s, 2 * s
     size = 1
     while True:
-        start = (lo // size) * size
+        half = max(size // 2, 1)
+        start = (lo // half) * half
         if start + size > hi:
             return start, size
         size *= 2
@@ -63,8 +63,8 @@ def _blocks(grid: Grid):
 
 
 def anchored(grid: Grid, budget: Optional[int] = None) -> Grid:
-    """``grid`` padded with zeros to the dyadic block of its active box in the file's index
-    space (``meta['bbox_min']``, ``bbox_max``, in file voxels; with a downsampling f the block
+    """``grid`` padded with zeros to the dyadic block (``dyadic_block``) of its active box in
+    the file's index space (``meta['bbox_min']``, ``bbox_max``, in file voxels; with a downsampling f the block
     is one of the downsampled voxels, starting at ``bbox_min // f``); the same grid where the
     reader gives no box. ``budget`` (bytes; None = automatic): the padded grid and the build
     over it must fit (``pipeline.BUILD_COPIES`` float32 copies, the build's own check), refused

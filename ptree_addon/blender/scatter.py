@@ -220,6 +220,7 @@ def sample(context, v: dict, role: str = "SCATTER", volume_object=None,
     M = _placement(pl, built)
     sc = pipeline.scatter(built, pl.sample, index_to_world=M,
                           **geometry.inputs(context, pl.role, pl.values))
+    pipeline.CACHE.trim()         # what sampling memoised on the tree counts against the bound
     if pl.values["glyph_size_auto"]:
         pl.values["glyph_size"] = float(pipeline.auto_glyph_size(built, pl.sample, M,
                                                                  sc.meta.get("support")))

@@ -174,8 +174,16 @@ def test_an_over_budget_padding_is_refused_naming_it():
     from ptree_addon.io.errors import BudgetError
     from ptree_addon.io.grid import Grid
     assert dyadic_block(5, 20) == (0, 32)
-    assert dyadic_block(-50, 50) == (-64, 128)     # holds 0: [-s, s), split at 0
+    assert dyadic_block(-50, 50) == (-64, 128)     # holds -1 and 0: split at 0
     assert dyadic_block(-50, -3) == (-64, 64)
+    assert dyadic_block(7, 7) == (7, 1)
+    # straddling 1024: the block is aligned to half its size (splits at 1024, 960, 1088 ...),
+    # not [0, 2048)
+    assert dyadic_block(1000, 1100) == (896, 256)
+    for lo, hi in ((0, 0), (3, 90), (-7, 5), (1023, 1024), (100, 150), (-300, -290)):
+        start, size = dyadic_block(lo, hi)
+        assert start <= lo and hi < start + size < start + 4 * (hi - lo + 1) + 1
+        assert size & (size - 1) == 0 and (size == 1 or start % (size // 2) == 0)
     g = Grid(values=np.ones((40, 40, 40), np.float32), index_to_world=np.eye(4),
              meta={"bbox_min": (30, 30, 30), "bbox_max": (69, 69, 69)})
     with pytest.raises(BudgetError, match="padded from its active box 40x40x40 to the block "
