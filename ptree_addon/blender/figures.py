@@ -1,6 +1,9 @@
 """The figures of a scatter, for the panel's Figures box, the status bar and the batch's output
-line: ``store_figures`` writes them into the scene's settings, ``summary`` is the one-line text.
-Pure Python (``f`` is the dict ``scatter.write`` returns)."""
+line: ``store_figures`` writes them into the scene's settings, ``summary`` is the one-line text
+(``f`` is the dict ``scatter.write`` returns), ``estimated_error`` the distribution error a
+scatter is expected to have. No bpy."""
+from ..core.errors import PTreeError
+
 
 
 def store_figures(p, f):
@@ -35,3 +38,18 @@ def summary(f) -> str:
               "targeted)" if f.get("relaxed") else ""
     return (f"{f['count']} glyphs in {f['sample_ms']:.0f} ms ({how}; {f['leaves']} leaves, "
             f"{f['bytes'] / 2**20:.1f} MiB, tree error {f['error']:.2g}{est}){clip}{relaxed}")
+
+
+def estimated_error(built, samp):
+    """Distribution error (TV at 8^k bins) a scatter of this size and pattern is expected to
+    have, from the convergence measured in docs/error_vs_time.md and this volume's own bin
+    masses (memoised with the tree). None where the fit does not apply (slices, smoothing
+    orders above 0, the relax)."""
+    if samp.slice_axis is not None or samp.order != 0 or samp.region != "VOLUME" or samp.relax:
+        return None
+    from .. import convergence
+    try:
+        return convergence.estimated_tv(samp.count, samp.pattern, k=built.k, bins=8,
+                                        masses=built.bin_masses)
+    except PTreeError:
+        return None

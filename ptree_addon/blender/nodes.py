@@ -6,6 +6,7 @@ add-on writes with them (``norms.py``: ``ptree_value_norm``, ``ptree_scale_norm`
 instances the glyph on every vertex, never realising the instances (10^5..10^6 glyphs stay cheap):
 
     Object Info(Glyph, original space) -> Set Material -> Instance on Points <- points
+    points between frames (motion blur's sub-frames) = Set Position(velocity * time since frame)
     rotation = Align Rotation to Vector(ptree_direction) along X / Y / Z (Menu Switch)
     scale    = Size * mix(1, ptree_scale_norm, Scale by Value)   (1 where a mesh has no norm)
 
@@ -29,11 +30,13 @@ import bpy
 from ..core.errors import PTreeError
 from . import glyphs as _glyphs
 from . import norms
+from .modifier_inputs import (get_modifier_input, interface_sockets,  # noqa: F401
+                              modifier_inputs, set_modifier_input)
 
 GROUP_NAME = "PTree Glyphs"
 MODIFIER_NAME = "PTree Glyphs"
 VERSION_PROP = "ptree_glyphs_version"
-NODES_VERSION = 3                      # bump whenever the graph _build_nodes makes changes
+NODES_VERSION = 4                      # bump whenever the graph _build_nodes makes changes
 AXES = ("X", "Y", "Z")
 DEFAULT_AXIS = "Z"
 
@@ -43,6 +46,7 @@ DIRECTION_ATTR = "ptree_direction"
 VALUE_NORM_ATTR = norms.VALUE_NORM_ATTR
 SCALE_ATTR = norms.SCALE_ATTR
 SCALE_NORM_ATTR = norms.SCALE_NORM_ATTR
+VELOCITY_ATTR = "velocity"            # output.VELOCITY_ATTR: world units per second
 
 # (in_out, name, socket_type, interface settings), in interface order.
 _INTERFACE = (
@@ -75,13 +79,8 @@ def _socket(sockets, identifier):
     raise KeyError(f"no socket {identifier!r} among {[s.identifier for s in sockets]}")
 
 
-def _interface_sockets(tree, in_out=None):
-    return [item for item in tree.interface.items_tree
-            if item.item_type == "SOCKET" and (in_out is None or item.in_out == in_out)]
-
-
 def _interface_matches(tree):
-    have = [(s.in_out, s.name, s.socket_type) for s in _interface_sockets(tree)]
+    have = [(s.in_out, s.name, s.socket_type) for s in interface_sockets(tree)]
     want = [(io, name, st) for io, name, st, _ in _INTERFACE]
     return sorted(have) == sorted(want)
 
@@ -122,8 +121,8 @@ class _Graph:
     """The nodes and links of a group being built, and its interface socket identifiers."""
     def __init__(self, tree):
         self.nodes, self.links = tree.nodes, tree.links
-        self.ids = {s.name: s.identifier for s in _interface_sockets(tree, "INPUT")}
-        self.out_id = _interface_sockets(tree, "OUTPUT")[0].identifier
+        self.ids = {s.name: s.identifier for s in interface_sockets(tree, "INPUT")}
+        self.out_id = interface_sockets(tree, "OUTPUT")[0].identifier
 
     def add(self, idname, x, y, label="", **props):
         node = self.nodes.new(idname)
@@ -151,12 +150,52 @@ def _build_nodes(tree):
     glyph = _glyph_geometry(g, group_in)
     scale = _glyph_scale(g, group_in)
     rotation = _glyph_rotation(g, group_in)
+    moved = _motion(g, group_in)
     instance = g.add("GeometryNodeInstanceOnPoints", 450, 0)
-    g.link(group_in, g.ids["Geometry"], instance, "Points")
+    g.link(moved, "Output", instance, "Points")
     g.link(glyph, "Geometry", instance, "Instance")
     g.link(rotation, "Output", instance, "Rotation")
     g.link(scale, "Value", instance, "Scale")
     g.link(instance, "Instances", group_out, g.out_id)
+
+
+def _motion(g, group_in):
+    """-> the points, moved along their ``velocity`` (world units per second) by the time since
+    the frame they are of, for motion blur. Cycles evaluates the scene at the shutter's
+    sub-frames (the frame handler then holds frame ``floor(t)``'s points, probed in 5.2:
+    frame_change_post runs at (4, 0.5) and (5, 0.5) for frame 5 with shutter 1): at time t the
+    points are ``p(floor t) + velocity * fract(t) / fps``, so every motion step sees the glyph
+    where it is at t and Cycles blurs each instance (matched by index: the same glyph is the same
+    instance in every frame). At a whole frame fract(t) = 0 and a Switch passes the points
+    through untouched (no per-point work); a mesh without ``velocity`` reads zeros."""
+    velocity = g.named_attribute(VELOCITY_ATTR, -1100, 700, "FLOAT_VECTOR")
+    time = g.add("GeometryNodeInputSceneTime", -1100, 900)
+    frac = g.add("ShaderNodeMath", -850, 950, label="fract(frame)", operation="FRACT")
+    g.link(time, "Frame", frac, "Value")
+    per_frame = g.add("ShaderNodeMath", -850, 800, label="seconds / frame",
+                      operation="DIVIDE")         # 1 / fps (Blender's divide by 0 gives 0)
+    g.link(time, "Seconds", per_frame, "Value")
+    g.link(time, "Frame", per_frame, "Value_001")
+    dt = g.add("ShaderNodeMath", -600, 900, label="seconds since the frame",
+               operation="MULTIPLY")
+    g.link(frac, "Value", dt, "Value")
+    g.link(per_frame, "Value", dt, "Value_001")
+    offset = g.add("ShaderNodeVectorMath", -350, 750, label="velocity * dt", operation="SCALE")
+    g.link(velocity, "Attribute", offset, "Vector")
+    g.link(dt, "Value", offset, "Scale")
+    setpos = g.add("GeometryNodeSetPosition", -100, 650)
+    g.link(group_in, g.ids["Geometry"], setpos, "Geometry")
+    g.link(offset, "Vector", setpos, "Offset")
+    between = g.add("FunctionNodeCompare", -350, 950, label="between frames",
+                    data_type="FLOAT", operation="NOT_EQUAL")
+    _socket(between.inputs, "B").default_value = 0.0
+    _socket(between.inputs, "Epsilon").default_value = 0.0
+    g.link(frac, "Value", between, "A")
+    switch = g.add("GeometryNodeSwitch", 150, 500, label="Motion", input_type="GEOMETRY")
+    g.link(between, "Result", switch, "Switch")
+    g.link(group_in, g.ids["Geometry"], switch, "False")
+    g.link(setpos, "Geometry", switch, "True")
+    return switch
 
 
 def _glyph_geometry(g, group_in):
@@ -209,7 +248,7 @@ def _glyph_rotation(g, group_in):
 
 def _set_menu_default(tree):
     # Only valid once the menu socket is linked to the Menu Switch that defines its items.
-    for sock in _interface_sockets(tree, "INPUT"):
+    for sock in interface_sockets(tree, "INPUT"):
         if sock.socket_type == "NodeSocketMenu":
             sock.default_value = DEFAULT_AXIS
 
@@ -251,7 +290,7 @@ def _users(tree):
 def _snapshot(mod):
     """{name: (socket_type, value)} of a modifier's inputs, as far as they can be read."""
     values = {}
-    for sock in _interface_sockets(mod.node_group, "INPUT"):
+    for sock in interface_sockets(mod.node_group, "INPUT"):
         if sock.socket_type == "NodeSocketGeometry":
             continue
         try:
@@ -264,7 +303,7 @@ def _snapshot(mod):
 def _restore(mod, values):
     # The modifier's properties for new sockets start at 0 / None rather than the interface
     # defaults (they are created before the defaults are set), so every input is written.
-    for sock in _interface_sockets(mod.node_group, "INPUT"):
+    for sock in interface_sockets(mod.node_group, "INPUT"):
         if sock.socket_type == "NodeSocketGeometry":
             continue
         socket_type, value = values.get(sock.name, (None, None))
@@ -273,84 +312,6 @@ def _restore(mod, values):
             value = getattr(sock, "default_value", None)
         if value is not None:
             set_modifier_input(mod, sock.name, value)
-
-
-# -- modifier inputs -----------------------------------------------------------------------------
-
-def _input_structs(mod):
-    """5.2+: the modifier's per-input RNA structs; None before (inputs are ID properties)."""
-    props = getattr(mod, "properties", None)
-    return getattr(props, "inputs", None) if props is not None else None
-
-
-def _input_socket(mod, name):
-    if mod.node_group is None:
-        raise PTreeError(f"modifier {mod.name!r} has no node group")
-    for sock in _interface_sockets(mod.node_group, "INPUT"):
-        if sock.name == name:
-            return sock
-    names = [s.name for s in _interface_sockets(mod.node_group, "INPUT")]
-    raise KeyError(f"node group {mod.node_group.name!r} has no input {name!r}; it has {names}")
-
-
-def _menu_items(mod, identifier):
-    """(name, stored int) pairs of a menu input, for the ID-property API (up to 5.0)."""
-    ui = mod.id_properties_ui(identifier).as_dict()
-    return [(item[1], item[4]) for item in ui.get("items", ())]
-
-
-def _sync_idprops(mod, identifier):
-    # A modifier creates its ID properties when the group is assigned or its interface changes;
-    # reassigning syncs a modifier whose group was rebuilt since.
-    if identifier not in mod.keys():
-        mod.node_group = mod.node_group
-
-
-def set_modifier_input(mod, name, value):
-    """Set a group input of a geometry-nodes modifier by its interface name.
-
-    Menu inputs take the item name ("X", "Y", "Z"); objects and materials take the datablock.
-    """
-    sock = _input_socket(mod, name)
-    ident = sock.identifier
-    structs = _input_structs(mod)
-    if structs is not None:
-        try:
-            getattr(structs, ident).value = value
-        except (TypeError, ValueError) as exc:   # e.g. an unknown menu item: RNA's TypeError
-            raise PTreeError(f"cannot set {name} to {value!r}: {exc}") from None
-    else:
-        _sync_idprops(mod, ident)
-        if sock.socket_type == "NodeSocketMenu":
-            items = dict(_menu_items(mod, ident))
-            if value not in items:
-                raise PTreeError(f"{name} must be one of {sorted(items)}, not {value!r}")
-            value = items[value]
-        elif sock.socket_type in ("NodeSocketFloat", "NodeSocketInt"):
-            value = float(value) if sock.socket_type == "NodeSocketFloat" else int(value)
-        mod[ident] = value
-    # ID-property writes don't tag the depsgraph; harmless where RNA already did.
-    mod.id_data.update_tag()
-
-
-def get_modifier_input(mod, name):
-    sock = _input_socket(mod, name)
-    ident = sock.identifier
-    structs = _input_structs(mod)
-    if structs is not None:
-        return getattr(structs, ident).value
-    _sync_idprops(mod, ident)
-    value = mod[ident]
-    if sock.socket_type == "NodeSocketMenu":
-        return {stored: item for item, stored in _menu_items(mod, ident)}.get(value, value)
-    return value
-
-
-def modifier_inputs(mod):
-    """{input name: value} for every non-geometry input of the modifier's group."""
-    return {sock.name: get_modifier_input(mod, sock.name)
-            for sock in _interface_sockets(mod.node_group, "INPUT")
-            if sock.socket_type != "NodeSocketGeometry"}
 
 
 def _axis_name(align_axis):

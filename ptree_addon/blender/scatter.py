@@ -18,7 +18,7 @@ from .. import memory, pipeline, settings as table
 from ..core.errors import PTreeError
 from . import glyphs, material, nodes, output, render, sources
 from . import follow, geometry      # plane objects and regions
-from .figures import store_figures, summary  # noqa: F401 (summary: re-exported, scripts)
+from .figures import estimated_error, store_figures, summary  # noqa: F401 (summary: scripts)
 
 
 # ----------------------------------------------------------------------- settings in and out
@@ -228,6 +228,7 @@ def sample(context, v: dict, role: str = "SCATTER", volume_object=None,
     # always computed (a count of a layer at most): an output keeps its own auto size, so the
     # panel's one Size never carries a slice's size onto the volume scatter (live_look)
     auto = float(pipeline.auto_glyph_size(built, pl.sample, M, sc.meta.get("support")))
+    pipeline.CACHE.trim()         # what sampling memoised on the tree counts against the bound
     if pl.values["glyph_size_auto"]:
         pl.values["glyph_size"] = auto
     return Sampled(pl, built, sc, cached, auto)
@@ -247,7 +248,7 @@ def write(context, s: Sampled, store: bool = True):
                                  "grid": pl.values["grid"]})
     figures = dict(built.stats(), sample_ms=1000.0 * sc.sample_seconds, count=int(pl.sample.count),
                    cached=s.cached, write_ms=1000.0 * (time.perf_counter() - t0),
-                   source=pl.source.ident, est_tv=_estimated_error(built, pl.sample),
+                   source=pl.source.ident, est_tv=estimated_error(built, pl.sample),
                    relaxed=bool(sc.meta.get("relaxed")), values=pl.values)
     if s.auto_size is not None:
         obj[AUTO_SIZE_PROP] = s.auto_size
@@ -404,17 +405,3 @@ def _apply_glyph_inputs(obj, v, glyph_obj, mat):
         align_axis=v["align_axis"] if "align_axis" in changed else None)
     obj["ptree_glyph_inputs"] = now
 
-
-def _estimated_error(built, samp):
-    """Distribution error (TV at 8^k bins) a scatter of this size and pattern is expected to
-    have, from the convergence measured in docs/error_vs_time.md and this volume's own bin
-    masses (memoised with the tree). None where the fit does not apply (slices, smoothing
-    orders above 0, the relax)."""
-    if samp.slice_axis is not None or samp.order != 0 or samp.region != "VOLUME" or samp.relax:
-        return None
-    from .. import convergence
-    try:
-        return convergence.estimated_tv(samp.count, samp.pattern, k=built.k, bins=8,
-                                        masses=built.bin_masses)
-    except PTreeError:
-        return None

@@ -251,7 +251,7 @@ def test_zero_values_give_no_nan_and_directions_follow_the_gradient(clean_scene)
 def test_group_interface_and_defaults(clean_scene):
     tree = nodes.ensure_node_group()
     assert tree.name == nodes.GROUP_NAME and tree.bl_idname == "GeometryNodeTree"
-    ins = {s.name: s for s in nodes._interface_sockets(tree, "INPUT")}
+    ins = {s.name: s for s in nodes.interface_sockets(tree, "INPUT")}
     assert list(ins) == ["Geometry", "Glyph", "Size", "Scale by Value", "Align Axis", "Material"]
     assert ins["Size"].default_value == pytest.approx(0.05) and ins["Size"].min_value == 0.0
     sbv = ins["Scale by Value"]
@@ -294,7 +294,7 @@ def test_wrong_interface_is_rebuilt(points):
     tree = mod.node_group
     tree.interface.new_socket("Extra", in_out="INPUT", socket_type="NodeSocketInt")
     assert nodes.ensure_node_group() == tree
-    assert "Extra" not in {s.name for s in nodes._interface_sockets(tree)}
+    assert "Extra" not in {s.name for s in nodes.interface_sockets(tree)}
     # New socket identifiers, values carried over by name, and the modifier still evaluates.
     assert nodes.modifier_inputs(mod) == before
     check_glyphs(instances(obj), pos, val, dirs, axis="Y", size=0.2, scale_by_value=0.5)

@@ -224,36 +224,49 @@ def test_escape_cancels_a_build_and_leaves_nothing(work):
     assert r["figures"]["count"] == 500 and not r["figures"]["cached"], r
 
 
-def test_animation_renders_two_frames_in_real_blender(work):
-    """An animated scatter saved by the installed extension; a second Blender renders the file
-    with `-f 2 -f 5` and the add-on enabled: two pictures, the glyphs where each frame's blob is
-    (it drifts +0.1 along x per frame: 0.3 units, about 20 px at this camera)."""
-    d, z = work
+def _glyph_centres(paths):
+    """Per picture, the mean column of the pixels that differ from the background."""
     import bpy
     import numpy as np
-    from tests.blender.test_animation import write_sequence
-    seq = d / "seq"
-    seq.mkdir(exist_ok=True)
-    first = write_sequence(seq)
-    blend = d / "anim.blend"
-    r = blender(["-b", "--factory-startup", "-P", "tests/blender/realblender_anim_check.py",
-                 "--", z, first, str(blend)])
-    assert r.returncode == 0 and blend.exists(), r.stdout[-3000:] + r.stderr[-2000:]
-    r = blender(["-b", str(blend), "--addons", "bl_ext.user_default.ptree_addon",
-                 "-o", str(d / "frame_#"), "-f", "2", "-f", "5"])
-    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
     centre = {}
-    for f in (2, 5):
-        img = bpy.data.images.load(str(d / f"frame_{f}.png"))
+    for key, path in paths.items():
+        img = bpy.data.images.load(str(path))
         w, h = img.size
         px = np.empty(w * h * 4, np.float32)
         img.pixels.foreach_get(px)
         bpy.data.images.remove(img)
         rgb = px.reshape(h, w, 4)[..., :3]
         glyph = np.abs(rgb - rgb[0, 0]).max(axis=-1) > 0.05
-        assert glyph.mean() > 0.005, f"frame {f}: no glyphs in the picture"
-        centre[f] = np.nonzero(glyph)[1].mean()
-    assert centre[5] - centre[2] > 10, centre
+        assert glyph.mean() > 0.005, f"{path}: no glyphs in the picture"
+        centre[key] = np.nonzero(glyph)[1].mean()
+    return centre
+
+
+def test_animation_renders_two_frames_in_real_blender(work):
+    """An animated scatter of a 12-frame sequence saved by the installed extension; a second
+    Blender renders the file with `-f 3 -f 9` (the issue's ask) and the add-on enabled: two
+    pictures, the glyphs where each frame's blob is (it drifts +0.1 along x per frame: 0.6
+    units, about 25 px at this camera); then `-s 1 -e 12 -j 4 -a` renders frames 1, 5, 9, in
+    that order along x."""
+    d, z = work
+    from tests.blender.test_animation import write_sequence
+    seq = d / "seq12"
+    seq.mkdir(exist_ok=True)
+    first = write_sequence(seq, n=24, frames=12)
+    blend = d / "anim12.blend"
+    r = blender(["-b", "--factory-startup", "-P", "tests/blender/realblender_anim_check.py",
+                 "--", z, first, str(blend), "12"])
+    assert r.returncode == 0 and blend.exists(), r.stdout[-3000:] + r.stderr[-2000:]
+    r = blender(["-b", str(blend), "--addons", "bl_ext.user_default.ptree_addon",
+                 "-o", str(d / "frame_#"), "-f", "3", "-f", "9"])
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
+    centre = _glyph_centres({f: d / f"frame_{f}.png" for f in (3, 9)})
+    assert centre[9] - centre[3] > 15, centre
+    r = blender(["-b", str(blend), "--addons", "bl_ext.user_default.ptree_addon",
+                 "-o", str(d / "all_##"), "-s", "1", "-e", "12", "-j", "4", "-a"])
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
+    centre = _glyph_centres({f: d / f"all_{f:02d}.png" for f in (1, 5, 9)})
+    assert centre[1] < centre[5] < centre[9], centre
 
 
 def test_mantaflow_bake_reads_the_same_here_and_scatters_by_its_density(work):
@@ -304,3 +317,41 @@ def test_mantaflow_bake_reads_the_same_here_and_scatters_by_its_density(work):
     # 6 sd above the mean is a p-value far below 1e-6 for any dof here
     assert chi2 < dof + 6 * np.sqrt(2 * dof), (chi2, dof)
     assert counts[~keep].sum() <= expected[~keep].sum() + 6 * np.sqrt(expected[~keep].sum() + 1)
+
+
+def test_motion_blur_follows_the_velocity_in_real_blender(work):
+    """Cycles in the real 5.2 with motion blur (shutter 1 frame) on a baked animation: the node
+    group moves the glyphs along ``velocity`` at the shutter's sub-frames, so the picture is
+    streaked along the drift (x) and centred where the still frame's glyphs are (without the
+    offset the handler's whole frames would smear it back towards the previous frame)."""
+    d, z = work
+    import bpy
+    import numpy as np
+    from tests.benchmarks import motion_blur_picture as mb
+    seq = d / "mbseq"
+    mb.write(str(seq))
+    out = d / "mb.png"
+    r = blender(["-b", "--factory-startup", "-P", "tests/benchmarks/motion_blur_picture.py",
+                 "--", "render", z, str(seq), str(out)])
+    assert r.returncode == 0 and out.exists(), r.stdout[-3000:] + r.stderr[-2000:]
+    img = bpy.data.images.load(str(out))
+    w, h = img.size
+    px = np.empty(w * h * 4, np.float32)
+    img.pixels.foreach_get(px)
+    bpy.data.images.remove(img)
+    a = px.reshape(h, w, 4)[..., :3]
+    half = (w - 6) // 2
+    got = {}
+    for name, part in (("still", a[:, :half]), ("blur", a[:, half + 6:])):
+        lum = part.mean(axis=-1)
+        diff = np.abs(part - part[0, 0]).max(axis=-1)
+        wt = diff * (diff > 0.02)
+        cols = wt.sum(axis=0)
+        x = (cols * np.arange(half)).sum() / cols.sum()
+        # a streak along x: edges across x fade, edges across y stay
+        gx = np.abs(np.diff(lum, axis=1)).sum()
+        gy = np.abs(np.diff(lum, axis=0)).sum()
+        got[name] = (x, gx / gy)
+    (x0, r0), (x1, r1) = got["still"], got["blur"]
+    assert abs(x1 - x0) < 2.0, got                   # centred on the frame
+    assert r1 < 0.8 * r0, got        # streaked along x, the drift (measured: 0.62 against 0.89)
