@@ -95,8 +95,10 @@ def _main(argv=None) -> int:
     from ptree_addon.core.errors import PTreeError
     if not hasattr(bpy.types.Scene, "ptree"):
         addon.register()
-    from ptree_addon.blender import render, scatter
+    from ptree_addon.blender import data_volume, render, scatter
     scene = bpy.context.scene
+    if values.get("add_volume") and values["out"]:     # the volume's .vdb beside the --out .blend
+        data_volume.folder_hint = os.path.dirname(os.path.abspath(values["out"]))
     role = "SLICE" if args.slice or values.get("plane_object") else "SCATTER"
     try:
         _set_source(bpy, scene, args, values)

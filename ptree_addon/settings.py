@@ -131,6 +131,11 @@ SETTINGS: tuple = (
             "a File source (its voxel sizes and origin: Angstrom for maps, mm for NIfTI and "
             "DICOM), e.g. 0.001 for mm to m; it places the glyphs, the tree is kept", min=0.0,
             min_exclusive=True, soft_min=1e-6, soft_max=10.0, precision=6, sources=("FILE",)),
+    Setting("add_volume", "sampling", "bool", False, "Add volume", "Also add the volume read "
+            "to the scene as a Blender volume object (a .vdb beside the saved .blend, in a "
+            "temporary folder while it is unsaved), placed where the glyphs are, so Blender's "
+            "own volume rendering shows the data behind them; a re-scatter replaces it, the "
+            "tree is kept", sources=("FILE",)),
     Setting("count", "sampling", "int", 5000, "Count", "Exact number of glyphs", min=1,
             max=MAX_COUNT, soft_max=1_000_000),
     Setting("budget", "sampling", "float", 0.0, "Memory budget", "GiB a scatter may use: grids "

@@ -16,7 +16,7 @@ ID_ATTR = "ptree_id"
 VELOCITY_ATTR = "velocity"
 
 
-def _collection(scene) -> bpy.types.Collection:
+def collection(scene) -> bpy.types.Collection:
     coll = bpy.data.collections.get(COLLECTION)
     if coll is None:
         coll = bpy.data.collections.new(COLLECTION)
@@ -113,7 +113,7 @@ def write(context, source, role: str, scatter, configure=None,
         if settings is not None:
             obj["ptree_settings"] = json.dumps(settings, sort_keys=True)   # plain data only
         if not existing:
-            _collection(context.scene).objects.link(obj)
+            collection(context.scene).objects.link(obj)
     except Exception:
         # put back what was there: the old mesh on the old object, or no new object at all
         if existing:

@@ -70,6 +70,7 @@ def draw_file_source(col, p) -> None:
             for note in info.get("notes", [])[:3]:
                 col.label(text=note[:200], icon='INFO')
     col.prop(p, "unit_scale")
+    col.prop(p, "add_volume")
 
 
 class _Sidebar:

@@ -13,10 +13,11 @@ import time
 from dataclasses import asdict, dataclass
 
 import bpy
+import numpy as np
 
 from .. import memory, pipeline, settings as table
 from ..core.errors import PTreeError
-from . import glyphs, material, nodes, output, render, sources
+from . import data_volume, glyphs, material, nodes, output, render, sources
 from . import follow, geometry      # plane objects and regions
 
 
@@ -234,14 +235,22 @@ def write(context, s: Sampled, store: bool = True):
     glyph_obj = _glyph(pl.values)
     mat = material.ensure_material()
     t0 = time.perf_counter()
-    obj = output.write(context, pl.source, pl.role, sc,
-                       configure=lambda o: _apply_glyph_inputs(o, pl.values, glyph_obj, mat),
-                       settings={"build": asdict(pl.build), "sample": asdict(pl.sample),
-                                 "grid": pl.values["grid"]})
+    # the data as a Blender volume too: written and linked first, undone if the glyphs fail
+    vol_obj, replaced, undo = _add_volume(context, pl, built)
+    try:
+        obj = output.write(context, pl.source, pl.role, sc,
+                           configure=lambda o: _apply_glyph_inputs(o, pl.values, glyph_obj, mat),
+                           settings={"build": asdict(pl.build), "sample": asdict(pl.sample),
+                                     "grid": pl.values["grid"]})
+    except Exception:
+        undo()
+        raise
+    data_volume.remove_unused(replaced)
     figures = dict(built.stats(), sample_ms=1000.0 * sc.sample_seconds, count=int(pl.sample.count),
                    cached=s.cached, write_ms=1000.0 * (time.perf_counter() - t0),
                    source=pl.source.ident, est_tv=_estimated_error(built, pl.sample),
-                   relaxed=bool(sc.meta.get("relaxed")), values=pl.values)
+                   relaxed=bool(sc.meta.get("relaxed")), values=pl.values,
+                   volume=_volume_figure(vol_obj))
     _remember(obj, pl)
     follow.remember(obj, pl)
     # the source's box, so a picture frames the whole volume (render.framing)
@@ -250,6 +259,32 @@ def write(context, s: Sampled, store: bool = True):
     if store:
         store_values(context.scene, pl.values)
     return obj, figures
+
+
+def _add_volume(context, pl: Plan, built):
+    """(volume object, the datablock it replaced, undo) for a File source with Add volume on;
+    (None, None, a no-op) otherwise. Nothing is written to the scene before the .vdb is."""
+    if not pl.values.get("add_volume") or pl.source.kind != "FILE":
+        return None, None, lambda: None
+    grid = built.grid
+    if grid.values.ndim != 3:
+        raise data_volume.VolumeError(f"Add volume: {pl.source.label} is a 2D image, not a "
+                                      "volume; turn Add volume off")
+    w = data_volume.write(pl.source, grid, pl.source.placement() if pl.source.placement
+                          else np.eye(4))
+    peak = float(np.max(np.abs(grid.values))) if grid.values.size else 0.0
+    obj, replaced, undo = data_volume.attach(context, pl.source, w,
+                                             output.collection(context.scene), peak)
+    return obj, replaced, undo
+
+
+def _volume_figure(obj):
+    if obj is None:
+        return None
+    path = bpy.path.abspath(obj.data.filepath)
+    return {"object": obj.name, "path": path,
+            "temporary": path.startswith(data_volume.folder()[0]) and not bpy.data.filepath
+            and data_volume.folder_hint is None}
 
 
 ANIMATE_PROP = "ptree_animate"
@@ -406,5 +441,11 @@ def summary(f) -> str:
     clip = f"; {clipped_text(f['clipped'])}" if f.get("clipped") else ""
     relaxed = "; relaxed: the density is followed approximately (ptree_pdf is the density " \
               "targeted)" if f.get("relaxed") else ""
+    vol = f.get("volume")
+    volume = "" if not vol else (
+        f"; volume object {vol['object']!r} from {vol['path']}" +
+        (" (a temporary folder: save the .blend and scatter again to keep it beside)"
+         if vol["temporary"] else ""))
     return (f"{f['count']} glyphs in {f['sample_ms']:.0f} ms ({how}; {f['leaves']} leaves, "
-            f"{f['bytes'] / 2**20:.1f} MiB, tree error {f['error']:.2g}{est}){clip}{relaxed}")
+            f"{f['bytes'] / 2**20:.1f} MiB, tree error {f['error']:.2g}{est}){clip}{relaxed}"
+            f"{volume}")

@@ -263,3 +263,125 @@ def test_real_blender_installs_the_zip_and_reads_every_format(tmp_path, plume_ma
     print(r.stdout[-4000:])
     assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-2000:]
     assert "FAILURES []" in r.stdout and "python 3.14" in r.stdout
+
+
+# ----------------------------------------------------------------- Add volume: see the data too
+def _volume_objects():
+    from ptree_addon.blender import data_volume
+    return [o for o in bpy.data.objects if o.get(data_volume.VOLUME_PROP)]
+
+
+def _world_box(obj):
+    import mathutils
+    c = np.array([list(obj.matrix_world @ mathutils.Vector(v)) for v in obj.bound_box])
+    return c.min(axis=0), c.max(axis=0)
+
+
+def _grid_box(g):
+    n = np.array(g.shape, dtype=np.float64)
+    corners = np.array([[i, j, k] for i in (0, n[0]) for j in (0, n[1]) for k in (0, n[2])])
+    w = g.index_to_world_points(corners)
+    return w.min(axis=0), w.max(axis=0)
+
+
+@pytest.fixture
+def temp_folder(monkeypatch, tmp_path):
+    """An unsaved .blend writes its volume to <temp>/ptree_volumes: here, a test folder."""
+    import tempfile
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    return tmp_path / "tmp" / "ptree_volumes"
+
+
+def _sheared_nifti(tmp_path, shape=(8, 16, 24)):
+    """A NIfTI with a sheared, rotated sform; dims multiples of 8 (Blender's bound box of a
+    volume is its grid's active leaf nodes, 8^3 voxels: a box a leaf multiple is exact) and
+    values positive everywhere, so every voxel is active."""
+    nib = pytest.importorskip("nibabel")
+    raw = (tf.blob(shape) + 0.05).astype(np.float32)
+    path = str(tmp_path / "brain.nii")
+    nib.save(nib.Nifti1Image(raw, tf.sheared_affine()), path)
+    return path
+
+
+def test_add_volume_places_the_data_where_the_glyphs_are_and_rerun_replaces_it(
+        addon, tmp_path, temp_folder):
+    from ptree_addon.io import vdb_read, vdb_write
+    path = _sheared_nifti(tmp_path)
+    p = addon.scene.ptree
+    p.source, p.file_path, p.unit_scale, p.add_volume = "FILE", path, 0.01, True
+    assert bpy.ops.ptree.scatter_glyphs(count=400) == {'FINISHED'}
+    (vol,) = _volume_objects()
+    assert vol.type == 'VOLUME' and vol.get("ptree_volume_of") == "FILE:brain"
+    file = bpy.path.abspath(vol.data.filepath)
+    assert os.path.dirname(file) == str(temp_folder)       # unsaved .blend: the temp folder
+    g = formats.read(path)
+    g.index_to_world = np.diag([0.01, 0.01, 0.01, 1.0]) @ g.index_to_world   # the unit scale
+    # the grid's index-to-world (Blender's matrix_object, VDB index = voxel centre) in the world
+    grid = vol.data.grids["density"]
+    m = np.array(vol.matrix_world) @ np.array(grid.matrix_object)
+    np.testing.assert_allclose(m, vdb_write.vdb_affine(g.index_to_world), atol=1e-6)
+    lo, hi = _world_box(vol)
+    want_lo, want_hi = _grid_box(g)
+    np.testing.assert_allclose(lo, want_lo, atol=1e-5)
+    np.testing.assert_allclose(hi, want_hi, atol=1e-5)
+    # the values read back from the .vdb are the array, on the file's own lattice (no scale)
+    back = vdb_read.read_vdb(file, "density")
+    np.testing.assert_array_equal(back.values, g.values)
+    np.testing.assert_allclose(back.index_to_world, formats.read(path).index_to_world,
+                               atol=1e-9)
+    # re-run, downsampled: the same object gets the new data (no duplicate), the tree is not
+    # rebuilt for a new unit scale, and the stale datablock is gone
+    assert bpy.ops.ptree.scatter_glyphs(count=400, downsample=2) == {'FINISHED'}
+    (again,) = _volume_objects()
+    assert again == vol and len(bpy.data.volumes) == 1
+    g2 = formats.read(path, downsample=2)
+    np.testing.assert_allclose(np.array(vol.matrix_world) @
+                               np.array(vol.data.grids["density"].matrix_object),
+                               np.diag([0.01, 0.01, 0.01, 1]) @ vdb_write.vdb_affine(
+                                   g2.index_to_world), atol=1e-6)
+    p.unit_scale = 0.02
+    assert bpy.ops.ptree.scatter_glyphs(count=400, downsample=2) == {'FINISHED'}
+    assert p.stat_cached and len(_volume_objects()) == 1
+    np.testing.assert_allclose(np.array(vol.matrix_world), np.diag([0.02, 0.02, 0.02, 1]))
+
+
+def test_add_volume_of_a_saved_blend_is_beside_it_and_relative(addon, tmp_path):
+    path = _sheared_nifti(tmp_path)
+    blend = tmp_path / "scene" / "scene.blend"
+    blend.parent.mkdir()
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    p = addon.scene.ptree
+    p.source, p.file_path, p.add_volume = "FILE", path, True
+    assert bpy.ops.ptree.scatter_glyphs(count=200) == {'FINISHED'}
+    (vol,) = _volume_objects()
+    assert vol.data.filepath.startswith("//")
+    assert os.path.dirname(bpy.path.abspath(vol.data.filepath)) == str(blend.parent)
+
+
+def test_add_volume_is_undone_when_the_glyphs_fail(addon, tmp_path, temp_folder, monkeypatch):
+    from ptree_addon.blender import output
+    from ptree_addon.core.errors import PTreeError
+    path = _sheared_nifti(tmp_path)
+    p = addon.scene.ptree
+    p.source, p.file_path, p.add_volume = "FILE", path, True
+    from ptree_addon.blender import glyphs
+    glyphs.ensure_glyph(p.glyph)            # the shared glyph is made before any output
+    before = set(addon.scene.objects.keys())
+
+    def broken(*a, **k):         # the glyphs' write fails after the volume was linked
+        raise PTreeError("no glyph node group")
+    monkeypatch.setattr(output, "write", broken)
+    with pytest.raises(RuntimeError, match="no glyph node group"):
+        bpy.ops.ptree.scatter_glyphs(count=200)
+    assert set(addon.scene.objects.keys()) == before and len(bpy.data.volumes) == 0
+    assert not _volume_objects()
+    assert not temp_folder.exists() or not any(temp_folder.iterdir())   # its file removed too
+
+
+def test_add_volume_off_by_default_and_a_cli_option(addon, tmp_path):
+    from ptree_addon import batch, settings as table
+    assert table.BY_NAME["add_volume"].default is False
+    assert not table.BY_NAME["add_volume"].build            # never rebuilds the tree
+    args = batch.parser().parse_args(["--volume", "x.nii", "--add-volume"])
+    assert batch.cli_values(args)["add_volume"] is True

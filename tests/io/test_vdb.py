@@ -124,6 +124,35 @@ def test_index_to_world_maps_voxel_corners(openvdb, tmp_path):
     np.testing.assert_allclose(w.max(0), origin + s * (lo + n - 0.5))
 
 
+def test_write_vdb_full_affine_keeps_a_sheared_lattice(openvdb, tmp_path):
+    # a rotated, sheared, skewed index-to-world (a NIfTI sform, a DICOM gantry tilt, an MRC
+    # cell) goes into the VDB transform whole: read back, the same Grid
+    from ptree_addon.io.grid import Grid
+    v = np.random.default_rng(3).random((5, 6, 7)).astype(np.float32) + 0.1   # all active
+    m = np.array([[0.9, 0.3, 0.1, 2.0], [-0.2, 1.1, 0.2, -3.0], [0.05, 0.0, 1.3, 4.0],
+                  [0, 0, 0, 1]])
+    vdb.write_grid(tmp_path / "s.vdb", Grid(v, m))
+    g = vdb.read_vdb(tmp_path / "s.vdb")
+    np.testing.assert_array_equal(g.values, v)
+    np.testing.assert_allclose(g.index_to_world, m, atol=1e-12)
+    # the affine overrides voxel_size/origin and is the voxel centres' map
+    vdb.write_vdb(tmp_path / "a.vdb", {"density": v}, voxel_size=9.0, affine=m)
+    np.testing.assert_allclose(vdb.read_vdb(tmp_path / "a.vdb").index_to_world[:3, 3],
+                               m[:3, 3] - 0.5 * m[:3, :3].sum(axis=1), atol=1e-12)
+
+
+@pytest.mark.parametrize("affine, why", [
+    (np.eye(3), "4x4"), (np.diag([1.0, 0.0, 1.0, 1.0]), "singular"),
+    (np.diag([1.0, np.nan, 1.0, 1.0]), "not finite"),
+    (np.array([[1.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 1, 1]]), "last row")])
+def test_write_vdb_refuses_a_bad_affine_naming_the_file(openvdb, tmp_path, affine, why):
+    from ptree_addon.core.errors import PTreeError
+    with pytest.raises(PTreeError, match=why) as e:
+        vdb.write_vdb(tmp_path / "bad.vdb", {"density": np.ones((2, 2, 2))}, affine=affine)
+    assert "bad.vdb" in str(e.value) and isinstance(e.value, ValueError)
+    assert not (tmp_path / "bad.vdb").exists()
+
+
 def test_list_grids_kinds(openvdb, tmp_path, no_native):
     a, _ = boxed((4, 4, 4), (0, 0, 0), (4, 4, 4))
     p = tmp_path / "many.vdb"

@@ -1,0 +1,170 @@
+"""See the data too: the File source's volume, as read, added to the scene as a Blender volume
+object (the setting ``add_volume``), so Blender's own volume rendering shows it behind the glyphs.
+
+- The grid is written as a .vdb (one FloatGrid "density", the values as read, zeros inactive) by
+  ``io.vdb_write.write_grid``, its VDB transform the file's own index-to-world affine (sheared
+  NIfTI/DICOM and skewed MRC cells keep their shape). The unit scale is the object's matrix, as
+  it is the glyphs' placement, so the .vdb stays in the file's units and a new scale moves the
+  object without a new file.
+- Where: beside the saved .blend (``//<label>.<hash>.ptree.vdb``, a relative path, so the folder
+  moves with it); while the .blend is unsaved, in ``<temp>/ptree_volumes`` (an absolute path,
+  said in the report: save the .blend and scatter again to have it beside). The batch writes it
+  beside ``--out`` (``folder_hint``).
+- The name holds a hash of the values and the transform: a file of that name is that data, so
+  Blender's per-path grid cache can never show stale voxels, a re-scatter of the same data
+  writes nothing, and an undo that brings back an earlier volume datablock still finds its
+  file (earlier files are kept, one per distinct read: file, frame, downsample).
+- One per source: a re-scatter swaps the add-on's own volume object's datablock (found by
+  ``VOLUME_PROP``), never adds a second. It is not build-relevant: the tree is not rebuilt.
+- ``attach`` is done before the glyphs are written and returns an undo, so a failure at any step
+  leaves the scene (and the disk, for a file it wrote) as it was.
+"""
+import hashlib
+import os
+import re
+import tempfile
+from dataclasses import dataclass
+from typing import Optional
+
+import bpy
+import numpy as np
+
+from ..core.errors import PTreeError
+from ..io import vdb_write
+
+VOLUME_PROP = "ptree_volume_of"     # on the volume object: the source identity it shows
+GRID_NAME = "density"
+folder_hint: Optional[str] = None   # the batch: beside --out
+
+
+class VolumeError(PTreeError):
+    """The read volume could not be written or loaded as a Blender volume object."""
+
+
+@dataclass
+class Written:
+    path: str                 # absolute path of the .vdb
+    stored: str               # as the datablock stores it ("//..." beside a saved .blend)
+    new_file: bool            # written by this scatter (removed again on a rollback)
+    matrix_world: np.ndarray  # the unit scale (the glyphs' placement)
+    in_temp: bool
+
+
+def find(ident: str):
+    """The add-on's volume object showing source ``ident``, or None."""
+    for o in bpy.data.objects:
+        if o.get(VOLUME_PROP) == ident:
+            return o
+    return None
+
+
+def folder() -> tuple:
+    """(folder, in_temp): the saved .blend's folder, the batch's --out folder, else temp."""
+    if folder_hint:
+        return os.path.abspath(folder_hint), False
+    if bpy.data.filepath:
+        return os.path.dirname(os.path.abspath(bpy.data.filepath)), False
+    return os.path.join(tempfile.gettempdir(), "ptree_volumes"), True
+
+
+def _digest(values: np.ndarray, vdb_matrix: np.ndarray) -> str:
+    h = hashlib.blake2b(digest_size=8)
+    h.update(repr((values.shape, str(values.dtype))).encode())
+    h.update(np.ascontiguousarray(vdb_matrix, dtype=np.float64).tobytes())
+    h.update(np.ascontiguousarray(values).data)
+    return h.hexdigest()
+
+
+def _safe(label: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", label).strip("._") or "volume"
+
+
+def write(source, grid, placement: np.ndarray) -> Written:
+    """The grid as a .vdb in ``folder()`` (nothing in the scene changes). ``grid.meta
+    ["index_to_object"]`` (the file's own affine) is the VDB transform where the source has
+    one, ``placement`` (the unit scale) the object's matrix; else the grid's index_to_world."""
+    m = grid.meta.get("index_to_object")
+    if m is None:
+        m, placement = grid.index_to_world, np.eye(4)
+    values = np.ascontiguousarray(grid.values, dtype=np.float32)
+    where, in_temp = folder()
+    name = f"{_safe(source.label)}.{_digest(values, m)}.ptree.vdb"
+    path = os.path.join(where, name)
+    new_file = not os.path.isfile(path)
+    if new_file:
+        tmp = path + f".{os.getpid()}.tmp"
+        try:
+            os.makedirs(where, exist_ok=True)
+            vdb_write.write_grid(tmp, grid, GRID_NAME, index_to_world=m)
+            os.replace(tmp, path)
+        except OSError as e:
+            raise VolumeError(f"could not write the volume {path!r}: {e.strerror or e}") from None
+        finally:
+            if os.path.exists(tmp):
+                os.remove(tmp)
+    stored = path
+    if bpy.data.filepath and not in_temp and folder_hint is None:
+        try:
+            stored = bpy.path.relpath(path)
+        except ValueError:        # another drive: stays absolute
+            pass
+    return Written(path, stored, new_file, np.asarray(placement, dtype=np.float64), in_temp)
+
+
+def attach(context, source, w: Written, collection, peak: float = 0.0):
+    """The volume object of ``source`` showing ``w`` (replacing the datablock of the existing
+    one, so there is never a second); returns (object, replaced datablock or None, undo).
+    Blender must load the grid, else nothing changes. ``peak`` (the largest |value|) sets the
+    viewport's display density so the data reads at any value scale (the values stay as read)."""
+    vol = bpy.data.volumes.new(f"{source.label} Volume")
+    undo_steps = []
+
+    def undo():
+        for step in reversed(undo_steps):
+            step()
+        undo_steps.clear()
+        if vol.users == 0:
+            bpy.data.volumes.remove(vol)
+        _drop(w)
+    old = None
+    try:
+        vol.filepath = w.stored
+        if not vol.grids.load() or vol.grids.get(GRID_NAME) is None:
+            raise VolumeError(f"Blender could not load the written volume {w.path!r}: "
+                              f"{vol.grids.error_message or 'no density grid'}")
+        if peak > 0 and np.isfinite(peak):
+            vol.display.density = float(min(max(1.0 / peak, 1e-5), 1e5))
+        obj = find(source.ident)
+        if obj is not None:
+            old = obj.data
+            old_matrix = obj.matrix_world.copy()
+            obj.data = vol
+
+            def undo_existing():
+                obj.data = old
+                obj.matrix_world = old_matrix
+            undo_steps.append(undo_existing)
+        else:
+            obj = bpy.data.objects.new(f"{source.label} Volume", vol)
+            obj[VOLUME_PROP] = source.ident
+            collection.objects.link(obj)
+            undo_steps.append(lambda: bpy.data.objects.remove(obj))
+        obj.matrix_world = [list(r) for r in w.matrix_world]
+    except Exception:
+        undo()
+        raise
+    return obj, old, undo
+
+
+def _drop(w: Written) -> None:
+    if w.new_file:
+        try:
+            os.remove(w.path)
+        except OSError:
+            pass
+
+
+def remove_unused(previous) -> None:
+    """The volume datablock a re-scatter replaced, once nothing uses it."""
+    if previous is not None and previous.users == 0:
+        bpy.data.volumes.remove(previous)
