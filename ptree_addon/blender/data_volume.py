@@ -111,11 +111,43 @@ def write(source, grid, placement: np.ndarray) -> Written:
     return Written(path, stored, new_file, np.asarray(placement, dtype=np.float64), in_temp)
 
 
-def attach(context, source, w: Written, collection, peak: float = 0.0):
+OPTICAL_DEPTH = 4.0     # through the whole box at the peak value: the data reads, not a fog
+
+
+def density_factor(peak: float, extent: float) -> float:
+    """The density multiplier that gives the peak value an optical depth of ``OPTICAL_DEPTH``
+    across the box's world diagonal ``extent``, so a map in Angstrom at 0.01 and a CT in mm
+    at 0.001 both show (the values in the file stay as read)."""
+    if not (peak > 0 and extent > 0 and np.isfinite(peak) and np.isfinite(extent)):
+        return 1.0
+    return float(min(max(OPTICAL_DEPTH / (peak * extent), 1e-6), 1e6))
+
+
+def _material(label: str, factor: float):
+    """One Principled Volume material per source (its density grid times ``factor``)."""
+    name = f"PTree Volume {label}"
+    mat = bpy.data.materials.get(name) or bpy.data.materials.new(name)
+    if mat.node_tree is None:
+        mat.use_nodes = True           # 4.5: a new material has no tree
+    tree = mat.node_tree
+    node = tree.nodes.get("PTree Volume")
+    if node is None:
+        tree.nodes.clear()
+        out = tree.nodes.new("ShaderNodeOutputMaterial")
+        node = tree.nodes.new("ShaderNodeVolumePrincipled")
+        node.name = "PTree Volume"
+        tree.links.new(node.outputs[0], out.inputs["Volume"])
+    node.inputs["Density Attribute"].default_value = GRID_NAME
+    node.inputs["Density"].default_value = factor
+    return mat
+
+
+def attach(context, source, w: Written, collection, peak: float = 0.0, extent: float = 0.0):
     """The volume object of ``source`` showing ``w`` (replacing the datablock of the existing
     one, so there is never a second); returns (object, replaced datablock or None, undo).
-    Blender must load the grid, else nothing changes. ``peak`` (the largest |value|) sets the
-    viewport's display density so the data reads at any value scale (the values stay as read)."""
+    Blender must load the grid, else nothing changes. ``peak`` (the largest |value|) and
+    ``extent`` (the box's world diagonal) set the material's and the viewport's density
+    (``density_factor``)."""
     vol = bpy.data.volumes.new(f"{source.label} Volume")
     undo_steps = []
 
@@ -132,8 +164,9 @@ def attach(context, source, w: Written, collection, peak: float = 0.0):
         if not vol.grids.load() or vol.grids.get(GRID_NAME) is None:
             raise VolumeError(f"Blender could not load the written volume {w.path!r}: "
                               f"{vol.grids.error_message or 'no density grid'}")
-        if peak > 0 and np.isfinite(peak):
-            vol.display.density = float(min(max(1.0 / peak, 1e-5), 1e5))
+        factor = density_factor(peak, extent)
+        vol.display.density = factor
+        vol.materials.append(_material(source.label, factor))
         obj = find(source.ident)
         if obj is not None:
             old = obj.data

@@ -257,7 +257,7 @@ def workbench(context, obj, path, resolution=(960, 720), engine="WORKBENCH", sam
               view="ISO", legend=False):
     """Render ``obj`` to ``path`` (PNG) with Workbench (the material's viewport colour) or
     Cycles (glyphs coloured by value through the material). Volume objects are left out of
-    the picture so the glyphs show; the scene keeps its own settings otherwise. ``legend``
+    the picture so the glyphs show (but for a File source's Add volume object); the scene keeps its own settings otherwise. ``legend``
     (Cycles only: Workbench draws every glyph in one colour) draws the colour map, its value
     range and the grid's name in a column at the right of the picture."""
     from . import legend as _legend, legend_picture
@@ -293,7 +293,10 @@ def workbench(context, obj, path, resolution=(960, 720), engine="WORKBENCH", sam
     if engine != "CYCLES":
         scene.world.color = (0.92, 0.92, 0.92)     # Workbench: glyphs on a light ground
     r.filepath = path
-    hidden = [o for o in scene.objects if o.type == 'VOLUME' and not o.hide_render]
+    # the source volumes are left out so the glyphs show; the data a File source added on
+    # purpose (Add volume) stays, behind them
+    hidden = [o for o in scene.objects if o.type == 'VOLUME' and not o.hide_render
+              and not o.get("ptree_volume_of")]
     for o in hidden:
         o.hide_render = True
     try:

@@ -273,8 +273,10 @@ def _add_volume(context, pl: Plan, built):
     w = data_volume.write(pl.source, grid, pl.source.placement() if pl.source.placement
                           else np.eye(4))
     peak = float(np.max(np.abs(grid.values))) if grid.values.size else 0.0
+    box = np.reshape(render.source_box(grid.shape, _placement(pl, built)), (8, 3))
+    extent = float(np.linalg.norm(box.max(axis=0) - box.min(axis=0)))
     obj, replaced, undo = data_volume.attach(context, pl.source, w,
-                                             output.collection(context.scene), peak)
+                                             output.collection(context.scene), peak, extent)
     return obj, replaced, undo
 
 

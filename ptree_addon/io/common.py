@@ -107,6 +107,71 @@ def check_bytes(need: int, have: int, path: str, fmt: str, what: str = "voxel da
                         f"holds only {have:,} (truncated or corrupt)", path)
 
 
+GZIP_MAGIC = b"\x1f\x8b"
+BZIP2_MAGIC = b"BZh"
+CHUNK = 1 << 20
+
+
+def compression(path: str) -> str:
+    """"gzip", "bzip2" or "" by the file's first bytes."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(3)
+    except OSError as e:
+        raise ReadError(f"cannot open the file: {e.strerror or e}", path) from None
+    if head[:2] == GZIP_MAGIC:
+        return "gzip"
+    if head == BZIP2_MAGIC:
+        return "bzip2"
+    return ""
+
+
+def bounded_decompress(path: str, limit: int, kind: str, fmt: str) -> tuple:
+    """The first ``limit`` bytes of a compressed file's stream (``kind`` "gzip" or "bzip2"),
+    decompressed a chunk at a time and never more: (bytes, more), ``more`` True when the stream
+    goes on past ``limit``. A gzip bomb (a small header, gigabytes of zeros after it) costs
+    ``limit`` bytes and a chunk, not the whole stream. Concatenated members are followed (as
+    gzip does); bytes after the last one that start no member are ignored."""
+    import bz2
+    magic = GZIP_MAGIC if kind == "gzip" else BZIP2_MAGIC
+
+    def new():
+        return zlib.decompressobj(wbits=31) if kind == "gzip" else bz2.BZ2Decompressor()
+    out = bytearray()
+    d = new()
+    pending = b""
+    try:
+        with open(path, "rb") as f:
+            while True:
+                room = limit - len(out)
+                if kind == "gzip" or d.needs_input:
+                    if not pending:
+                        pending = f.read(CHUNK)
+                        if not pending:
+                            break                   # the stream ends (truncated or done)
+                    data, pending = pending, b""
+                else:
+                    data = b""                      # bz2 holds output back: drain it
+                piece = d.decompress(data, room + 1)
+                if kind == "gzip":
+                    pending = d.unconsumed_tail
+                out += piece
+                if len(out) > limit:
+                    del out[limit:]
+                    return bytes(out), True
+                if d.eof:
+                    rest = d.unused_data + pending
+                    if len(rest) < len(magic):
+                        rest += f.read(CHUNK)
+                    if not rest.startswith(magic):
+                        break                       # trailing bytes, not a member: ignored
+                    d, pending = new(), rest
+    except (OSError, EOFError, zlib.error, ValueError) as e:
+        raise ReadError(f"not a readable {fmt} file: its {kind} stream is damaged ({e})",
+                        path) from None
+    return bytes(out), False
+
+
 def budget_check(shape, factor: int, budget, path: str, name: str = "",
                  extra_bytes_per_voxel: float = 0.0) -> None:
     """Refuse before reading: the float32 result (downsampled by ``factor``) plus what the

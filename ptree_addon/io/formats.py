@@ -18,12 +18,10 @@ read. Nothing here needs bpy.
 """
 from __future__ import annotations
 
-import gzip
 import os
-import zlib
 from typing import Optional
 
-from . import dicom, mrc, nifti, tiff, vti
+from . import common, dicom, mrc, nifti, tiff, vti
 from .errors import ReadError
 from .grid import Grid
 from .vdb_header import VDB_MAGIC
@@ -45,11 +43,11 @@ def _head(path: str, n: int = 4096) -> bytes:
             head = f.read(n)
     except OSError as e:
         raise ReadError(f"cannot open the file: {e.strerror or e}", path) from None
-    if head[:2] == b"\x1f\x8b":          # gzip: look inside (.nii.gz, .map.gz)
+    if head[:2] == b"\x1f\x8b" or head[:3] == b"BZh":   # look inside (.nii.gz, .map.gz, .bz2)
+        kind = "gzip" if head[:2] == b"\x1f\x8b" else "bzip2"
         try:
-            with gzip.open(path, "rb") as f:
-                return f.read(n)
-        except (OSError, EOFError, zlib.error):
+            return common.bounded_decompress(path, n, kind, "compressed")[0] or head
+        except ReadError:
             return head
     return head
 

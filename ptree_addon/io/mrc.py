@@ -15,6 +15,9 @@ Axes and placement, as the MRC2014 specification says:
 
 Before anything is allocated the header's sizes are checked against the file and the memory
 budget; uncompressed maps are then read through a memory map, one slab of X planes at a time.
+Compressed maps (gzip, bzip2) are decompressed here, a chunk at a time and only the bytes the
+header declares (1024 + the extended header + the data): a gzip bomb, a tiny header with
+gigabytes of zeros after it, costs what its header declares, not what its stream holds.
 """
 from __future__ import annotations
 
@@ -36,21 +39,39 @@ REFUSED_MODES = {3: "complex int16", 4: "complex float32", 101: "4-bit packed"}
 EXTENSIONS = (".mrc", ".map", ".ccp4", ".rec", ".mrcs", ".st", ".ali")
 
 
+HEADER_BYTES = 1024
+
+
 def _header(mrcfile, path: str, notes: list):
-    """The header (and the compression) without the data; mrcfile's own validation runs in
+    """(header, compression) from the file's first 1024 bytes alone (decompressed, at most
+    those, when the map is gzip or bzip2 compressed): neither the extended header nor the data
+    is read or allocated here, whatever the header claims. mrcfile's own validation runs in
     permissive mode (maps without the "MAP " id, old CCP4 files) and its warnings become notes,
     while this module checks everything it relies on itself."""
+    import io
+    from mrcfile.mrcinterpreter import MrcInterpreter
+    kind = common.compression(path)
+    if kind:
+        head, _ = common.bounded_decompress(path, HEADER_BYTES, kind, FMT)
+    else:
+        with open(path, "rb") as f:
+            head = f.read(HEADER_BYTES)
+    if len(head) < HEADER_BYTES:
+        raise ReadError(f"the file holds {len(head)} bytes{' decompressed' if kind else ''}, "
+                        f"less than an MRC header ({HEADER_BYTES}): truncated or not a map",
+                        path)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         with common.reading(FMT, path, what="read the header of"):
-            with mrcfile.open(path, mode="r", permissive=True, header_only=True) as m:
-                h = m.header.copy()
-                compressed = type(m).__name__ != "MrcFile"
+            m = MrcInterpreter(iostream=io.BytesIO(head), permissive=True, header_only=True)
+            h = m.header.copy()
     for w in caught:
         text = str(w.message).strip()
+        if text.startswith("Expected") and "extended header" in text:
+            continue                  # only the header was given to it: checked below instead
         if text and text not in notes:
             notes.append(text)
-    return h, compressed
+    return h, kind
 
 
 def _int(h, name):
@@ -170,30 +191,46 @@ def read_mrc(path, *, downsample: int = 1, budget: Optional[int] = None,
     if nsymbt < 0:
         raise ReadError(f"negative extended header size {nsymbt} (corrupt header)", path)
     need = int(np.prod(shape, dtype=np.int64)) * itemsize
+    total = HEADER_BYTES + nsymbt + need
     if not compressed:
-        common.check_bytes(1024 + nsymbt + need, size, path, FMT, "header and voxel data")
+        common.check_bytes(total, size, path, FMT, "header and voxel data")
     affine, placement, skew = _affine(h, perm, path, notes)
-    # a compressed map is decompressed whole by mrcfile: count its own copy too
+    # a compressed map is decompressed here, exactly the bytes the header declares: count them
     common.budget_check(shape, factor, budget, path, "",
                         extra_bytes_per_voxel=itemsize if compressed else 0.0)
-    opener = mrcfile.open if compressed else mrcfile.mmap
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+    stored_shape = (_int(h, "nz"), _int(h, "ny"), _int(h, "nx"))
+    if compressed:
+        # never the whole stream (mrcfile's gzip reader decompresses all of it to learn the
+        # size): a bomb's gigabytes of trailing zeros are not decompressed
+        buf, more = common.bounded_decompress(path, total, compressed, FMT)
+        common.check_bytes(total, len(buf), path, FMT, "header and voxel data (decompressed)")
+        if more:
+            notes.append(f"the {compressed} stream goes on past the {total:,} bytes the header "
+                         "declares: the rest was not read")
         with common.reading(FMT, path, what="read the voxels of"):
-            with opener(path, mode="r", permissive=True) as m:
-                data = m.data
-                if data is None:
-                    raise ReadError("mrcfile found no readable data block (truncated or "
-                                    "corrupt)", path)
-                data = data.reshape(-1)[:need // itemsize].reshape(
-                    (_int(h, "nz"), _int(h, "ny"), _int(h, "nx")))
-                xyz = data.transpose(perm)
-                values = common.dense_xyz(xyz, shape, factor)
-                del data, xyz
+            from mrcfile.utils import data_dtype_from_header
+            dtype = data_dtype_from_header(h)
+            data = np.frombuffer(buf, dtype=dtype, count=need // itemsize,
+                                 offset=HEADER_BYTES + nsymbt).reshape(stored_shape)
+            values = common.dense_xyz(data.transpose(perm), shape, factor)
+            del data, buf
+    else:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            with common.reading(FMT, path, what="read the voxels of"):
+                with mrcfile.mmap(path, mode="r", permissive=True) as m:
+                    data = m.data
+                    if data is None:
+                        raise ReadError("mrcfile found no readable data block (truncated or "
+                                        "corrupt)", path)
+                    data = data.reshape(-1)[:need // itemsize].reshape(stored_shape)
+                    values = common.dense_xyz(data.transpose(perm), shape, factor)
+                    del data
     meta = {"placement": placement, "units": "Angstrom", "mode": mode,
             "dtype": MODES[mode], "axis_order": tuple(_int(h, k) for k in
                                                       ("mapc", "mapr", "maps")),
-            "non_orthogonal": skew, "compressed": compressed,
+            "non_orthogonal": skew, "compressed": bool(compressed),
+            "compression": compressed,
             "axes": "x, y, z: the map's X, Y, Z cell axes"}
     return common.make_grid(values, affine, path, FMT, "density", factor, meta, notes, frame)
 

@@ -56,6 +56,54 @@ def scatter_map():
     assert np.all(g.values[j[:, 0], j[:, 1], j[:, 2]] > 0), "glyphs in empty voxels"
 
 
+def add_volume():
+    """Add volume: the map (and a sheared NIfTI, if given) as Blender volume objects whose grids
+    Blender 5.2 loads on the file's lattice; one object however often it is scattered."""
+    import tempfile
+    mod = addon()
+    p = bpy.context.scene.ptree
+    p.source, p.file_path, p.add_volume, p.unit_scale = "FILE", MAP, True, 0.1
+    assert bpy.ops.ptree.scatter_glyphs(count=300) == {'FINISHED'}
+    assert bpy.ops.ptree.scatter_glyphs(count=300) == {'FINISHED'}          # replaces, no twin
+    vols = [o for o in bpy.data.objects if o.get("ptree_volume_of")]
+    assert len(vols) == 1 and len(bpy.data.volumes) == 1, vols
+    vol = vols[0]
+    grid = vol.data.grids["density"]
+    assert vol.data.grids.is_loaded and grid.data_type == 'FLOAT', grid.data_type
+    g = mod.io.formats.read(MAP)
+    want = np.diag([0.1, 0.1, 0.1, 1]) @ mod.io.vdb_write.vdb_affine(g.index_to_world)
+    got = np.array(vol.matrix_world) @ np.array(grid.matrix_object)
+    assert np.allclose(got, want, atol=1e-5), (got, want)
+    print(f"INFO volume {vol.name}: {bpy.path.abspath(vol.data.filepath)}")
+    sheared = [f for f in OTHERS if f.endswith((".nii", ".nii.gz"))]
+    for path in sheared:
+        p.file_path = path
+        assert bpy.ops.ptree.scatter_glyphs(count=300) == {'FINISHED'}
+        o = next(o for o in bpy.data.objects if o.get("ptree_volume_of") ==
+                 "FILE:" + mod.blender.sources.file_label(path))
+        gn = mod.io.formats.read(path)
+        got = np.array(o.matrix_world) @ np.array(o.data.grids["density"].matrix_object)
+        want = np.diag([0.1, 0.1, 0.1, 1]) @ mod.io.vdb_write.vdb_affine(gn.index_to_world)
+        assert np.allclose(got, want, atol=1e-5), (got, want)
+        bpy.data.objects.remove(o)
+    # Cycles, with and without the volume object: measured, not asserted here. Debian's 5.2
+    # Cycles draws no volume at all (a plain .vdb neither: its build has no NanoVDB), and
+    # Workbench and EEVEE need a window (EGL): realblender_volume_render_check.py renders them
+    glyphs = next(o for o in bpy.data.objects if o.get("ptree_source") == "FILE:" +
+                  mod.blender.sources.file_label(MAP) and o.get("ptree_output"))
+    out = tempfile.mkdtemp(prefix="ptree_vol_")
+    pix = []
+    for hide in (False, True):
+        vol.hide_render = hide
+        path = mod.blender.render.workbench(bpy.context, glyphs, os.path.join(
+            out, f"hide{int(hide)}.png"), resolution=(64, 48), engine="CYCLES", samples=4)
+        img = bpy.data.images.load(path)
+        pix.append(np.array(img.pixels[:]).reshape(48, 64, 4)[..., :3])
+    vol.hide_render = False
+    diff = float(np.abs(pix[0] - pix[1]).mean())
+    print(f"INFO Cycles render with/without the volume object: mean |difference| {diff:.4f}")
+
+
 def bundled():
     """The libraries came from the wheels the extension installed."""
     site = bpy.utils.user_resource('EXTENSIONS', path=".local")
@@ -76,6 +124,7 @@ def every_format():
 
 check("install the extension zip (wheels included)", install)
 check("scatter an MRC map with the File source", scatter_map)
+check("add the map as a volume object (loads, placed, one)", add_volume)
 check("the format libraries are the bundled wheels", bundled)
 check("read every format through the installed add-on", every_format)
 print("FAILURES", failures)

@@ -385,3 +385,25 @@ def test_add_volume_off_by_default_and_a_cli_option(addon, tmp_path):
     assert not table.BY_NAME["add_volume"].build            # never rebuilds the tree
     args = batch.parser().parse_args(["--volume", "x.nii", "--add-volume"])
     assert batch.cli_values(args)["add_volume"] is True
+
+
+def test_real_blender_window_renders_the_added_volume(tmp_path, plume_map):
+    """Debian's Blender 5.2 in a window: the add-on's volume object shows in Workbench and EEVEE
+    renders (the picture differs with it hidden). Cycles is measured, not asserted: that build's
+    Cycles draws no volume at all, a plain .vdb neither."""
+    reason, _ = _real_blender_reason()
+    if reason:
+        pytest.skip(reason)
+    import importlib.util
+    spec = importlib.util.spec_from_file_location(
+        "_ptree_real_blender_gui", os.path.join(ROOT, "tests", "blender", "test_real_blender.py"))
+    rb = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(rb)
+    res = rb.gui_run("realblender_volume_render_check.py", [plume_map], tmp_path / "vol.json",
+                     wait=150)
+    print(res)
+    assert "error" not in res, res.get("error")
+    # 96x72 pictures, mean |difference| over RGB in [0, 1]: a volume that is drawn changes
+    # every pixel it covers by ~0.05 or more; 1e-3 is far above a re-render's noise (Workbench
+    # and EEVEE at fixed samples are deterministic: 0 between identical renders)
+    assert res["diff"]["WORKBENCH"] > 1e-3 and res["diff"]["EEVEE"] > 1e-3, res

@@ -168,6 +168,86 @@ def test_mrc_gzip_and_downsample(tmp_path):
                                0.5 * (centre_world(g, (2, 2, 2)) + centre_world(g, (3, 3, 3))))
 
 
+BOMB_MIB = 512
+
+
+@pytest.fixture(scope="module")
+def zeros_member():
+    """A gzip member of 512 MiB of zeros: 2.3 MB at level 1 (made once; a bomb is a small
+    file's own gzip member followed by this one, and gzip readers follow members)."""
+    c = zlib.compressobj(1, zlib.DEFLATED, 31)
+    z = bytes(1 << 20)
+    return b"".join(c.compress(z) for _ in range(BOMB_MIB)) + c.flush()
+
+
+def _bomb(raw: bytes, path, zeros_member):
+    path.write_bytes(gzip.compress(raw) + zeros_member)
+    return str(path)
+
+
+def _peak_traced(fn):
+    """(result, peak bytes numpy and Python allocated during fn): tracemalloc sees numpy's
+    buffers and bytearrays, so a decompress-it-all reader shows its 512 MiB here."""
+    import tracemalloc
+    tracemalloc.start()
+    try:
+        out = fn()
+        return out, tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+
+
+@pytest.mark.parametrize("trailing", [True, False])
+def test_gzip_bomb_map_decompresses_only_what_the_header_declares(tmp_path, zeros_member,
+                                                                  trailing):
+    # a 4^3 map, then 512 MiB of zeros in the same gzip file: mrcfile's own gzip reader
+    # decompresses it all (to learn the size), peaking at 1 GiB; the reader must stop at the
+    # 1024 + nsymbt + 4^3 * 4 bytes the header declares
+    d = (np.arange(64, dtype=np.float32).reshape(4, 4, 4) + 1)
+    raw = (tmp_path / "s.mrc")
+    write_mrc(raw, d)
+    data = raw.read_bytes()
+    path = _bomb(data, tmp_path / "bomb.map.gz", zeros_member if trailing else b"")
+    assert os.path.getsize(path) < 3 << 20
+    g, peak = _peak_traced(lambda: formats.read(path))
+    np.testing.assert_array_equal(g.values, d.transpose(2, 1, 0))
+    # the grid, the header and one 1 MiB chunk of decompressed output, with room: 16 MiB is
+    # 32x below what the whole stream would cost
+    assert peak < 16 << 20, f"peak {peak / 2**20:.0f} MiB"
+    said = [n for n in g.meta["notes"] if "goes on past" in n]
+    assert bool(said) == trailing
+    # a bomb whose header claims more than the stream holds is truncated, not read
+    short = _bomb(data[:1024 + 100], tmp_path / "short.map.gz", b"")
+    with pytest.raises(ReadError, match="short.map.gz") as e:
+        formats.read(short)
+    assert "decompressed" in str(e.value)
+
+
+def test_bzip2_map_is_decompressed_bounded_too(tmp_path):
+    import bz2
+    d = blob((5, 6, 7))
+    raw = tmp_path / "s.mrc"
+    write_mrc(raw, d)
+    path = tmp_path / "s.map.bz2"
+    path.write_bytes(bz2.compress(raw.read_bytes() + bytes(1 << 20)))
+    g = formats.read(str(path))
+    np.testing.assert_array_equal(g.values, d.transpose(2, 1, 0))
+    assert g.meta["compression"] == "bzip2" and any("goes on past" in n for n in g.meta["notes"])
+
+
+def test_gzip_bomb_nifti_reads_only_its_voxels(tmp_path, zeros_member):
+    # nibabel reads a .nii.gz through a gzip stream, slab by slab, up to the voxels it needs:
+    # the same bomb costs it nothing extra (checked, so a nibabel change that reads it whole
+    # would show here)
+    nib = lib("nibabel")
+    d = blob((4, 4, 4))
+    nib.save(nib.Nifti1Image(d, np.eye(4)), str(tmp_path / "s.nii"))
+    path = _bomb((tmp_path / "s.nii").read_bytes(), tmp_path / "bomb.nii.gz", zeros_member)
+    g, peak = _peak_traced(lambda: formats.read(path))
+    np.testing.assert_allclose(g.values, d)
+    assert peak < 16 << 20, f"peak {peak / 2**20:.0f} MiB"
+
+
 def test_mrc_non_orthogonal_cell_is_placed_skewed_and_says_so(tmp_path):
     stored = np.ones((2, 3, 4), np.float32)
     path = write_mrc(tmp_path / "hex.ccp4", stored, voxel=(1.0, 1.0, 1.0),
