@@ -38,22 +38,90 @@ def centre_world(g, ijk):
     return g.index_to_world_points(np.asarray(ijk, dtype=np.float64)[None, :] + 0.5)[0]
 
 
+def binomial_expected_tv(n, p):
+    """E TV = 1/2 sum_i E|c_i / n - p_i| of n independent points, c_i ~ Binomial(n, p_i), summed
+    exactly over every count (as tests/blender/test_addon.py computes it)."""
+    p = np.asarray(p, dtype=np.float64).ravel()
+    p = p[p > 0]
+    logfact = np.concatenate([[0.0], np.cumsum(np.log(np.arange(1, n + 1)))])
+    x = np.arange(n + 1)[None, :]
+    q = p[:, None]
+    with np.errstate(divide="ignore"):
+        logpmf = (logfact[n] - logfact[x] - logfact[n - x] + x * np.log(q)
+                  + (n - x) * np.log1p(-q))
+    mad = (np.abs(x - n * q) * np.exp(logpmf)).sum(axis=1)
+    return 0.5 * float(mad.sum()) / n
+
+
+def _overlap(n: int, bins: int) -> np.ndarray:
+    """(n, bins): the length of voxel [i, i+1) inside bin [b n / bins, (b+1) n / bins)."""
+    edges = np.arange(bins + 1) * (n / bins)
+    lo, hi = np.arange(n)[:, None], np.arange(n)[:, None] + 1.0
+    return np.clip(np.minimum(hi, edges[None, 1:]) - np.maximum(lo, edges[None, :-1]), 0, None)
+
+
+def grid_bin_masses(importance: np.ndarray, bins: int) -> np.ndarray:
+    """The importance's mass in each of bins^3 equal boxes of index space, exactly: a voxel
+    straddling a bin edge (sizes not a multiple of ``bins``) shares its mass by overlap, as the
+    uniform points a tree draws inside a voxel do (order 0)."""
+    w = [_overlap(n, bins) for n in importance.shape]
+    m = np.einsum("ijk,ia,jb,kc->abc", importance.astype(np.float64), *w)
+    return m / m.sum()
+
+
+TV_BINS = 4
+TV_DELTA = 1e-6
+
+
 def assert_scatter_in_data(g, count=4000):
     """End to end: a tree over the grid, glyphs drawn, every glyph inside a voxel whose value
-    is positive (the importance is the value), mapped back through index_to_world."""
+    is positive (the importance is the value), mapped back through index_to_world; and the
+    glyphs' distribution is the data's (``assert_tv_follows_the_data``)."""
     built = pipeline.build(g, pipeline.BuildSettings(orient="NONE"))
     sc = pipeline.scatter(built, pipeline.SampleSettings(count=count, seed=3, pattern="sobol"))
     assert sc.positions.shape == (count, 3)
-    inv = np.linalg.inv(g.index_to_world)
-    p = np.c_[sc.positions.astype(np.float64), np.ones(count)]
-    x = (p @ inv.T)[:, :3]
+    x = _index_of(g, sc.positions)
     shape = np.array(g.values.shape)
     tol = 1e-3 * np.abs(x).max()
     assert np.all(x >= -tol) and np.all(x <= shape + tol), "a glyph outside the volume"
     j = np.clip(np.floor(x).astype(int), 0, shape - 1)
     v = g.values[j[:, 0], j[:, 1], j[:, 2]]
     assert np.all(v > 0), f"{int(np.sum(v <= 0))} glyphs in empty voxels"
+    assert_tv_follows_the_data(g, built, count)
     return sc
+
+
+def _index_of(g, world):
+    inv = np.linalg.inv(g.index_to_world)
+    p = np.c_[np.asarray(world, dtype=np.float64), np.ones(len(world))]
+    return (p @ inv.T)[:, :3]
+
+
+def assert_tv_follows_the_data(g, built, n):
+    """n independent glyphs (pattern "random", order 0), taken back to index space through the
+    reader's index_to_world and binned into 4^3 equal boxes, against the grid's own mass in
+    those boxes: TV <= E[TV] + t.
+
+    E[TV] is exact for n independent points on these masses (``binomial_expected_tv``). The TV
+    of n independent points changes by at most 1/n when one point moves, so McDiarmid's
+    inequality gives P(TV - E[TV] >= t) <= exp(-2 n t^2) <= delta for t = sqrt(ln(2 / delta) /
+    (2 n)) (two-sided form, as tests/blender/test_addon.py): 0.043 at n = 4000, delta = 1e-6, so
+    a correct reader fails once in a million seeds (and the seed is fixed). 4^3 bins keep E[TV]
+    small (about 0.04 here) while a wrong axis order, a flipped axis or a half-voxel shift of
+    the affine moves mass between bins by far more than E[TV] + t."""
+    sc = pipeline.scatter(built, pipeline.SampleSettings(count=n, seed=11, pattern="random",
+                                                         order=0))
+    x = _index_of(g, sc.positions)
+    shape = np.array(g.values.shape, dtype=np.float64)
+    b = np.clip(np.floor(x / shape * TV_BINS).astype(int), 0, TV_BINS - 1)
+    counts = np.bincount(np.ravel_multi_index(tuple(b.T), (TV_BINS,) * 3),
+                         minlength=TV_BINS ** 3)
+    p = grid_bin_masses(np.asarray(built.importance), TV_BINS)
+    tv = 0.5 * np.abs(counts / n - p.ravel()).sum()
+    expected = binomial_expected_tv(n, p)
+    t = np.sqrt(np.log(2 / TV_DELTA) / (2 * n))
+    assert tv <= expected + t, f"TV {tv:.4f} > E[TV] {expected:.4f} + {t:.4f}"
+    return tv, expected, t
 
 
 def blob(shape, centre=None, seed=0):
@@ -64,6 +132,19 @@ def blob(shape, centre=None, seed=0):
     rng = np.random.RandomState(seed)
     v = np.where(r2 < 1.0, (1.0 - r2) * (1.0 + 0.3 * rng.rand(*shape)), 0.0)
     return v.astype(np.float32)
+
+
+def test_tv_check_sees_a_misplaced_grid():
+    # the TV check's power: the same glyphs judged against a grid whose affine flips x (a reader
+    # that got an axis sign wrong) are far outside the bound, while the right affine passes
+    from ptree_addon.io.grid import Grid
+    g = Grid(blob((12, 10, 8), centre=(4.0, 5.0, 4.0)), np.diag([2.0, 1.0, 0.5, 1.0]))
+    built = pipeline.build(g, pipeline.BuildSettings(orient="NONE"))
+    tv, expected, t = assert_tv_follows_the_data(g, built, 4000)
+    flipped = Grid(g.values, g.index_to_world @ np.array([[-1.0, 0, 0, 12], [0, 1, 0, 0],
+                                                          [0, 0, 1, 0], [0, 0, 0, 1]]))
+    with pytest.raises(AssertionError, match="TV"):
+        assert_tv_follows_the_data(flipped, built, 4000)
 
 
 def read_cthead_bmp(path):
