@@ -3,7 +3,9 @@ imported only when a series is read).
 
 - The series: ``path`` is its folder, or one of its files (then the series of that file). A
   folder holding several series reads the one with the most slices, with a note naming the
-  others. Files that are not DICOM (a DICOMDIR, a README) are skipped.
+  others. Files that are not DICOM (a DICOMDIR, a README) are skipped. Legacy files without
+  the 128-byte preamble and "DICM" (raw datasets) are read with pydicom's ``force=True`` when
+  they carry Rows, Columns and ImagePositionPatient (``looks_like_raw``, then pydicom).
 - Order and spacing come from the slices' positions (ImagePositionPatient) along the slice
   normal (the cross product of the ImageOrientationPatient row and column directions), never
   from the file names or InstanceNumber. Uneven spacing (a missing slice), two slices at one
@@ -31,6 +33,7 @@ FMT = "DICOM"
 DICOMDIR_UID = "1.2.840.10008.1.3.10"
 REQUIRED = ("ImagePositionPatient", "ImageOrientationPatient", "PixelSpacing", "Rows",
             "Columns")
+RAW_REQUIRED = ("Rows", "Columns", "ImagePositionPatient")   # a preamble-less file's proof
 
 
 class _Slice:
@@ -90,17 +93,25 @@ def _headers(pydicom, files, given):
     for f in files:
         try:
             with open(f, "rb") as fh:
-                marked = looks_like(fh.read(132))
+                head = fh.read(132)
         except OSError as e:
             raise ReadError(f"cannot read the file: {e.strerror or e}", f) from None
+        marked = looks_like(head)
+        raw = not marked and looks_like_raw(head)
+        if not marked and not raw and f != given:
+            skipped += 1                # neither preamble nor a dataset's first element
+            continue
         try:
             with common.reading(FMT, f, what="read the header of"):
-                ds = pydicom.dcmread(f, stop_before_pixels=True)
+                # a legacy dataset without the preamble and file meta: pydicom's force=True
+                ds = pydicom.dcmread(f, stop_before_pixels=True, force=raw)
                 # pydicom decodes elements when they are first used: use them here
                 meta = getattr(ds, "file_meta", None)
                 sop = str(getattr(meta, "MediaStorageSOPClassUID", "")) if meta is not None \
                     else ""
                 image = "Rows" in ds and sop != DICOMDIR_UID
+                if raw:                 # forced: only what carries an image's placement
+                    image = all(t in ds for t in RAW_REQUIRED)
                 uid = str(ds.get("SeriesInstanceUID", "")) if image else ""
         except ReadError:
             if marked or f == given:
@@ -291,12 +302,31 @@ def inspect(path) -> dict:
             "axes": "x, y, z: DICOM patient LPS+ (left, posterior, head)"}
 
 
+def _transfer_syntax(pydicom, ds) -> None:
+    """A dataset read without file meta (a legacy file, no preamble) gets the transfer syntax
+    it was read in, so pydicom can decode its pixels (uncompressed, by definition)."""
+    meta = getattr(ds, "file_meta", None)
+    if meta is not None and "TransferSyntaxUID" in meta:
+        return
+    from pydicom.dataset import FileMetaDataset
+    from pydicom import uid
+    implicit, little = getattr(ds, "original_encoding", (True, True))
+    if implicit is None:
+        implicit, little = True, True
+    ts = uid.ImplicitVRLittleEndian if implicit else (
+        uid.ExplicitVRLittleEndian if little else uid.ExplicitVRBigEndian)
+    if meta is None:
+        ds.file_meta = meta = FileMetaDataset()
+    meta.TransferSyntaxUID = ts
+
+
 def _pixels(pydicom, s: _Slice, cache: dict) -> np.ndarray:
     """One slice's pixels (rows, cols) as float32 after the rescale."""
     if s.path not in cache:
         cache.clear()
         with common.reading(FMT, s.path, what="read the pixels of"):
-            ds = pydicom.dcmread(s.path)
+            ds = pydicom.dcmread(s.path, force=True)      # force: legacy files, no preamble
+            _transfer_syntax(pydicom, ds)
             ts = ds.file_meta.TransferSyntaxUID if "TransferSyntaxUID" in getattr(
                 ds, "file_meta", {}) else None
             try:
@@ -366,6 +396,38 @@ def looks_like(head: bytes) -> bool:
     return head[128:132] == b"DICM"
 
 
+_VRS = frozenset(b"AE AS AT CS DA DS DT FL FD IS LO LT OB OD OF OL OV OW PN SH SL SQ SS ST SV "
+                 b"TM UC UI UL UN UR US UT UV".split())
+
+
+def looks_like_raw(head: bytes) -> bool:
+    """A legacy DICOM dataset without the 128-byte preamble and "DICM" (ACR-NEMA style, old
+    scanners' exports): it starts with an element of group 0x0002 or 0x0008 (file meta or
+    identifying), in explicit VR (a known two-letter VR) or implicit VR (a plausible length),
+    little endian. A sniff only: such a file is kept when pydicom, forced, finds Rows, Columns
+    and ImagePositionPatient in it."""
+    if len(head) < 12:
+        return False
+    group, element = int.from_bytes(head[0:2], "little"), int.from_bytes(head[2:4], "little")
+    if group not in (0x0002, 0x0008) or element > 0x1200:
+        return False
+    if head[4:6] in _VRS:
+        return True
+    length = int.from_bytes(head[4:8], "little")
+    return length < 1 << 16 and length != 0xFFFFFFFF
+
+
+def _raw_image(path: str) -> bool:
+    """A preamble-less file that pydicom (forced) reads as an image that can be placed."""
+    try:
+        pydicom = common.library("pydicom", FMT, path)
+        with common.reading(FMT, path, what="read the header of"):
+            ds = pydicom.dcmread(path, stop_before_pixels=True, force=True)
+            return all(t in ds for t in RAW_REQUIRED)
+    except ReadError:
+        return False
+
+
 def folder_has_dicom(folder: str, limit: int = 64) -> bool:
     """Whether a folder holds DICOM files (the first ``limit`` regular files are sniffed)."""
     try:
@@ -380,8 +442,9 @@ def folder_has_dicom(folder: str, limit: int = 64) -> bool:
         seen += 1
         try:
             with open(f, "rb") as fh:
-                if looks_like(fh.read(132)):
-                    return True
+                head = fh.read(132)
+            if looks_like(head) or looks_like_raw(head) and _raw_image(f):
+                return True
         except OSError:
             pass
         if seen >= limit:

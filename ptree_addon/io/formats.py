@@ -9,9 +9,9 @@ reading voxels.
 | MRC/CCP4 map ``.mrc .map .ccp4`` | "MAP " at byte 208 (old maps: extension + header) | ``mrc`` | mrcfile |
 | NIfTI-1/2 ``.nii .nii.gz .hdr`` | sizeof_hdr 348/540 + magic (inside gzip too) | ``nifti`` | nibabel |
 | TIFF / OME-TIFF stack | II*/MM* (BigTIFF II+/MM+) | ``tiff`` | tifffile |
-| DICOM series (folder, or a file of one) | "DICM" at byte 128 | ``dicom`` | pydicom |
+| DICOM series (folder, or a file of one) | "DICM" at byte 128 (legacy files without it: a first element of group 2 or 8, then pydicom forced finds Rows, Columns, ImagePositionPatient) | ``dicom`` | pydicom |
 | VTK ImageData ``.vti`` | XML ``<VTKFile type="ImageData"`` | ``vti`` | none (stdlib + numpy) |
-| folder of image slices (PNG, BMP, ...) | a folder without DICOM files | Blender (``blender.image_read.read_stack``) | Blender |
+| folder of image slices (PNG, BMP, ...) | a folder without DICOM files whose files are images by their magic bytes (``image.sniff_image``) | Blender (``blender.image_read.read_stack``) | Blender |
 
 The libraries are bundled with the extension as wheels and imported only when their format is
 read. Nothing here needs bpy.
@@ -30,8 +30,6 @@ NAMES = {"vdb": "OpenVDB", "mrc": mrc.FMT, "nifti": nifti.FMT, "tiff": "TIFF sta
          "dicom": "DICOM series", "vti": "VTK ImageData (.vti)", "stack": "image slices"}
 KNOWN = ("OpenVDB (.vdb), MRC/CCP4 maps (.mrc, .map), NIfTI (.nii, .nii.gz), TIFF stacks, "
          "DICOM series (a folder), VTK ImageData (.vti)")
-IMAGE_EXTENSIONS = (".png", ".bmp", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".hdr", ".tga",
-                    ".webp")
 # file-browser filter for the panel's file path
 GLOB = "*.vdb;*.mrc;*.map;*.ccp4;*.rec;*.mrcs;*.nii;*.nii.gz;*.hdr;*.img;*.tif;*.tiff;" \
        "*.dcm;*.vti;*.gz"
@@ -52,6 +50,31 @@ def _head(path: str, n: int = 4096) -> bytes:
     return head
 
 
+def _folder_has_images(folder: str, limit: int = 64) -> bool:
+    """Whether a folder holds image slices, by their content (``image.sniff_image`` on the
+    first ``limit`` regular files, whatever they are named)."""
+    from .image import sniff_image
+    try:
+        names = sorted(os.listdir(folder))
+    except OSError as e:
+        raise ReadError(f"cannot list the folder: {e.strerror or e}", folder) from None
+    seen = 0
+    for n in names:
+        f = os.path.join(folder, n)
+        if n.startswith(".") or not os.path.isfile(f):
+            continue
+        seen += 1
+        try:
+            with open(f, "rb") as fh:
+                if sniff_image(fh.read(32), n):
+                    return True
+        except OSError:
+            pass
+        if seen >= limit:
+            break
+    return False
+
+
 def detect(path) -> str:
     """The format of ``path``: "vdb", "mrc", "nifti", "tiff", "dicom", "vti", or "stack" (a
     folder of image slices). ``ReadError`` naming the file when it is none of them."""
@@ -59,11 +82,7 @@ def detect(path) -> str:
     if os.path.isdir(path):
         if dicom.folder_has_dicom(path):
             return "dicom"
-        try:
-            names = os.listdir(path)
-        except OSError as e:
-            raise ReadError(f"cannot list the folder: {e.strerror or e}", path) from None
-        if any(n.lower().endswith(IMAGE_EXTENSIONS) for n in names):
+        if _folder_has_images(path):
             return "stack"
         raise ReadError(f"the folder holds neither DICOM files nor image slices (readable: "
                         f"{KNOWN}, or a folder of image slices)", path)
@@ -86,6 +105,8 @@ def detect(path) -> str:
         return "tiff"
     if vti.looks_like(head):
         return "vti"
+    if dicom.looks_like_raw(head) and dicom._raw_image(path):   # legacy: no preamble
+        return "dicom"
     # second: the extension, for files without a magic number
     low = path.lower()
     if low.endswith(".dcm"):

@@ -34,7 +34,7 @@ from .grid import Grid, check_budget, downsample as _downsample
 
 __all__ = ["CHANNELS", "PLANES", "IMAGE_EXTENSIONS", "check_header", "check_file",
            "check_channel", "srgb_encode", "channel_values", "image_plane_matrix",
-           "uv_affine_fit", "natural_key", "is_image_file", "stack_files", "numbered_files",
+           "uv_affine_fit", "natural_key", "is_image_file", "sniff_image", "stack_files", "numbered_files",
            "stack_from_slices"]
 
 CHANNELS = ("LUMINANCE", "R", "G", "B", "A")
@@ -226,9 +226,47 @@ def natural_key(s: str):
             for t in re.split(r"(\d+)", s) if t]
 
 
+# magic bytes of the still-image formats Blender reads (what ``sniff_image`` names)
+_MAGICS = ((b"\x89PNG\r\n\x1a\n", "png"), (b"\xff\xd8\xff", "jpeg"), (b"BM", "bmp"),
+           (b"II*\x00", "tiff"), (b"MM\x00*", "tiff"), (b"II+\x00", "tiff"),
+           (b"MM\x00+", "tiff"), (b"v/1\x01", "exr"), (b"#?RADIANCE", "hdr"),
+           (b"#?RGBE", "hdr"), (b"\x00\x00\x00\x0cjP  \r\n\x87\n", "jp2"),
+           (b"\xffO\xffQ", "j2c"), (b"SDPX", "dpx"), (b"XPDS", "dpx"),
+           (b"\x80\x2a\x5f\xd7", "cin"), (b"\x01\xda", "sgi"), (b"8BPS", "psd"))
+
+
+def sniff_image(head: bytes, name: str = "") -> Optional[str]:
+    """The still-image format of a file by its first bytes (PNG, JPEG, BMP, TIFF, EXR, HDR,
+    JPEG 2000, DPX, Cineon, SGI, PSD; WebP by its RIFF form), or None. TGA has no magic number:
+    a plausible TGA header (colour-map type 0/1, image type 1-3 or 9-11, 8-32 bits) with a
+    ``.tga`` name. A BMP must also have a plausible header size, as "BM" opens text too."""
+    for magic, fmt in _MAGICS:
+        if head.startswith(magic):
+            if fmt == "bmp" and not (len(head) >= 18 and
+                                     int.from_bytes(head[14:18], "little") in (12, 40, 52, 56,
+                                                                              64, 108, 124)):
+                continue
+            return fmt
+    if head[:4] == b"RIFF" and head[8:12] == b"WEBP":
+        return "webp"
+    if name.lower().endswith(".tga") and len(head) >= 18 and head[1] in (0, 1) \
+            and head[2] in (1, 2, 3, 9, 10, 11) and head[16] in (8, 15, 16, 24, 32):
+        return "tga"
+    return None
+
+
 def is_image_file(path: str) -> bool:
-    """A regular file with one of the ``IMAGE_EXTENSIONS``."""
-    return os.path.splitext(path)[1].lower() in IMAGE_EXTENSIONS and os.path.isfile(path)
+    """A regular file with one of the ``IMAGE_EXTENSIONS``, or an image by its content
+    (``sniff_image``: slices named without an extension)."""
+    if not os.path.isfile(path):
+        return False
+    if os.path.splitext(path)[1].lower() in IMAGE_EXTENSIONS:
+        return True
+    try:
+        with open(path, "rb") as f:
+            return sniff_image(f.read(32), path) is not None
+    except OSError:
+        return False
 
 
 def stack_files(source) -> tuple:

@@ -4,7 +4,7 @@ files, and the driver that runs children and attributes crashes.
 Three roles, one file (the child must import nothing from pytest, and the real Blender, which
 has no pytest, runs the same code):
 
-    python tests/io/fuzz_child.py fuzz [--vdb N] [--image N] [--seed S] [--blender]
+    python tests/io/fuzz_child.py fuzz [--vdb N] [--image N] [--formats N] [--seed S] [--blender]
         the driver: make the seed files, mutate them, read every case in child processes and
         print the summary table (``--blender``: the children are the real Blender 5.2,
         /work/shared/tools/real-blender, instead of this Python's bpy wheel)
@@ -736,6 +736,125 @@ def make_cases(bases: dict, n_vdb: int, n_image: int, seed: int = 1):
     return cases
 
 
+# ---------------------------------------------------------------------------------------------
+# The scientific formats (MRC/CCP4, NIfTI, TIFF, VTK .vti, DICOM series): seed files written by
+# the formats' own libraries in the driver (``make_format_bases``: test_formats' writers, so the
+# driver needs pytest and the bundled wheels; the child does not), mutated here, read in the
+# same children as the VDBs and images, with the same outcome classes.
+
+FORMAT_CLASSES = ("bitflip", "truncate", "hostile", "overwrite", "inner")
+FORMAT_WEIGHTS = (30, 25, 25, 20, 0)             # per 100 cases; "inner" only for gzip seeds
+FORMAT_WEIGHTS_GZ = (20, 15, 15, 10, 40)         # gzip seeds: mostly the decompressed bytes
+FORMAT_HOSTILE = (0, 1, 0x7FFFFFFF, 0xFFFFFFFF, 1 << 30, 0x80000000, 0xFFFF, 0x10000)
+FORMAT_BUDGET = 256 << 20                         # a read's memory budget in the child
+
+
+def _mutate_bytes(b: bytearray, klass: str, rng: random.Random) -> str:
+    if klass == "bitflip":
+        n = rng.randint(1, 9)
+        for _ in range(n):
+            i = rng.randrange(len(b))
+            b[i] ^= 1 << rng.randrange(8)
+        return f"{n} bit flips"
+    if klass == "truncate":
+        n = rng.randrange(len(b))
+        del b[n:]
+        return f"truncated to {n} bytes"
+    if klass == "hostile":                  # a hostile 32-bit value in the header region
+        i = rng.randrange(max(1, min(len(b) - 4, 1024)))
+        v = rng.choice(FORMAT_HOSTILE)
+        b[i:i + 4] = v.to_bytes(4, rng.choice(("little", "big")))
+        return f"0x{v:x} at byte {i}"
+    i = rng.randrange(len(b))
+    n = rng.randint(1, 64)
+    b[i:i + n] = bytes(rng.randrange(256) for _ in range(min(n, len(b) - i)))
+    return f"{n} bytes overwritten at {i}"
+
+
+def mutate_format(data: bytes, klass: str, rng: random.Random):
+    """(mutant, note). ``inner``: a gzip file's decompressed bytes mutated (any other class),
+    then compressed again, so the header checks behind the compression are reached."""
+    if klass == "inner":
+        inner = bytearray(gzip.decompress(data))
+        sub = rng.choice(FORMAT_CLASSES[:4])
+        note = _mutate_bytes(inner, sub, rng)
+        return gzip.compress(bytes(inner), mtime=0), f"inside the gzip: {sub}, {note}"
+    b = bytearray(data)
+    note = _mutate_bytes(b, klass, rng)
+    return bytes(b), note
+
+
+def make_format_bases(folder: str) -> dict:
+    """{name: {"fmt", "ext", "data", "series"}} of valid seed files, one per reader path:
+    MRC plain and gzip, NIfTI plain, gzip and 4D, OME-TIFF, .vti appended zlib, raw and base64,
+    a DICOM series (8 slices; a case damages one, the others come along as ``series``).
+    Written in the driver by the formats' libraries (tests/io/test_formats.py's writers)."""
+    sys.path.insert(0, HERE)
+    import numpy as np
+    import test_formats as tf           # driver side only: it imports pytest
+    import nibabel as nib
+    import tifffile
+    os.makedirs(folder, exist_ok=True)
+    v = tf.blob((6, 7, 8))
+    src = np.ascontiguousarray(v.transpose(2, 1, 0))
+    paths = {}
+    paths["s.mrc"] = ("mrc", tf.write_mrc(os.path.join(folder, "s.mrc"), src, axes=(3, 1, 2),
+                                          origin=(1.0, -2.0, 3.0)))
+    paths["s.map.gz"] = ("mrc", tf.write_mrc(os.path.join(folder, "s.map.gz"), src,
+                                             compression="gzip"))
+    nib.save(nib.Nifti1Image(v, tf.sheared_affine()), os.path.join(folder, "s.nii"))
+    paths["s.nii"] = ("nifti", os.path.join(folder, "s.nii"))
+    nib.save(nib.Nifti1Image(v, np.eye(4)), os.path.join(folder, "s.nii.gz"))
+    paths["s.nii.gz"] = ("nifti", os.path.join(folder, "s.nii.gz"))
+    nib.save(nib.Nifti1Image(np.stack([v, 2 * v, 3 * v], axis=3), np.eye(4)),
+             os.path.join(folder, "t4d.nii"))
+    paths["t4d.nii"] = ("nifti", os.path.join(folder, "t4d.nii"))
+    tifffile.imwrite(os.path.join(folder, "s.ome.tif"), (src * 100).astype(np.uint16),
+                     metadata={"axes": "ZYX", "PhysicalSizeX": 0.5}, ome=True)
+    paths["s.ome.tif"] = ("tiff", os.path.join(folder, "s.ome.tif"))
+    for name, enc, comp in (("zlib.vti", "raw", True), ("raw.vti", "raw", False),
+                            ("b64.vti", "base64", False)):
+        paths[name] = ("vti", tf.write_vti(os.path.join(folder, name), v, encoding=enc,
+                                           compress=comp))
+    bases = {}
+    for name, (fmt, path) in paths.items():
+        with open(path, "rb") as f:
+            data = f.read()
+        if name.endswith(".gz"):               # gzip's own header carries a time: fixed
+            data = gzip.compress(gzip.decompress(data), mtime=0)
+        ext = next(e for e in (".map.gz", ".nii.gz", ".ome.tif", ".mrc", ".nii", ".vti")
+                   if name.endswith(e))
+        bases[name] = {"fmt": fmt, "ext": ext, "data": data, "series": None}
+    dcm = os.path.join(folder, "dcm")
+    files = tf.write_series(dcm, (src * 100).astype(np.uint16), [1, 0, 0], [0, 1, 0],
+                            [0, 0, 2], [0, 0, 0], 1, 1, order=list(range(8)))
+    slices = {os.path.basename(p): open(p, "rb").read() for p in files}
+    bases["dicom"] = {"fmt": "dicom", "ext": "", "data": slices["IM0003"], "series":
+                      {k: b for k, b in slices.items() if k != "IM0003"}, "slice": "IM0003"}
+    return bases
+
+
+def make_format_cases(bases: dict, per_base: int, seed: int = 1):
+    """``per_base`` deterministic cases of each seed of ``make_format_bases``."""
+    cases = []
+    i = 0
+    for name in sorted(bases):
+        b = bases[name]
+        weights = FORMAT_WEIGHTS_GZ if b["ext"].endswith(".gz") else FORMAT_WEIGHTS
+        names = [k for k, w in zip(FORMAT_CLASSES, weights) if w]
+        for klass in _classes(per_base, names, [w for w in weights if w]):
+            rng = random.Random(f"{seed}:format:{name}:{i}")
+            for _ in range(20):
+                mutant, note = mutate_format(b["data"], klass, rng)
+                if mutant != b["data"]:
+                    break
+            cases.append({"id": f"fmt-{i:05d}", "kind": "format", "klass": f"{b['fmt']}:{klass}",
+                          "fmt": b["fmt"], "base": name, "note": note, "data": mutant,
+                          "ext": b["ext"], "series": b["series"], "slice": b.get("slice")})
+            i += 1
+    return cases
+
+
 # =============================================================================================
 # Child side
 
@@ -779,6 +898,9 @@ def _stage(e) -> str:
     s = str(e)
     if isinstance(e, BudgetError):
         return "budget"
+    if " header declares " in s or "not a volume file" in s or "no such file" in s \
+            or "less than an MRC header" in s:
+        return "check"
     if s.startswith("openvdb could not"):
         return "openvdb"
     if s.startswith(("not a readable VDB", "not a readable BMP", "no grid named",
@@ -810,6 +932,13 @@ def _vdb_steps(path):
     return steps
 
 
+def _format_steps(path):
+    """What the File source does with a file: the panel's header line, then the read."""
+    from ptree_addon.io import formats
+    return [("formats.inspect", lambda: formats.inspect(path)),
+            ("formats.read", lambda: formats.read(path, budget=FORMAT_BUDGET))]
+
+
 def _blender_names(path):
     import bpy
     from ptree_addon.blender import volume_read
@@ -831,6 +960,8 @@ def run_case(case: dict) -> dict:
         steps = [("selftest", lambda: _selftest(open(path).read().strip()))]
     elif case["kind"] == "vdb":
         steps = _vdb_steps(path)
+    elif case["kind"] == "format":
+        steps = _format_steps(path)
     else:
         from ptree_addon.blender import image_read
         steps = [("read_image_file", lambda: image_read.read_image_file(path))]
@@ -840,10 +971,17 @@ def run_case(case: dict) -> dict:
         t0 = time.perf_counter()
         try:
             r = fn()
-            if hasattr(r, "values"):
-                _check_grid(r, 3 if case["kind"] == "vdb" else 2)
+            if hasattr(r, "values") and hasattr(r, "index_to_world"):      # a Grid
+                dims = r.values.ndim if case["kind"] == "format" and r.values.ndim in (2, 3) \
+                    else 3 if case["kind"] in ("vdb", "format") else 2
+                _check_grid(r, dims)
             results.append([name, "ok", "", "", round(time.perf_counter() - t0, 4)])
         except ReadError as e:
+            if case["kind"] == "format" and os.path.basename(path) not in str(e):
+                # the contract: a ReadError names the file (or the series' folder)
+                results.append([name, "bad", "unnamed ReadError", str(e)[:300],
+                                round(time.perf_counter() - t0, 4)])
+                continue
             results.append([name, "error", _stage(e), str(e)[:300],
                             round(time.perf_counter() - t0, 4)])
         except AssertionError as e:
@@ -888,17 +1026,32 @@ def _selftest(action: str) -> None:
         raise ReadError("selftest")
 
 
+def _bundled_wheels() -> None:
+    """The formats' libraries: installed, or else the extension's own pure-Python wheels
+    (ptree_addon/wheels), imported from the .whl files (a real Blender has neither pip nor
+    them)."""
+    import glob
+    import importlib.util
+    if all(importlib.util.find_spec(m) for m in ("mrcfile", "nibabel", "tifffile", "pydicom")):
+        return
+    sys.path[:0] = sorted(glob.glob(os.path.join(REPO, "ptree_addon", "wheels", "*.whl")))
+
+
 def child_main(manifest: str, start: int, stop: int) -> None:
     with open(manifest) as f:
         man = json.load(f)
     lim = limit_memory(man.get("mem_mib", DEFAULT_MEM_MIB))
     sys.path.insert(0, REPO)
-    import bpy  # noqa: F401  (the wheel, or the Blender running this script)
-    from ptree_addon.io import vdb
-    try:
-        vdb.import_openvdb()
-    except Exception as e:   # noqa: BLE001
-        _say("NOTE", json.dumps(f"openvdb missing: {e}"))
+    kinds = {c["kind"] for c in man["cases"]}
+    if kinds - {"format"}:
+        import bpy  # noqa: F401  (the wheel, or the Blender running this script)
+        from ptree_addon.io import vdb
+        try:
+            vdb.import_openvdb()
+        except Exception as e:   # noqa: BLE001
+            _say("NOTE", json.dumps(f"openvdb missing: {e}"))
+    if "format" in kinds:
+        _bundled_wheels()
     _say("READY", json.dumps(lim))
     cases = man["cases"]
     for i in range(start, min(stop, len(cases))):
@@ -1071,6 +1224,11 @@ def run_cases(cases: list, workdir: str, blender: bool = False, timeout: float =
     os.makedirs(workdir, exist_ok=True)
     specs = []
     for c in cases:
+        if c.get("series") is not None:         # a DICOM series: its folder, one slice damaged
+            path = os.path.join(workdir, c["id"])
+            _series_folder(path, c, workdir)
+            specs.append({"id": c["id"], "kind": c["kind"], "path": path})
+            continue
         ext = c.get("ext") or {"vdb": ".vdb"}.get(c["kind"], "." + c["base"].rsplit(".", 1)[1])
         path = os.path.join(workdir, c["id"] + ext)
         with open(path, "wb") as f:
@@ -1091,6 +1249,25 @@ def run_cases(cases: list, workdir: str, blender: bool = False, timeout: float =
         for t in ts:
             t.join()
     return results
+
+
+def _series_folder(path: str, c: dict, workdir: str) -> None:
+    """The case's folder: the series' undamaged slices (hard links to one shared copy) and the
+    damaged one."""
+    shared = os.path.join(workdir, "_series_" + c["base"])
+    if not os.path.isdir(shared):
+        os.makedirs(shared)
+        for name, data in c["series"].items():
+            with open(os.path.join(shared, name), "wb") as f:
+                f.write(data)
+    os.makedirs(path, exist_ok=True)
+    for name in c["series"]:
+        try:
+            os.link(os.path.join(shared, name), os.path.join(path, name))
+        except OSError:
+            shutil.copyfile(os.path.join(shared, name), os.path.join(path, name))
+    with open(os.path.join(path, c.get("slice") or "damaged"), "wb") as f:
+        f.write(c["data"])
 
 
 def _run_shard(specs, idxs, results, workdir, blender, timeout, mem_mib, per_child, shard, log):
@@ -1231,7 +1408,7 @@ def table(rows: dict, title: str = "") -> str:
                                             c.strip() for c in cols) + " |")
     lines.append("|---|" + "---:|" * len(cols))
     totals = {}
-    for kind in ("vdb", "image"):
+    for kind in ("vdb", "image", "format"):
         krows = {k: v for k, v in sorted(rows.items()) if k.startswith(kind + ":")}
         if not krows:
             continue
@@ -1243,8 +1420,37 @@ def table(rows: dict, title: str = "") -> str:
                 totals[k] = totals.get(k, 0) + v
         lines.append(f"| **{kind} total** | " + " | ".join(f"**{x}**" for x in cells(sub))
                      + " |")
-    if len([k for k in ("vdb", "image") if any(r.startswith(k) for r in rows)]) > 1:
+    if len([k for k in ("vdb", "image", "format") if any(r.startswith(k) for r in rows)]) > 1:
         lines.append("| **all** | " + " | ".join(f"**{x}**" for x in cells(totals)) + " |")
+    return "\n".join(lines)
+
+
+FORMAT_TITLES = {"mrc": "MRC/CCP4", "nifti": "NIfTI", "tiff": "OME-TIFF", "vti": "VTK .vti",
+                 "dicom": "DICOM series (8 slices, one damaged)"}
+
+
+def format_table(cases, results, title: str = "") -> str:
+    """The docs' per-format table: a row per format (its seeds and classes together)."""
+    rows = {}
+    seeds = {}
+    for c, r in zip(cases, results):
+        if c["kind"] != "format":
+            continue
+        row = rows.setdefault(c["fmt"], {})
+        seeds.setdefault(c["fmt"], set()).add(c["base"])
+        o = r["outcome"] if r else "missing"
+        row[o] = row.get(o, 0) + 1
+    lines = [title, ""] if title else []
+    lines.append("| format | seed files | cases | `ReadError` naming the file | valid reads | "
+                 "partial | other exceptions | crashes | hangs |")
+    lines.append("|---|---|---:|---:|---:|---:|---:|---:|---:|")
+    for fmt in sorted(rows, key=lambda f: list(FORMAT_TITLES).index(f)
+                      if f in FORMAT_TITLES else 99):
+        row = rows[fmt]
+        lines.append(f"| {FORMAT_TITLES.get(fmt, fmt)} | {', '.join(sorted(seeds[fmt]))} | "
+                     f"{sum(row.values())} | {row.get('error', 0)} | {row.get('valid', 0)} | "
+                     f"{row.get('partial', 0)} | {row.get('bad', 0) + row.get('missing', 0)} | "
+                     f"{row.get('crash', 0)} | {row.get('hang', 0)} |")
     return "\n".join(lines)
 
 
@@ -1261,14 +1467,18 @@ def describe_failure(c, r) -> str:
 
 
 def fuzz(n_vdb: int, n_image: int, seed: int = 1, blender: bool = False, workdir=None,
-         keep: str = None, jobs: int = 1, log=None):
+         keep: str = None, jobs: int = 1, log=None, n_format: int = 0):
     """Make seeds, mutate, run: (cases, results, environment); the files of failing cases are
-    copied to ``keep``."""
+    copied to ``keep``. ``n_format``: cases per scientific-format seed file (their seeds are
+    written here, in the driver, by the formats' libraries)."""
     own = workdir is None
     workdir = workdir or tempfile.mkdtemp(prefix="ptree_fuzz_", dir="/tmp")
     try:
         bases, env = make_base_files(os.path.join(workdir, "bases"), blender)
         cases = make_cases(bases, n_vdb, n_image, seed)
+        if n_format:
+            cases += make_format_cases(make_format_bases(os.path.join(workdir, "fbases")),
+                                       n_format, seed)
         results = []
         chunk = 2000                  # files on disk at a time (a long run stays small)
         for s in range(0, len(cases), chunk):
@@ -1280,8 +1490,8 @@ def fuzz(n_vdb: int, n_image: int, seed: int = 1, blender: bool = False, workdir
             for c, r in failures(part, res):
                 if keep:
                     os.makedirs(keep, exist_ok=True)
-                    ext = c.get("ext") or (".vdb" if c["kind"] == "vdb"
-                                           else "." + c["base"].rsplit(".", 1)[1])
+                    ext = c["ext"] if "ext" in c else (".vdb" if c["kind"] == "vdb"
+                                                        else "." + c["base"].rsplit(".", 1)[1])
                     with open(os.path.join(keep, c["id"] + ext), "wb") as f:
                         f.write(c["data"])
             shutil.rmtree(sub, ignore_errors=True)
@@ -1331,6 +1541,8 @@ def _main(argv):
     ap.add_argument("mode", choices=["fuzz"])
     ap.add_argument("--vdb", type=int, default=int(os.environ.get("PTREE_FUZZ_CASES", 500)))
     ap.add_argument("--image", type=int, default=None)
+    ap.add_argument("--formats", type=int, default=0,
+                    help="cases per scientific-format seed file (MRC, NIfTI, TIFF, .vti, DICOM)")
     ap.add_argument("--seed", type=int, default=int(os.environ.get("PTREE_FUZZ_SEED", 1)))
     ap.add_argument("--blender", action="store_true", help="children are the real Blender 5.2")
     ap.add_argument("--jobs", type=int, default=1)
@@ -1348,7 +1560,7 @@ def _main(argv):
         if r["outcome"] in ("crash", "hang", "bad") or done[0] % 100 == 0:
             print(f"  {done[0]} cases, case {i}: {r['outcome']}", flush=True)
     cases, results, env = fuzz(a.vdb, n_img, a.seed, a.blender, keep=a.keep, jobs=a.jobs,
-                               log=log)
+                               log=log, n_format=a.formats)
     md = table(summarize(cases, results), f"{env['label']}: seed {a.seed}, {len(cases)} cases "
                f"in {time.time() - t0:.0f} s")
     print(md)

@@ -753,6 +753,120 @@ def test_dicom_bad_series(tmp_path):
         formats.read(str(tmp_path / "notes"))
 
 
+def _edit_slice(path, **tags):
+    import pydicom
+    ds = pydicom.dcmread(path)
+    for k, v in tags.items():
+        setattr(ds, k, v)
+    ds.save_as(path)
+    return path
+
+
+@pytest.mark.parametrize("tag, value, match", [
+    # one slice turned (a localiser in the series, a re-slice with the same UID)
+    ("ImageOrientationPatient", [1.0, 0.0, 0.0, 0.0, 0.8, 0.6], "different orientations"),
+    # one slice of another pixel spacing (a zoomed reconstruction with the same UID)
+    ("PixelSpacing", [0.5, 0.5], "different pixel spacing")])
+def test_dicom_mixed_orientation_or_pixel_spacing_is_refused_naming_the_slice(
+        tmp_path, tag, value, match):
+    lib("pydicom")
+    row, col, normal = np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), np.array([0, 0, 1.0])
+    paths = write_series(str(tmp_path / "s"), np.ones((4, 6, 6), np.uint16), row, col, normal,
+                         [0, 0, 0], 1, 1, order=[0, 1, 2, 3])
+    formats.read(str(tmp_path / "s"))                        # the series itself reads
+    _edit_slice(paths[2], **{tag: value})
+    with pytest.raises(ReadError, match=match) as e:
+        formats.read(str(tmp_path / "s"))
+    assert os.path.basename(paths[2]) in str(e.value)         # the odd slice named
+    # within the tolerances (1e-4 in the direction cosines, relative 1e-4 in the spacing), a
+    # scanner's rounding of the same geometry is one series
+    _edit_slice(paths[2], ImageOrientationPatient=[1.0, 0.0, 0.00005, 0.0, 1.0, 0.0],
+                PixelSpacing=[1.00005, 1.0])
+    assert formats.read(str(tmp_path / "s")).shape == (6, 6, 4)
+
+
+def _strip_preamble(path, implicit=True):
+    """The file rewritten as a legacy raw dataset: no 128-byte preamble, no "DICM", no file
+    meta (as old scanners and ACR-NEMA exports write them)."""
+    import pydicom
+    ds = pydicom.dcmread(path)
+    del ds.file_meta
+    ds.preamble = None
+    ds.save_as(path, implicit_vr=implicit, little_endian=True, enforce_file_format=False)
+    with open(path, "rb") as f:
+        head = f.read(132)
+    assert head[128:132] != b"DICM" and head[:2] == b"\x08\x00", head[:8]
+    return path
+
+
+@pytest.mark.parametrize("implicit", [True, False])
+def test_dicom_legacy_files_without_preamble_are_read(tmp_path, implicit):
+    lib("pydicom")
+    px = (blob((5, 6, 7)).transpose(2, 1, 0) * 1000).astype(np.uint16)
+    paths = write_series(str(tmp_path / "part10"), px, *oblique()[:2], 2.0 * oblique()[2],
+                         [10, -5, 3], 0.7, 0.9)
+    want = formats.read(str(tmp_path / "part10"))
+    import shutil
+    shutil.copytree(tmp_path / "part10", tmp_path / "raw")
+    raw = [_strip_preamble(str(tmp_path / "raw" / os.path.basename(p)), implicit) for p in paths]
+    assert formats.detect(str(tmp_path / "raw")) == "dicom"       # the folder, by content
+    assert formats.detect(raw[0]) == "dicom"                      # and one file of it
+    for path in (str(tmp_path / "raw"), raw[3]):
+        g = formats.read(path)
+        np.testing.assert_array_equal(g.values, want.values)
+        np.testing.assert_allclose(g.index_to_world, want.index_to_world, atol=1e-9)
+    # a raw file without a position cannot be placed: not taken for a slice (skipped, so the
+    # folder holds no series)
+    import pydicom
+    (tmp_path / "noplace").mkdir()
+    f = str(tmp_path / "noplace" / "IM0000")
+    shutil.copy(raw[0], f)
+    ds = pydicom.dcmread(f, force=True)
+    del ds.ImagePositionPatient
+    ds.save_as(f, implicit_vr=implicit, little_endian=True, enforce_file_format=False)
+    with pytest.raises(ReadError, match="neither DICOM") as e:
+        formats.read(str(tmp_path / "noplace"))
+    assert "noplace" in str(e.value)
+
+
+def _png(w=3, h=2):
+    """A valid 8-bit grey PNG written by hand (no image library needed)."""
+    import struct
+
+    def chunk(t, body):
+        return struct.pack(">I", len(body)) + t + body + \
+            struct.pack(">I", zlib.crc32(t + body) & 0xFFFFFFFF)
+    raw = b"".join(b"\x00" + bytes(range(w)) for _ in range(h))
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0))
+            + chunk(b"IDAT", zlib.compress(raw)) + chunk(b"IEND", b""))
+
+
+def test_a_folder_is_an_image_stack_by_its_files_content_not_their_names(tmp_path):
+    from ptree_addon.io import image
+    # slices named without an extension are a stack; .png files holding text are not
+    (tmp_path / "noext").mkdir()
+    for k in range(3):
+        (tmp_path / "noext" / f"slice{k:03d}").write_bytes(_png())
+    assert formats.detect(str(tmp_path / "noext")) == "stack"
+    assert len(image.stack_files(str(tmp_path / "noext"))[0]) == 3
+    (tmp_path / "fake").mkdir()
+    for k in range(3):
+        (tmp_path / "fake" / f"{k}.png").write_text("not an image")
+    with pytest.raises(ReadError, match="neither DICOM files nor image slices"):
+        formats.detect(str(tmp_path / "fake"))
+    # each sniffed format: its magic, and nothing for text or a "BM" that opens a sentence
+    heads = {"png": _png(), "jpeg": b"\xff\xd8\xff\xe0\x00\x10JFIF", "tiff": b"II*\x00\x08",
+             "exr": b"v/1\x01\x02\x00", "hdr": b"#?RADIANCE\n",
+             "bmp": b"BM" + bytes(12) + (40).to_bytes(4, "little"),
+             "webp": b"RIFF\x00\x00\x00\x00WEBPVP8 "}
+    for fmt, head in heads.items():
+        assert image.sniff_image(head) == fmt, fmt
+    assert image.sniff_image(b"BMW owners' notes, 2026 edition") is None
+    assert image.sniff_image(b"hello") is None
+    tga = bytes([0, 0, 2]) + bytes(13) + bytes([24, 0])
+    assert image.sniff_image(tga, "a.tga") == "tga" and image.sniff_image(tga, "a") is None
+
+
 # ================================================================================ VTK .vti
 def _vti_blocks(raw, hdt, compress, bsize=997):
     if not compress:
@@ -933,98 +1047,43 @@ def test_a_missing_library_is_a_read_error_saying_how_to_get_it(monkeypatch, tmp
 
 
 # ===================================================================== damaged files, fuzzed
-def _seed_files(tmp_path):
-    nib = lib("nibabel")
-    tifffile = lib("tifffile")
-    v = blob((6, 7, 8))
-    out = {"mrc": write_mrc(tmp_path / "s.mrc", np.ascontiguousarray(v.transpose(2, 1, 0)))}
-    nib.save(nib.Nifti1Image(v, sheared_affine()), str(tmp_path / "s.nii"))
-    out["nifti"] = str(tmp_path / "s.nii")
-    tifffile.imwrite(str(tmp_path / "s.tif"), (v.transpose(2, 1, 0) * 100).astype(np.uint16),
-                     metadata={"axes": "ZYX", "PhysicalSizeX": 0.5}, ome=True)
-    out["tiff"] = str(tmp_path / "s.tif")
-    out["vti"] = write_vti(tmp_path / "s.vti", v, encoding="raw", compress=True)
-    write_series(str(tmp_path / "dcm"), (v.transpose(2, 1, 0) * 100).astype(np.uint16),
-                 [1, 0, 0], [0, 1, 0], [0, 0, 2], [0, 0, 0], 1, 1, order=list(range(8)))
-    out["dicom"] = str(tmp_path / "dcm" / "IM0003")
-    return out
+def _fuzz_harness():
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    import fuzz_child
+    return fuzz_child
 
 
-def _mutate(data: bytes, rng) -> bytes:
-    b = bytearray(data)
-    kind = rng.randint(4)
-    if kind == 0:                                   # bit flips
-        for _ in range(rng.randint(1, 9)):
-            i = rng.randint(len(b))
-            b[i] ^= 1 << rng.randint(8)
-    elif kind == 1:                                 # truncation
-        b = b[:rng.randint(len(b))]
-    elif kind == 2:                                 # hostile 32-bit value in the header
-        i = rng.randint(min(len(b) - 4, 1024))
-        b[i:i + 4] = rng.choice([0, 1, 0x7FFFFFFF, 0xFFFFFFFF, 1 << 30, 0x80000000]).item() \
-            .to_bytes(4, "little")
-    else:                                           # a byte range overwritten
-        i = rng.randint(len(b))
-        n = rng.randint(1, 64)
-        b[i:i + n] = rng.bytes(min(n, len(b) - i))
-    return bytes(b)
+def test_fuzzed_files_read_or_raise_read_error(tmp_path, capsys):
+    """Damaged files of every format (bit flips, truncation, hostile 32-bit header values, byte
+    overwrites, and for gzip seeds the same inside the compression), through the shared harness
+    (tests/io/fuzz_child.py): children under an address-space limit, a line per case, so a crash
+    or a hang is the case's own outcome, with the VDB and image fuzzing's outcome classes. Each
+    must read or raise ReadError naming the file, never another exception, a crash or a hang.
 
-
-FUZZ_CHILD = r"""
-import json, os, resource, sys
-import numpy as np
-sys.path.insert(0, {root!r}); sys.path.insert(0, {here!r})
-limit = {mem_mib} << 20
-resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
-from test_formats import _mutate
-from ptree_addon.io import formats
-from ptree_addon.io.errors import ReadError
-src, n, seed = {src!r}, {n}, {seed}
-data = open(src, "rb").read()
-rng = np.random.RandomState(seed)
-out = {{"valid": 0, "ReadError": 0, "unnamed": 0, "other": []}}
-for case in range(n):
-    with open(src, "wb") as f:
-        f.write(_mutate(data, rng))
-    try:
-        g = formats.read(src, budget=256 << 20)
-        assert g.values.dtype == np.float32 and np.isfinite(g.values).all()
-        out["valid"] += 1
-    except ReadError as e:
-        out["ReadError"] += 1
-        if os.path.basename(src) not in str(e) and os.path.dirname(src) not in str(e):
-            out["unnamed"] += 1
-    except Exception as e:
-        out["other"].append(f"case {{case}}: {{type(e).__name__}}: {{e}}"[:300])
-with open(src, "wb") as f:
-    f.write(data)
-print("FUZZ " + json.dumps(out))
-"""
-
-
-@pytest.mark.parametrize("fmt", ["mrc", "nifti", "tiff", "vti", "dicom"])
-def test_fuzzed_files_read_or_raise_read_error(tmp_path, fmt):
-    """Damaged files of every format (bit flips, truncation, hostile header values, byte
-    overwrites), read in a child process under an address-space limit: each must read or raise
-    ReadError naming the file; never another exception, a crash (the child dying of a
-    signal) or a hang (the timeout). PTREE_FORMAT_FUZZ_CASES sets the cases per format (60);
-    PTREE_FUZZ_MEM_MIB the child's limit (2048)."""
-    seeds = _seed_files(tmp_path)
-    n = int(os.environ.get("PTREE_FORMAT_FUZZ_CASES", 60))
-    code = FUZZ_CHILD.format(root=ROOT, here=os.path.dirname(os.path.abspath(__file__)),
-                             mem_mib=int(os.environ.get("PTREE_FUZZ_MEM_MIB", 2048)),
-                             src=seeds[fmt], n=n, seed=sum(map(ord, fmt)))
-    try:
-        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                           timeout=60 + 2 * n, env=dict(os.environ, PYTHONPATH=ROOT))
-    except subprocess.TimeoutExpired:
-        pytest.fail(f"{fmt}: the fuzz child hung")
-    assert r.returncode == 0, f"{fmt}: the child died ({r.returncode}): {r.stderr[-2000:]}"
-    import json
-    out = json.loads(next(l for l in r.stdout.splitlines() if l.startswith("FUZZ "))[5:])
-    print(f"| {fmt} | {n} | {out['ReadError']} ReadError | {out['valid']} valid | "
-          f"{len(out['other'])} other | 0 crashes | 0 hangs |")
-    assert not out["other"], out["other"][:5]
-    assert out["unnamed"] == 0
-    assert out["valid"] + out["ReadError"] == n
-    formats.read(seeds[fmt])             # the seed itself still reads
+    Seeds: MRC plain and gzip, NIfTI plain, gzip and 4D, OME-TIFF, .vti appended zlib, raw and
+    base64, a DICOM series with one slice damaged. PTREE_FORMAT_FUZZ_CASES sets the cases per
+    seed (default 40: 400 cases, about 6 s), PTREE_FUZZ_MEM_MIB the child's limit (2048),
+    PTREE_FUZZ_REPORT=1 writes the table into docs/reliability.md."""
+    for name in ("mrcfile", "nibabel", "tifffile", "pydicom"):
+        lib(name)
+    fz = _fuzz_harness()
+    n = int(os.environ.get("PTREE_FORMAT_FUZZ_CASES", 40))
+    seed = int(os.environ.get("PTREE_FUZZ_SEED", 1))
+    bases = fz.make_format_bases(str(tmp_path / "bases"))
+    for name, b in bases.items():        # every seed itself reads
+        path = str(tmp_path / "bases" / ("dcm" if b["series"] is not None else name))
+        formats.read(path)
+    cases = fz.make_format_cases(bases, n, seed)
+    assert {c["fmt"] for c in cases} == {"mrc", "nifti", "tiff", "vti", "dicom"}
+    results = fz.run_cases(cases, str(tmp_path / "work"),
+                           mem_mib=int(os.environ.get("PTREE_FUZZ_MEM_MIB", 2048)),
+                           jobs=int(os.environ.get("PTREE_FUZZ_JOBS", 1)))
+    import numpy
+    md = fz.format_table(cases, results, f"Python {sys.version.split()[0]}, numpy "
+                         f"{numpy.__version__}: seed {seed}, {n} cases per seed file")
+    with capsys.disabled():
+        print("\n" + md)
+    if os.environ.get("PTREE_FUZZ_REPORT") == "1":
+        fz.write_report("formats", md)
+    bad = fz.failures(cases, results)
+    assert not bad, "\n".join(fz.describe_failure(c, r) for c, r in bad[:20])
