@@ -787,7 +787,8 @@ def mutate_format(data: bytes, klass: str, rng: random.Random):
 def make_format_bases(folder: str) -> dict:
     """{name: {"fmt", "ext", "data", "series"}} of valid seed files, one per reader path:
     MRC plain and gzip, NIfTI plain, gzip and 4D, OME-TIFF, .vti appended zlib, raw and base64,
-    a DICOM series (8 slices; a case damages one, the others come along as ``series``).
+    a DICOM series (8 slices; a case damages one, the others come along as ``series``), and
+    the same series as legacy files without the preamble.
     Written in the driver by the formats' libraries (tests/io/test_formats.py's writers)."""
     sys.path.insert(0, HERE)
     import numpy as np
@@ -831,6 +832,15 @@ def make_format_bases(folder: str) -> dict:
     slices = {os.path.basename(p): open(p, "rb").read() for p in files}
     bases["dicom"] = {"fmt": "dicom", "ext": "", "data": slices["IM0003"], "series":
                       {k: b for k, b in slices.items() if k != "IM0003"}, "slice": "IM0003"}
+    # the same series as legacy raw datasets (no preamble, no file meta: pydicom forced)
+    raw = {}
+    os.makedirs(os.path.join(folder, "dcm_raw"), exist_ok=True)
+    for p in files:
+        q = os.path.join(folder, "dcm_raw", os.path.basename(p))
+        shutil.copyfile(p, q)
+        raw[os.path.basename(p)] = open(tf._strip_preamble(q), "rb").read()
+    bases["dicom_raw"] = {"fmt": "dicom", "ext": "", "data": raw["IM0003"], "series":
+                          {k: b for k, b in raw.items() if k != "IM0003"}, "slice": "IM0003"}
     return bases
 
 
@@ -1426,7 +1436,7 @@ def table(rows: dict, title: str = "") -> str:
 
 
 FORMAT_TITLES = {"mrc": "MRC/CCP4", "nifti": "NIfTI", "tiff": "OME-TIFF", "vti": "VTK .vti",
-                 "dicom": "DICOM series (8 slices, one damaged)"}
+                 "dicom": "DICOM series (8 slices, one damaged; Part 10 and legacy raw)"}
 
 
 def format_table(cases, results, title: str = "") -> str:

@@ -1061,8 +1061,8 @@ def test_fuzzed_files_read_or_raise_read_error(tmp_path, capsys):
     must read or raise ReadError naming the file, never another exception, a crash or a hang.
 
     Seeds: MRC plain and gzip, NIfTI plain, gzip and 4D, OME-TIFF, .vti appended zlib, raw and
-    base64, a DICOM series with one slice damaged. PTREE_FORMAT_FUZZ_CASES sets the cases per
-    seed (default 40: 400 cases, about 6 s), PTREE_FUZZ_MEM_MIB the child's limit (2048),
+    base64, a DICOM series with one slice damaged (Part 10, and legacy files without the
+    preamble). PTREE_FORMAT_FUZZ_CASES sets the cases per seed (default 40: 440 cases, ~7 s), PTREE_FUZZ_MEM_MIB the child's limit (2048),
     PTREE_FUZZ_REPORT=1 writes the table into docs/reliability.md."""
     for name in ("mrcfile", "nibabel", "tifffile", "pydicom"):
         lib(name)
@@ -1071,8 +1071,10 @@ def test_fuzzed_files_read_or_raise_read_error(tmp_path, capsys):
     seed = int(os.environ.get("PTREE_FUZZ_SEED", 1))
     bases = fz.make_format_bases(str(tmp_path / "bases"))
     for name, b in bases.items():        # every seed itself reads
-        path = str(tmp_path / "bases" / ("dcm" if b["series"] is not None else name))
-        formats.read(path)
+        if b["series"] is None:
+            formats.read(str(tmp_path / "bases" / name))
+    for folder in ("dcm", "dcm_raw"):
+        formats.read(str(tmp_path / "bases" / folder))
     cases = fz.make_format_cases(bases, n, seed)
     assert {c["fmt"] for c in cases} == {"mrc", "nifti", "tiff", "vti", "dicom"}
     results = fz.run_cases(cases, str(tmp_path / "work"),
