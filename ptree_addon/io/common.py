@@ -128,7 +128,7 @@ def compression(path: str) -> str:
 
 def bounded_decompress(path: str, limit: int, kind: str, fmt: str) -> tuple:
     """The first ``limit`` bytes of a compressed file's stream (``kind`` "gzip" or "bzip2"),
-    decompressed a chunk at a time and never more: (bytes, more), ``more`` True when the stream
+    decompressed a chunk at a time and never more: (a bytearray, no copy of it made; more), ``more`` True when the stream
     goes on past ``limit``. A gzip bomb (a small header, gigabytes of zeros after it) costs
     ``limit`` bytes and a chunk, not the whole stream. Concatenated members are followed (as
     gzip does); bytes after the last one that start no member are ignored."""
@@ -158,7 +158,7 @@ def bounded_decompress(path: str, limit: int, kind: str, fmt: str) -> tuple:
                 out += piece
                 if len(out) > limit:
                     del out[limit:]
-                    return bytes(out), True
+                    return out, True
                 if d.eof:
                     rest = d.unused_data + pending
                     if len(rest) < len(magic):
@@ -169,7 +169,7 @@ def bounded_decompress(path: str, limit: int, kind: str, fmt: str) -> tuple:
     except (OSError, EOFError, zlib.error, ValueError) as e:
         raise ReadError(f"not a readable {fmt} file: its {kind} stream is damaged ({e})",
                         path) from None
-    return bytes(out), False
+    return out, False
 
 
 def budget_check(shape, factor: int, budget, path: str, name: str = "",

@@ -277,9 +277,12 @@ def _world_box(obj):
     return c.min(axis=0), c.max(axis=0)
 
 
-def _grid_box(g):
+def _grid_box(g, inset=0.0):
+    """The world box of the grid's index box [inset, n - inset] (0: its voxels' outer faces;
+    0.5: its outermost voxel centres)."""
     n = np.array(g.shape, dtype=np.float64)
-    corners = np.array([[i, j, k] for i in (0, n[0]) for j in (0, n[1]) for k in (0, n[2])])
+    corners = np.array([[i, j, k] for i in (inset, n[0] - inset) for j in (inset, n[1] - inset)
+                        for k in (inset, n[2] - inset)])
     w = g.index_to_world_points(corners)
     return w.min(axis=0), w.max(axis=0)
 
@@ -321,8 +324,10 @@ def test_add_volume_places_the_data_where_the_glyphs_are_and_rerun_replaces_it(
     grid = vol.data.grids["density"]
     m = np.array(vol.matrix_world) @ np.array(grid.matrix_object)
     np.testing.assert_allclose(m, vdb_write.vdb_affine(g.index_to_world), atol=1e-6)
+    # Blender's bound box of the volume: 5.0 and 5.2 span the voxels' faces, 4.5 their centres
     lo, hi = _world_box(vol)
-    want_lo, want_hi = _grid_box(g)
+    inset = 0.5 if bpy.app.version < (5, 0, 0) else 0.0
+    want_lo, want_hi = _grid_box(g, inset)
     np.testing.assert_allclose(lo, want_lo, atol=1e-5)
     np.testing.assert_allclose(hi, want_hi, atol=1e-5)
     # the values read back from the .vdb are the array, on the file's own lattice (no scale)

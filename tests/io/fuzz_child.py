@@ -790,7 +790,7 @@ def make_format_bases(folder: str) -> dict:
     a DICOM series (8 slices; a case damages one, the others come along as ``series``), and
     the same series as legacy files without the preamble.
     Written in the driver by the formats' libraries (tests/io/test_formats.py's writers)."""
-    sys.path.insert(0, HERE)
+    sys.path[:0] = [p for p in (HERE, REPO) if p not in sys.path]
     import numpy as np
     import test_formats as tf           # driver side only: it imports pytest
     import nibabel as nib
