@@ -133,6 +133,13 @@ def _main(argv=None) -> int:
                 p.stack_folder = bpy.path.relpath(p.stack_folder, start=os.path.dirname(out))
             except ValueError:       # another drive: stays absolute
                 pass
+        for o in bpy.data.objects:     # an added volume's .vdb (beside --out): relative too
+            if o.get(data_volume.VOLUME_PROP) and o.type == 'VOLUME':
+                try:
+                    o.data.filepath = bpy.path.relpath(o.data.filepath,
+                                                       start=os.path.dirname(out))
+                except ValueError:
+                    pass
         bpy.ops.wm.save_as_mainfile(filepath=out, check_existing=False)
         print(f"ptree batch: saved {out}")
     return EXIT_OK
@@ -167,6 +174,13 @@ def _run_frames(bpy, scene, obj, values, frames) -> int:
         bake = animation.Bake(bpy.context, obj, frames).run()
         failed.update({fr: why for fr, why in bake.failed.items() if fr not in failed})
         out = os.path.abspath(values["out"])
+        for o in bpy.data.objects:     # an added volume's .vdb (beside --out): relative too
+            if o.get(data_volume.VOLUME_PROP) and o.type == 'VOLUME':
+                try:
+                    o.data.filepath = bpy.path.relpath(o.data.filepath,
+                                                       start=os.path.dirname(out))
+                except ValueError:
+                    pass
         bpy.ops.wm.save_as_mainfile(filepath=out, check_existing=False)
         print(f"ptree batch: saved {out} ({len(bake.meshes)} baked frames)")
     for fr in sorted(failed):

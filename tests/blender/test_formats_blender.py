@@ -412,3 +412,20 @@ def test_real_blender_window_renders_the_added_volume(tmp_path, plume_map):
     # every pixel it covers by ~0.05 or more; 1e-3 is far above a re-render's noise (Workbench
     # and EEVEE at fixed samples are deterministic: 0 between identical renders)
     assert res["diff"]["WORKBENCH"] > 1e-3 and res["diff"]["EEVEE"] > 1e-3, res
+
+
+def test_batch_add_volume_writes_the_vdb_beside_out(tmp_path, plume_map):
+    out = tmp_path / "scene" / "map.blend"
+    out.parent.mkdir()
+    r = run_py(["-m", "ptree_addon.batch", "--volume", plume_map, "--count", "200",
+                "--add-volume", "--out", str(out)], tmp_path)
+    assert r.returncode == 0, r.stderr[-2000:]
+    vdbs = [p for p in os.listdir(out.parent) if p.endswith(".ptree.vdb")]
+    assert len(vdbs) == 1 and vdbs[0].startswith("plume."), os.listdir(out.parent)
+    assert "volume object 'plume Volume'" in r.stdout
+    # saved with a relative path: the folder moves with its .blend
+    code = ("import bpy; bpy.ops.wm.open_mainfile(filepath=%r); "
+            "v = [o for o in bpy.data.objects if o.get('ptree_volume_of')][0]; "
+            "print('PATH', v.data.filepath, v.data.grids.load())" % str(out))
+    r = run_py(["-c", code], tmp_path)
+    assert "PATH //plume." in r.stdout and "True" in r.stdout, r.stdout + r.stderr[-2000:]
