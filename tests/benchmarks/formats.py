@@ -1,6 +1,6 @@
 """Read time and peak memory of each scientific volume reader on a 256^3-class volume.
 
-    .venv-test-np1/bin/python tests/benchmarks/formats.py [--n 256] [--keep DIR]
+    .venv-test-np1/bin/python tests/benchmarks/formats.py [--n 256] [--keep DIR] [--only MRC]
 
 Each file is written by the format's own library (as in tests/io/test_formats.py), then read
 by ``ptree_addon.io.formats.read`` in a fresh child process, three times; the table gives the
@@ -61,6 +61,11 @@ def write_all(d, n):
         m.set_data(np.ascontiguousarray(v.transpose(2, 1, 0)))
         m.voxel_size = 1.1
     out["MRC float32 (.mrc)"] = p
+    p = os.path.join(d, "v.map.gz")
+    with mrcfile.new(p, overwrite=True, compression="gzip") as m:
+        m.set_data(np.ascontiguousarray(v.transpose(2, 1, 0)))
+        m.voxel_size = 1.1
+    out["MRC float32 (.map.gz)"] = p
     img = nib.Nifti1Image(v.astype(np.int16), np.diag([1.0, 1.0, 2.0, 1.0]))
     img.header.set_slope_inter(0.5, 0.0)
     out["NIfTI int16 + scl_slope (.nii)"] = os.path.join(d, "v.nii")
@@ -99,6 +104,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", type=int, default=256)
     ap.add_argument("--keep", default="")
+    ap.add_argument("--only", default="", help="rows whose name holds this text")
     a = ap.parse_args()
     d = a.keep or tempfile.mkdtemp(prefix="ptree-formats-")
     os.makedirs(d, exist_ok=True)
@@ -108,6 +114,8 @@ def main():
         print(f"| format | file | read | peak memory above baseline |")
         print("|---|---|---|---|")
         for name, path in files.items():
+            if a.only not in name:
+                continue
             size = sum(os.path.getsize(os.path.join(path, f)) for f in os.listdir(path)) \
                 if os.path.isdir(path) else os.path.getsize(path)
             run, peak = measure(path)

@@ -1574,7 +1574,13 @@ def _main(argv):
     md = table(summarize(cases, results), f"{env['label']}: seed {a.seed}, {len(cases)} cases "
                f"in {time.time() - t0:.0f} s")
     print(md)
-    if a.report or os.environ.get("PTREE_FUZZ_REPORT") == "1":
+    if a.formats:
+        fmd = format_table(cases, results, f"{env['label']}: seed {a.seed}, {a.formats} cases "
+                           "per seed file")
+        print("\n" + fmd)
+        if a.report or os.environ.get("PTREE_FUZZ_REPORT") == "1":
+            write_report("formats-" + env["key"], fmd)
+    if (a.vdb or n_img) and (a.report or os.environ.get("PTREE_FUZZ_REPORT") == "1"):
         write_report(env["key"], md)
     for c, r in failures(cases, results):
         print("FAIL", describe_failure(c, r))
