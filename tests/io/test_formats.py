@@ -7,7 +7,9 @@ from the libraries' wheels (nibabel's and pydicom's test data) and the CT head i
 ``../shared/data/cthead-8bit``. Each reader is checked for its values and its
 ``index_to_world`` (world positions of known voxels against what was written and against the
 library's own reading), for ``ReadError`` naming the file on bad input, and end to end: a
-scatter whose glyphs all lie in non-empty voxels.
+scatter whose glyphs all lie in non-empty voxels and whose distribution over 4^3 bins of index
+space is the grid's own (TV within E[TV] + sqrt(ln(2/delta)/(2N))). Damaged files go through the
+shared fuzzing harness (``fuzz_child.py``).
 """
 import base64
 import gzip
