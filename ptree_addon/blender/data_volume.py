@@ -15,7 +15,10 @@ object (the setting ``add_volume``), so Blender's own volume rendering shows it 
   writes nothing, and an undo that brings back an earlier volume datablock still finds its
   file (earlier files are kept, one per distinct read: file, frame, downsample).
 - One per source: a re-scatter swaps the add-on's own volume object's datablock (found by
-  ``VOLUME_PROP``), never adds a second. It is not build-relevant: the tree is not rebuilt.
+  ``VOLUME_PROP``), never adds a second; one of the same data (a new count, a live slice tick,
+  a new unit scale) only sets the object's matrix, and the digest is kept on the cached grid, so
+  it hashes nothing either. An animated output (a 4D NIfTI) shows each frame's volume. It is
+  not build-relevant: the tree is not rebuilt.
 - ``attach`` is done before the glyphs are written and returns an undo, so a failure at any step
   leaves the scene (and the disk, for a file it wrote) as it was.
 """
@@ -88,7 +91,14 @@ def write(source, grid, placement: np.ndarray) -> Written:
         m, placement = grid.index_to_world, np.eye(4)
     values = np.ascontiguousarray(grid.values, dtype=np.float32)
     where, in_temp = folder()
-    name = f"{_safe(source.label)}.{_digest(values, m)}.ptree.vdb"
+    # the cached grid keeps its digest: a re-scatter from the same tree (a new count, a live
+    # slice tick) hashes nothing
+    key = ("ptree_vdb_digest", id(grid.values), np.asarray(m).tobytes())
+    digest = grid.meta.get(key[0])
+    if digest is None or digest[0] != key[1:]:
+        digest = (key[1:], _digest(values, m))
+        grid.meta[key[0]] = digest
+    name = f"{_safe(source.label)}.{digest[1]}.ptree.vdb"
     path = os.path.join(where, name)
     new_file = not os.path.isfile(path)
     if new_file:
@@ -148,6 +158,16 @@ def attach(context, source, w: Written, collection, peak: float = 0.0, extent: f
     Blender must load the grid, else nothing changes. ``peak`` (the largest |value|) and
     ``extent`` (the box's world diagonal) set the material's and the viewport's density
     (``density_factor``)."""
+    obj = find(source.ident)
+    if obj is not None and obj.type == 'VOLUME' and \
+            os.path.normpath(bpy.path.abspath(obj.data.filepath)) == os.path.normpath(w.path):
+        # the object shows this data already: only its placement (the unit scale) may change
+        old_matrix = obj.matrix_world.copy()
+        obj.matrix_world = [list(r) for r in w.matrix_world]
+
+        def undo_matrix():
+            obj.matrix_world = old_matrix
+        return obj, None, undo_matrix
     vol = bpy.data.volumes.new(f"{source.label} Volume")
     undo_steps = []
 
@@ -167,7 +187,6 @@ def attach(context, source, w: Written, collection, peak: float = 0.0, extent: f
         factor = density_factor(peak, extent)
         vol.display.density = factor
         vol.materials.append(_material(source.label, factor))
-        obj = find(source.ident)
         if obj is not None:
             old = obj.data
             old_matrix = obj.matrix_world.copy()

@@ -345,10 +345,32 @@ def test_add_volume_places_the_data_where_the_glyphs_are_and_rerun_replaces_it(
                                np.array(vol.data.grids["density"].matrix_object),
                                np.diag([0.01, 0.01, 0.01, 1]) @ vdb_write.vdb_affine(
                                    g2.index_to_world), atol=1e-6)
+    shown = vol.data
     p.unit_scale = 0.02
     assert bpy.ops.ptree.scatter_glyphs(count=400, downsample=2) == {'FINISHED'}
     assert p.stat_cached and len(_volume_objects()) == 1
     np.testing.assert_allclose(np.array(vol.matrix_world), np.diag([0.02, 0.02, 0.02, 1]))
+    assert vol.data == shown            # the same data: only the object's matrix changed
+
+
+def test_add_volume_of_a_4d_nifti_follows_the_timeline(addon, tmp_path, temp_folder):
+    nib = pytest.importorskip("nibabel")
+    v = (tf.blob((8, 8, 8)) + 0.05).astype(np.float32)
+    path = str(tmp_path / "seq.nii")
+    nib.save(nib.Nifti1Image(np.stack([v, 2 * v, 3 * v], axis=3), np.eye(4)), path)
+    p = addon.scene.ptree
+    p.source, p.file_path, p.add_volume = "FILE", path, True
+    addon.scene.frame_set(1)
+    assert bpy.ops.ptree.scatter_glyphs(count=200, animate=True) == {'FINISHED'}
+    (vol,) = _volume_objects()
+    first = bpy.path.abspath(vol.data.filepath)
+    addon.scene.frame_set(3)                  # the frame handler re-scatters: volume 2 shown
+    (again,) = _volume_objects()
+    assert again == vol and bpy.path.abspath(vol.data.filepath) != first
+    from ptree_addon.io import vdb_read
+    np.testing.assert_array_equal(
+        vdb_read.read_vdb(bpy.path.abspath(vol.data.filepath), "density").values, 3 * v)
+    assert len(bpy.data.volumes) == 1
 
 
 def test_add_volume_of_a_saved_blend_is_beside_it_and_relative(addon, tmp_path):
