@@ -51,6 +51,10 @@ def main(argv=None) -> int:
         print(f"ptree batch: error: {e}", file=sys.stderr)
     except failures.EXPECTED_BATCH as e:
         print(f"ptree batch: error: {failures.failure_text(e)}", file=sys.stderr)
+    finally:              # a batch run in a session (the bpy wheel) leaves no folder behind
+        dv = sys.modules.get("ptree_addon.blender.data_volume")
+        if dv is not None:
+            dv.folder_hint = None
     return EXIT_DATA
 
 
@@ -133,16 +137,21 @@ def _main(argv=None) -> int:
                 p.stack_folder = bpy.path.relpath(p.stack_folder, start=os.path.dirname(out))
             except ValueError:       # another drive: stays absolute
                 pass
-        for o in bpy.data.objects:     # an added volume's .vdb (beside --out): relative too
-            if o.get(data_volume.VOLUME_PROP) and o.type == 'VOLUME':
-                try:
-                    o.data.filepath = bpy.path.relpath(o.data.filepath,
-                                                       start=os.path.dirname(out))
-                except ValueError:
-                    pass
+        _relative_volumes(bpy, out)
         bpy.ops.wm.save_as_mainfile(filepath=out, check_existing=False)
         print(f"ptree batch: saved {out}")
     return EXIT_OK
+
+
+def _relative_volumes(bpy, out: str) -> None:
+    """An added volume's .vdb (written beside --out) stored relative to it, like the stack."""
+    from ptree_addon.blender import data_volume
+    for o in bpy.data.objects:
+        if o.get(data_volume.VOLUME_PROP) and o.type == 'VOLUME':
+            try:
+                o.data.filepath = bpy.path.relpath(o.data.filepath, start=os.path.dirname(out))
+            except ValueError:      # another drive: stays absolute
+                pass
 
 
 def _run_frames(bpy, scene, obj, values, frames) -> int:
@@ -174,13 +183,7 @@ def _run_frames(bpy, scene, obj, values, frames) -> int:
         bake = animation.Bake(bpy.context, obj, frames).run()
         failed.update({fr: why for fr, why in bake.failed.items() if fr not in failed})
         out = os.path.abspath(values["out"])
-        for o in bpy.data.objects:     # an added volume's .vdb (beside --out): relative too
-            if o.get(data_volume.VOLUME_PROP) and o.type == 'VOLUME':
-                try:
-                    o.data.filepath = bpy.path.relpath(o.data.filepath,
-                                                       start=os.path.dirname(out))
-                except ValueError:
-                    pass
+        _relative_volumes(bpy, out)
         bpy.ops.wm.save_as_mainfile(filepath=out, check_existing=False)
         print(f"ptree batch: saved {out} ({len(bake.meshes)} baked frames)")
     for fr in sorted(failed):
