@@ -7,12 +7,16 @@ with the File source. Exit 0 when every check holds, 1 otherwise (messages on st
 import importlib
 import os
 import sys
+import tempfile
 import traceback
 
 import bpy
 import numpy as np
 
+
 ZIP, MAP, *OTHERS = sys.argv[sys.argv.index("--") + 1:]
+# Add volume writes an unsaved scene's .vdb under the temp folder: the test's own, beside the zip
+tempfile.tempdir = os.path.dirname(os.path.abspath(ZIP))
 LIBS = ("mrcfile", "nibabel", "tifffile", "pydicom")
 failures = []
 

@@ -8,12 +8,15 @@ whether the engine draws the data. Writes JSON to OUT and quits.
 import json
 import os
 import sys
+import tempfile
 import traceback
 
 import bpy
 import numpy as np
 
 MAP, OUT = sys.argv[sys.argv.index("--") + 1:][:2]
+# Add volume writes an unsaved scene's .vdb under the temp folder: the test's own, beside OUT
+tempfile.tempdir = os.path.dirname(os.path.abspath(OUT))
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
