@@ -451,3 +451,24 @@ def test_batch_add_volume_writes_the_vdb_beside_out(tmp_path, plume_map):
             "print('PATH', v.data.filepath, v.data.grids.load())" % str(out))
     r = run_py(["-c", code], tmp_path)
     assert "PATH //plume." in r.stdout and "True" in r.stdout, r.stdout + r.stderr[-2000:]
+
+
+def test_add_volume_shows_in_a_cycles_render(addon, tmp_path, temp_folder, plume_map):
+    """The wheels' Cycles draws the added volume: the picture differs with it hidden (Debian's
+    5.2 Cycles draws no volume at all; Workbench and EEVEE are checked there, in a window)."""
+    from ptree_addon.blender import render
+    p = addon.scene.ptree
+    p.source, p.file_path, p.add_volume, p.unit_scale = "FILE", plume_map, True, 0.1
+    assert bpy.ops.ptree.scatter_glyphs(count=200, glyph_size=0.002) == {'FINISHED'}
+    (vol,) = _volume_objects()
+    glyphs = _outputs()[0]
+    pix = []
+    for hide in (False, True):
+        vol.hide_render = hide
+        path = render.workbench(addon, glyphs, str(tmp_path / f"h{int(hide)}.png"),
+                                resolution=(48, 36), engine="CYCLES", samples=2)
+        img = bpy.data.images.load(path)
+        pix.append(np.array(img.pixels[:]).reshape(36, 48, 4)[..., :3])
+    # mean |difference| over RGB in [0, 1]; the same render twice differs by 0 (fixed seed),
+    # a drawn volume by ~0.005-0.02 here: 1e-3 separates them
+    assert np.abs(pix[0] - pix[1]).mean() > 1e-3
