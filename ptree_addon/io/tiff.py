@@ -13,7 +13,10 @@
 """
 from __future__ import annotations
 
+import contextlib
+import lzma
 import os
+import zlib
 import xml.etree.ElementTree as ET
 from typing import Optional
 
@@ -164,6 +167,47 @@ def _plan(series, path: str, channel: int, frame: Optional[int]):
     return tuple(idx), "".join(keep), frames, notes, lum
 
 
+# TIFF compressions whose decoders tifffile (without imagecodecs) runs unbounded: zlib/deflate
+# (8, 32946, 50013) and LZMA (34925) expand ~1000x, so a small file could decompress to
+# gigabytes before tifffile sees the strip was too long for its declared size
+_BOUNDED = {8: zlib.decompressobj, 32946: zlib.decompressobj, 50013: zlib.decompressobj,
+            34925: lzma.LZMADecompressor}
+
+
+def _bounded(factory, original):
+    def decode(data, *args, out=None, **kw):
+        if isinstance(out, (int, np.integer)) and not isinstance(out, bool) and out > 0:
+            # tifffile asks for the strip's declared byte count: never decompress more
+            return factory().decompress(data, int(out))
+        return original(data, *args, out=out, **kw)
+    return decode
+
+
+@contextlib.contextmanager
+def _bounded_codecs(tifffile):
+    """tifffile's decompressors for zlib and LZMA strips bounded by each strip's declared size
+    while this read runs (restored after: other users of tifffile see its own). A deflate
+    bomb (a 260 KB file of 4 zlib strips of 64 MiB zeros declaring 4x4 pages) then costs the
+    declared bytes, not 256 MiB."""
+    dec = getattr(getattr(tifffile, "TIFF", None), "DECOMPRESSORS", None)
+    codecs = getattr(dec, "_codecs", None)
+    if not isinstance(codecs, dict):
+        yield
+        return
+    saved = dict(codecs)
+    try:
+        for key, factory in _BOUNDED.items():
+            try:
+                original = dec[key]
+            except (KeyError, ValueError, ImportError, RuntimeError):
+                continue
+            codecs[key] = _bounded(factory, original)
+        yield
+    finally:
+        codecs.clear()
+        codecs.update(saved)
+
+
 def _open(tifffile, path: str):
     with common.reading(FMT, path, what="open"):
         tif = tifffile.TiffFile(path)
@@ -226,7 +270,7 @@ def read_tiff(path, *, frame: Optional[int] = None, channel: int = 0, downsample
         ome, imagej = bool(tif.is_ome), bool(tif.is_imagej)
         if len(tif.series) > 1:
             notes.append(f"the file holds {len(tif.series)} image series: the first is read")
-        with common.reading(FMT, path, what="read the pixels of"):
+        with common.reading(FMT, path, what="read the pixels of"), _bounded_codecs(tifffile):
             data = series.asarray()
             if tuple(data.shape) != tuple(series.shape):
                 data = data.reshape(series.shape)

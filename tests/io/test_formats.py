@@ -578,6 +578,35 @@ def test_tiff_stack_of_the_ct_head_scatters_inside(tmp_path, cthead):
     assert_scatter_in_data(g, 3000)
 
 
+@pytest.mark.parametrize("compression", ["zlib", "lzma"])
+def test_tiff_compressed_strips_read_and_a_deflate_bomb_costs_its_declared_size(tmp_path,
+                                                                                compression):
+    tifffile = lib("tifffile")
+    import struct
+    v = (blob((9, 7, 5)) * 1000).astype(np.uint16)
+    good = str(tmp_path / "c.tif")
+    tifffile.imwrite(good, v.transpose(2, 1, 0), compression=compression,
+                     photometric="minisblack")
+    np.testing.assert_array_equal(formats.read(good).values[:, ::-1, :], v)   # rows flipped
+    # 4 strips of 64 MiB zeros (a 260 KB file) whose pages declare 4x4: tifffile's own
+    # decoders decompress each strip whole (141 MiB traced); bounded by the declared strip
+    # size, the read stays under 16 MiB
+    bomb = str(tmp_path / "bomb.tif")
+    tifffile.imwrite(bomb, np.zeros((4, 8192, 8192), np.uint8), compression=compression,
+                     rowsperstrip=8192, photometric="minisblack")
+    d = bytearray(open(bomb, "rb").read())
+    assert len(d) < 2 << 20
+    with tifffile.TiffFile(bomb) as t:
+        fields = [(pg.tags[n].valueoffset, pg.tags[n].dtype) for pg in t.pages
+                  for n in ("ImageWidth", "ImageLength")]
+    for off, dt in fields:
+        d[off:off + (2 if dt == 3 else 4)] = struct.pack("<H" if dt == 3 else "<I", 4)
+    open(bomb, "wb").write(bytes(d))
+    g, peak = _peak_traced(lambda: formats.read(bomb))
+    assert g.shape[:2] == (4, 4) and not g.values.any()
+    assert peak < 16 << 20, f"peak {peak / 2**20:.0f} MiB"
+
+
 def test_tiff_bad_files(tmp_path):
     tifffile = lib("tifffile")
     path = str(tmp_path / "ok.tif")
