@@ -52,6 +52,10 @@ def main(argv=None) -> int:
         print(f"ptree batch: error: {cli_text(e)}", file=sys.stderr)
     except failures.EXPECTED_BATCH as e:
         print(f"ptree batch: error: {failures.failure_text(e)}", file=sys.stderr)
+    finally:              # a batch run in a session (the bpy wheel) leaves no folder behind
+        dv = sys.modules.get("ptree_addon.blender.data_volume")
+        if dv is not None:
+            dv.folder_hint = None
     return EXIT_DATA
 
 
@@ -103,8 +107,10 @@ def _main(argv=None) -> int:
     from ptree_addon.core.errors import PTreeError
     if not hasattr(bpy.types.Scene, "ptree"):
         addon.register()
-    from ptree_addon.blender import figures, scatter
+    from ptree_addon.blender import data_volume, figures, scatter
     scene = bpy.context.scene
+    if values.get("add_volume") and values["out"]:     # the volume's .vdb beside the --out .blend
+        data_volume.folder_hint = os.path.dirname(os.path.abspath(values["out"]))
     role = "SLICE" if args.slice or values.get("plane_object") else "SCATTER"
     try:
         set_source(bpy, scene, args, values)
@@ -146,9 +152,21 @@ def _render_and_save(bpy, scene, obj, values) -> int:
                 p.stack_folder = bpy.path.relpath(p.stack_folder, start=os.path.dirname(out))
             except ValueError:       # another drive: stays absolute
                 pass
+        _relative_volumes(bpy, out)
         bpy.ops.wm.save_as_mainfile(filepath=out, check_existing=False)
         print(f"ptree batch: saved {out}")
     return EXIT_OK
+
+
+def _relative_volumes(bpy, out: str) -> None:
+    """An added volume's .vdb (written beside --out) stored relative to it, like the stack."""
+    from ptree_addon.blender import data_volume
+    for o in bpy.data.objects:
+        if o.get(data_volume.VOLUME_PROP) and o.type == 'VOLUME':
+            try:
+                o.data.filepath = bpy.path.relpath(o.data.filepath, start=os.path.dirname(out))
+            except ValueError:      # another drive: stays absolute
+                pass
 
 
 def _run_frames(bpy, scene, obj, values, frames) -> int:
@@ -186,6 +204,7 @@ def _run_frames(bpy, scene, obj, values, frames) -> int:
     if values["out"]:
         scene.frame_set(frames[0])
         out = os.path.abspath(values["out"])
+        _relative_volumes(bpy, out)
         bpy.ops.wm.save_as_mainfile(filepath=out, check_existing=False)
         print(f"ptree batch: saved {out} ({len(bake.meshes)} baked frames)")
     for fr in sorted(failed):

@@ -36,8 +36,14 @@ def summary(f) -> str:
     clip = f"; {clipped_text(f['clipped'])}" if f.get("clipped") else ""
     relaxed = "; relaxed: the density is followed approximately (ptree_pdf is the density " \
               "targeted)" if f.get("relaxed") else ""
+    vol = f.get("volume")
+    volume = "" if not vol else (
+        f"; volume object {vol['object']!r} from {vol['path']}" +
+        (" (a temporary folder: save the .blend and scatter again to keep it beside)"
+         if vol["temporary"] else ""))
     return (f"{f['count']} glyphs in {f['sample_ms']:.0f} ms ({how}; {f['leaves']} leaves, "
-            f"{f['bytes'] / 2**20:.1f} MiB, tree error {f['error']:.2g}{est}){clip}{relaxed}")
+            f"{f['bytes'] / 2**20:.1f} MiB, tree error {f['error']:.2g}{est}){clip}{relaxed}"
+            f"{volume}")
 
 
 def estimated_error(built, samp):

@@ -16,7 +16,7 @@ import bpy
 
 from .. import memory, pipeline, settings as table
 from ..core.errors import PTreeError
-from . import glyphs, material, nodes, output, render, sources
+from . import data_volume, glyphs, material, nodes, output, render, sources
 from . import follow, geometry      # plane objects and regions
 from .figures import estimated_error, store_figures, summary  # noqa: F401 (summary: scripts)
 
@@ -242,14 +242,23 @@ def write(context, s: Sampled, store: bool = True):
     glyph_obj = _glyph(pl.values)
     mat = pl.values["glyph_material"] = _material(pl.values)     # the panel shows the one used
     t0 = time.perf_counter()
-    obj = output.write(context, pl.source, pl.role, sc,
-                       configure=lambda o: _apply_glyph_inputs(o, pl.values, glyph_obj, mat),
-                       settings={"build": asdict(pl.build), "sample": asdict(pl.sample),
-                                 "grid": pl.values["grid"]})
+    # the data as a Blender volume too: written and linked first, undone if the glyphs fail
+    vol_obj, replaced, undo = data_volume.add(context, pl.source, pl.values, built.grid,
+                                              _placement(pl, built))
+    try:
+        obj = output.write(context, pl.source, pl.role, sc,
+                           configure=lambda o: _apply_glyph_inputs(o, pl.values, glyph_obj, mat),
+                           settings={"build": asdict(pl.build), "sample": asdict(pl.sample),
+                                     "grid": pl.values["grid"]})
+    except Exception:
+        undo()
+        raise
+    data_volume.remove_unused(replaced)
     figures = dict(built.stats(), sample_ms=1000.0 * sc.sample_seconds, count=int(pl.sample.count),
                    cached=s.cached, write_ms=1000.0 * (time.perf_counter() - t0),
                    source=pl.source.ident, est_tv=estimated_error(built, pl.sample),
-                   relaxed=bool(sc.meta.get("relaxed")), values=pl.values)
+                   relaxed=bool(sc.meta.get("relaxed")), values=pl.values,
+                   volume=data_volume.figure(vol_obj))
     if s.auto_size is not None:
         obj[AUTO_SIZE_PROP] = s.auto_size
     _remember(obj, pl)

@@ -9,21 +9,19 @@ reading voxels.
 | MRC/CCP4 map ``.mrc .map .ccp4`` | "MAP " at byte 208 (old maps: extension + header) | ``mrc`` | mrcfile |
 | NIfTI-1/2 ``.nii .nii.gz .hdr`` | sizeof_hdr 348/540 + magic (inside gzip too) | ``nifti`` | nibabel |
 | TIFF / OME-TIFF stack | II*/MM* (BigTIFF II+/MM+) | ``tiff`` | tifffile |
-| DICOM series (folder, or a file of one) | "DICM" at byte 128 | ``dicom`` | pydicom |
+| DICOM series (folder, or a file of one) | "DICM" at byte 128 (legacy files without it: a first element of group 2 or 8, then pydicom forced finds Rows, Columns, ImagePositionPatient) | ``dicom`` | pydicom |
 | VTK ImageData ``.vti`` | XML ``<VTKFile type="ImageData"`` | ``vti`` | none (stdlib + numpy) |
-| folder of image slices (PNG, BMP, ...) | a folder without DICOM files | Blender (``blender.image_read.read_stack``) | Blender |
+| folder of image slices (PNG, BMP, ...) | a folder without DICOM files whose files are images by their magic bytes (``image.sniff_image``) | Blender (``blender.image_read.read_stack``) | Blender |
 
 The libraries are bundled with the extension as wheels and imported only when their format is
 read. Nothing here needs bpy.
 """
 from __future__ import annotations
 
-import gzip
 import os
-import zlib
 from typing import Optional
 
-from . import dicom, mrc, nifti, tiff, vti
+from . import common, dicom, dicom_sniff, mrc, nifti, tiff, vti
 from .errors import ReadError
 from .grid import Grid
 from .vdb_header import VDB_MAGIC
@@ -32,8 +30,6 @@ NAMES = {"vdb": "OpenVDB", "mrc": mrc.FMT, "nifti": nifti.FMT, "tiff": "TIFF sta
          "dicom": "DICOM series", "vti": "VTK ImageData (.vti)", "stack": "image slices"}
 KNOWN = ("OpenVDB (.vdb), MRC/CCP4 maps (.mrc, .map), NIfTI (.nii, .nii.gz), TIFF stacks, "
          "DICOM series (a folder), VTK ImageData (.vti)")
-IMAGE_EXTENSIONS = (".png", ".bmp", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".hdr", ".tga",
-                    ".webp")
 # file-browser filter for the panel's file path
 GLOB = "*.vdb;*.mrc;*.map;*.ccp4;*.rec;*.mrcs;*.nii;*.nii.gz;*.hdr;*.img;*.tif;*.tiff;" \
        "*.dcm;*.vti;*.gz"
@@ -45,13 +41,38 @@ def _head(path: str, n: int = 4096) -> bytes:
             head = f.read(n)
     except OSError as e:
         raise ReadError(f"cannot open the file: {e.strerror or e}", path) from None
-    if head[:2] == b"\x1f\x8b":          # gzip: look inside (.nii.gz, .map.gz)
+    if head[:2] == b"\x1f\x8b" or head[:3] == b"BZh":   # look inside (.nii.gz, .map.gz, .bz2)
+        kind = "gzip" if head[:2] == b"\x1f\x8b" else "bzip2"
         try:
-            with gzip.open(path, "rb") as f:
-                return f.read(n)
-        except (OSError, EOFError, zlib.error):
+            return common.bounded_decompress(path, n, kind, "compressed")[0] or head
+        except ReadError:
             return head
     return head
+
+
+def _folder_has_images(folder: str, limit: int = 64) -> bool:
+    """Whether a folder holds image slices, by their content (``image.sniff_image`` on the
+    first ``limit`` regular files, whatever they are named)."""
+    from .image import sniff_image
+    try:
+        names = sorted(os.listdir(folder))
+    except OSError as e:
+        raise ReadError(f"cannot list the folder: {e.strerror or e}", folder) from None
+    seen = 0
+    for n in names:
+        f = os.path.join(folder, n)
+        if n.startswith(".") or not os.path.isfile(f):
+            continue
+        seen += 1
+        try:
+            with open(f, "rb") as fh:
+                if sniff_image(fh.read(32), n):
+                    return True
+        except OSError:
+            pass
+        if seen >= limit:
+            break
+    return False
 
 
 def detect(path) -> str:
@@ -59,13 +80,9 @@ def detect(path) -> str:
     folder of image slices). ``ReadError`` naming the file when it is none of them."""
     path = os.fspath(path)
     if os.path.isdir(path):
-        if dicom.folder_has_dicom(path):
+        if dicom_sniff.folder_has_dicom(path):
             return "dicom"
-        try:
-            names = os.listdir(path)
-        except OSError as e:
-            raise ReadError(f"cannot list the folder: {e.strerror or e}", path) from None
-        if any(n.lower().endswith(IMAGE_EXTENSIONS) for n in names):
+        if _folder_has_images(path):
             return "stack"
         raise ReadError(f"the folder holds neither DICOM files nor image slices (readable: "
                         f"{KNOWN}, or a folder of image slices)", path)
@@ -82,12 +99,14 @@ def detect(path) -> str:
         return "mrc"
     if nifti.looks_like(head):
         return "nifti"
-    if dicom.looks_like(head):          # before TIFF: a DICOM preamble may be a TIFF header
+    if dicom_sniff.looks_like(head):    # before TIFF: a DICOM preamble may be a TIFF header
         return "dicom"
     if tiff.looks_like(head):
         return "tiff"
     if vti.looks_like(head):
         return "vti"
+    if dicom_sniff.looks_like_raw(head) and dicom_sniff.raw_image(path):    # no preamble
+        return "dicom"
     # second: the extension, for files without a magic number
     low = path.lower()
     if low.endswith(".dcm"):

@@ -263,3 +263,212 @@ def test_real_blender_installs_the_zip_and_reads_every_format(tmp_path, plume_ma
     print(r.stdout[-4000:])
     assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-2000:]
     assert "FAILURES []" in r.stdout and "python 3.14" in r.stdout
+
+
+# ----------------------------------------------------------------- Add volume: see the data too
+def _volume_objects():
+    from ptree_addon.blender import data_volume
+    return [o for o in bpy.data.objects if o.get(data_volume.VOLUME_PROP)]
+
+
+def _world_box(obj):
+    import mathutils
+    c = np.array([list(obj.matrix_world @ mathutils.Vector(v)) for v in obj.bound_box])
+    return c.min(axis=0), c.max(axis=0)
+
+
+def _grid_box(g, inset=0.0):
+    """The world box of the grid's index box [inset, n - inset] (0: its voxels' outer faces;
+    0.5: its outermost voxel centres)."""
+    n = np.array(g.shape, dtype=np.float64)
+    corners = np.array([[i, j, k] for i in (inset, n[0] - inset) for j in (inset, n[1] - inset)
+                        for k in (inset, n[2] - inset)])
+    w = g.index_to_world_points(corners)
+    return w.min(axis=0), w.max(axis=0)
+
+
+@pytest.fixture
+def temp_folder(monkeypatch, tmp_path):
+    """An unsaved .blend writes its volume to <temp>/ptree_volumes: here, a test folder."""
+    import tempfile
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    return tmp_path / "tmp" / "ptree_volumes"
+
+
+def _sheared_nifti(tmp_path, shape=(8, 16, 24)):
+    """A NIfTI with a sheared, rotated sform; dims multiples of 8 (Blender's bound box of a
+    volume is its grid's active leaf nodes, 8^3 voxels: a box a leaf multiple is exact) and
+    values positive everywhere, so every voxel is active."""
+    nib = pytest.importorskip("nibabel")
+    raw = (tf.blob(shape) + 0.05).astype(np.float32)
+    path = str(tmp_path / "brain.nii")
+    nib.save(nib.Nifti1Image(raw, tf.sheared_affine()), path)
+    return path
+
+
+def test_add_volume_places_the_data_where_the_glyphs_are_and_rerun_replaces_it(
+        addon, tmp_path, temp_folder):
+    from ptree_addon.io import vdb_read, vdb_write
+    path = _sheared_nifti(tmp_path)
+    p = addon.scene.ptree
+    p.source, p.file_path, p.unit_scale, p.add_volume = "FILE", path, 0.01, True
+    assert bpy.ops.ptree.scatter_glyphs(count=400) == {'FINISHED'}
+    (vol,) = _volume_objects()
+    assert vol.type == 'VOLUME' and vol.get("ptree_volume_of") == "FILE:brain"
+    file = bpy.path.abspath(vol.data.filepath)
+    assert os.path.dirname(file) == str(temp_folder)       # unsaved .blend: the temp folder
+    g = formats.read(path)
+    g.index_to_world = np.diag([0.01, 0.01, 0.01, 1.0]) @ g.index_to_world   # the unit scale
+    # the grid's index-to-world (Blender's matrix_object, VDB index = voxel centre) in the world
+    grid = vol.data.grids["density"]
+    m = np.array(vol.matrix_world) @ np.array(grid.matrix_object)
+    np.testing.assert_allclose(m, vdb_write.vdb_affine(g.index_to_world), atol=1e-6)
+    # Blender's bound box of the volume: 5.0 and 5.2 span the voxels' faces, 4.5 their centres
+    lo, hi = _world_box(vol)
+    inset = 0.5 if bpy.app.version < (5, 0, 0) else 0.0
+    want_lo, want_hi = _grid_box(g, inset)
+    np.testing.assert_allclose(lo, want_lo, atol=1e-5)
+    np.testing.assert_allclose(hi, want_hi, atol=1e-5)
+    # the values read back from the .vdb are the array, on the file's own lattice (no scale)
+    back = vdb_read.read_vdb(file, "density")
+    np.testing.assert_array_equal(back.values, g.values)
+    np.testing.assert_allclose(back.index_to_world, formats.read(path).index_to_world,
+                               atol=1e-9)
+    # re-run, downsampled: the same object gets the new data (no duplicate), the tree is not
+    # rebuilt for a new unit scale, and the stale datablock is gone
+    assert bpy.ops.ptree.scatter_glyphs(count=400, downsample=2) == {'FINISHED'}
+    (again,) = _volume_objects()
+    assert again == vol and len(bpy.data.volumes) == 1
+    g2 = formats.read(path, downsample=2)
+    np.testing.assert_allclose(np.array(vol.matrix_world) @
+                               np.array(vol.data.grids["density"].matrix_object),
+                               np.diag([0.01, 0.01, 0.01, 1]) @ vdb_write.vdb_affine(
+                                   g2.index_to_world), atol=1e-6)
+    shown = vol.data
+    p.unit_scale = 0.02
+    assert bpy.ops.ptree.scatter_glyphs(count=400, downsample=2) == {'FINISHED'}
+    assert p.stat_cached and len(_volume_objects()) == 1
+    np.testing.assert_allclose(np.array(vol.matrix_world), np.diag([0.02, 0.02, 0.02, 1]))
+    assert vol.data == shown            # the same data: only the object's matrix changed
+
+
+def test_add_volume_of_a_4d_nifti_follows_the_timeline(addon, tmp_path, temp_folder):
+    nib = pytest.importorskip("nibabel")
+    v = (tf.blob((8, 8, 8)) + 0.05).astype(np.float32)
+    path = str(tmp_path / "seq.nii")
+    nib.save(nib.Nifti1Image(np.stack([v, 2 * v, 3 * v], axis=3), np.eye(4)), path)
+    p = addon.scene.ptree
+    p.source, p.file_path, p.add_volume = "FILE", path, True
+    addon.scene.frame_set(1)
+    assert bpy.ops.ptree.scatter_glyphs(count=200, animate=True) == {'FINISHED'}
+    (vol,) = _volume_objects()
+    first = bpy.path.abspath(vol.data.filepath)
+    addon.scene.frame_set(3)                  # the frame handler re-scatters: volume 2 shown
+    (again,) = _volume_objects()
+    assert again == vol and bpy.path.abspath(vol.data.filepath) != first
+    from ptree_addon.io import vdb_read
+    np.testing.assert_array_equal(
+        vdb_read.read_vdb(bpy.path.abspath(vol.data.filepath), "density").values, 3 * v)
+    assert len(bpy.data.volumes) == 1
+
+
+def test_add_volume_of_a_saved_blend_is_beside_it_and_relative(addon, tmp_path):
+    path = _sheared_nifti(tmp_path)
+    blend = tmp_path / "scene" / "scene.blend"
+    blend.parent.mkdir()
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    p = addon.scene.ptree
+    p.source, p.file_path, p.add_volume = "FILE", path, True
+    assert bpy.ops.ptree.scatter_glyphs(count=200) == {'FINISHED'}
+    (vol,) = _volume_objects()
+    assert vol.data.filepath.startswith("//")
+    assert os.path.dirname(bpy.path.abspath(vol.data.filepath)) == str(blend.parent)
+
+
+def test_add_volume_is_undone_when_the_glyphs_fail(addon, tmp_path, temp_folder, monkeypatch):
+    from ptree_addon.blender import output
+    from ptree_addon.core.errors import PTreeError
+    path = _sheared_nifti(tmp_path)
+    p = addon.scene.ptree
+    p.source, p.file_path, p.add_volume = "FILE", path, True
+    from ptree_addon.blender import glyphs
+    glyphs.ensure_glyph(p.glyph)            # the shared glyph is made before any output
+    before = set(addon.scene.objects.keys())
+
+    def broken(*a, **k):         # the glyphs' write fails after the volume was linked
+        raise PTreeError("no glyph node group")
+    monkeypatch.setattr(output, "write", broken)
+    with pytest.raises(RuntimeError, match="no glyph node group"):
+        bpy.ops.ptree.scatter_glyphs(count=200)
+    assert set(addon.scene.objects.keys()) == before and len(bpy.data.volumes) == 0
+    assert not _volume_objects()
+    assert not temp_folder.exists() or not any(temp_folder.iterdir())   # its file removed too
+
+
+def test_add_volume_off_by_default_and_a_cli_option(addon, tmp_path):
+    from ptree_addon import batch, settings as table
+    assert table.BY_NAME["add_volume"].default is False
+    assert not table.BY_NAME["add_volume"].build            # never rebuilds the tree
+    args = batch.parser().parse_args(["--volume", "x.nii", "--add-volume"])
+    assert batch.cli_values(args)["add_volume"] is True
+
+
+def test_real_blender_window_renders_the_added_volume(tmp_path, plume_map):
+    """Debian's Blender 5.2 in a window: the add-on's volume object shows in Workbench and EEVEE
+    renders (the picture differs with it hidden). Cycles is measured, not asserted: that build's
+    Cycles draws no volume at all, a plain .vdb neither."""
+    reason, _ = _real_blender_reason()
+    if reason:
+        pytest.skip(reason)
+    import importlib.util
+    spec = importlib.util.spec_from_file_location(
+        "_ptree_real_blender_gui", os.path.join(ROOT, "tests", "blender", "test_real_blender.py"))
+    rb = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(rb)
+    res = rb.gui_run("realblender_volume_render_check.py", [plume_map], tmp_path / "vol.json",
+                     wait=150)
+    print(res)
+    assert "error" not in res, res.get("error")
+    # 96x72 pictures, mean |difference| over RGB in [0, 1]: a volume that is drawn changes
+    # every pixel it covers by ~0.05 or more; 1e-3 is far above a re-render's noise (Workbench
+    # and EEVEE at fixed samples are deterministic: 0 between identical renders)
+    assert res["diff"]["WORKBENCH"] > 1e-3 and res["diff"]["EEVEE"] > 1e-3, res
+
+
+def test_batch_add_volume_writes_the_vdb_beside_out(tmp_path, plume_map):
+    out = tmp_path / "scene" / "map.blend"
+    out.parent.mkdir()
+    r = run_py(["-m", "ptree_addon.batch", "--volume", plume_map, "--count", "200",
+                "--add-volume", "--out", str(out)], tmp_path)
+    assert r.returncode == 0, r.stderr[-2000:]
+    vdbs = [p for p in os.listdir(out.parent) if p.endswith(".ptree.vdb")]
+    assert len(vdbs) == 1 and vdbs[0].startswith("plume."), os.listdir(out.parent)
+    assert "volume object 'plume Volume'" in r.stdout
+    # saved with a relative path: the folder moves with its .blend
+    code = ("import bpy; bpy.ops.wm.open_mainfile(filepath=%r); "
+            "v = [o for o in bpy.data.objects if o.get('ptree_volume_of')][0]; "
+            "print('PATH', v.data.filepath, v.data.grids.load())" % str(out))
+    r = run_py(["-c", code], tmp_path)
+    assert "PATH //plume." in r.stdout and "True" in r.stdout, r.stdout + r.stderr[-2000:]
+
+
+def test_add_volume_shows_in_a_cycles_render(addon, tmp_path, temp_folder, plume_map):
+    """The wheels' Cycles draws the added volume: the picture differs with it hidden (Debian's
+    5.2 Cycles draws no volume at all; Workbench and EEVEE are checked there, in a window)."""
+    from ptree_addon.blender import render
+    p = addon.scene.ptree
+    p.source, p.file_path, p.add_volume, p.unit_scale = "FILE", plume_map, True, 0.1
+    assert bpy.ops.ptree.scatter_glyphs(count=200, glyph_size=0.002) == {'FINISHED'}
+    (vol,) = _volume_objects()
+    glyphs = _outputs()[0]
+    pix = []
+    for hide in (False, True):
+        vol.hide_render = hide
+        path = render.workbench(addon, glyphs, str(tmp_path / f"h{int(hide)}.png"),
+                                resolution=(48, 36), engine="CYCLES", samples=2)
+        img = bpy.data.images.load(path)
+        pix.append(np.array(img.pixels[:]).reshape(36, 48, 4)[..., :3])
+    # mean |difference| over RGB in [0, 1]; the same render twice differs by 0 (fixed seed),
+    # a drawn volume by ~0.005-0.02 here: 1e-3 separates them
+    assert np.abs(pix[0] - pix[1]).mean() > 1e-3

@@ -7,7 +7,9 @@ from the libraries' wheels (nibabel's and pydicom's test data) and the CT head i
 ``../shared/data/cthead-8bit``. Each reader is checked for its values and its
 ``index_to_world`` (world positions of known voxels against what was written and against the
 library's own reading), for ``ReadError`` naming the file on bad input, and end to end: a
-scatter whose glyphs all lie in non-empty voxels.
+scatter whose glyphs all lie in non-empty voxels and whose distribution over 4^3 bins of index
+space is the grid's own (TV within E[TV] + sqrt(ln(2/delta)/(2N))). Damaged files go through the
+shared fuzzing harness (``fuzz_child.py``).
 """
 import base64
 import gzip
@@ -38,22 +40,90 @@ def centre_world(g, ijk):
     return g.index_to_world_points(np.asarray(ijk, dtype=np.float64)[None, :] + 0.5)[0]
 
 
+def binomial_expected_tv(n, p):
+    """E TV = 1/2 sum_i E|c_i / n - p_i| of n independent points, c_i ~ Binomial(n, p_i), summed
+    exactly over every count (as tests/blender/test_addon.py computes it)."""
+    p = np.asarray(p, dtype=np.float64).ravel()
+    p = p[p > 0]
+    logfact = np.concatenate([[0.0], np.cumsum(np.log(np.arange(1, n + 1)))])
+    x = np.arange(n + 1)[None, :]
+    q = p[:, None]
+    with np.errstate(divide="ignore"):
+        logpmf = (logfact[n] - logfact[x] - logfact[n - x] + x * np.log(q)
+                  + (n - x) * np.log1p(-q))
+    mad = (np.abs(x - n * q) * np.exp(logpmf)).sum(axis=1)
+    return 0.5 * float(mad.sum()) / n
+
+
+def _overlap(n: int, bins: int) -> np.ndarray:
+    """(n, bins): the length of voxel [i, i+1) inside bin [b n / bins, (b+1) n / bins)."""
+    edges = np.arange(bins + 1) * (n / bins)
+    lo, hi = np.arange(n)[:, None], np.arange(n)[:, None] + 1.0
+    return np.clip(np.minimum(hi, edges[None, 1:]) - np.maximum(lo, edges[None, :-1]), 0, None)
+
+
+def grid_bin_masses(importance: np.ndarray, bins: int) -> np.ndarray:
+    """The importance's mass in each of bins^3 equal boxes of index space, exactly: a voxel
+    straddling a bin edge (sizes not a multiple of ``bins``) shares its mass by overlap, as the
+    uniform points a tree draws inside a voxel do (order 0)."""
+    w = [_overlap(n, bins) for n in importance.shape]
+    m = np.einsum("ijk,ia,jb,kc->abc", importance.astype(np.float64), *w)
+    return m / m.sum()
+
+
+TV_BINS = 4
+TV_DELTA = 1e-6
+
+
 def assert_scatter_in_data(g, count=4000):
     """End to end: a tree over the grid, glyphs drawn, every glyph inside a voxel whose value
-    is positive (the importance is the value), mapped back through index_to_world."""
+    is positive (the importance is the value), mapped back through index_to_world; and the
+    glyphs' distribution is the data's (``assert_tv_follows_the_data``)."""
     built = pipeline.build(g, pipeline.BuildSettings(orient="NONE"))
     sc = pipeline.scatter(built, pipeline.SampleSettings(count=count, seed=3, pattern="sobol"))
     assert sc.positions.shape == (count, 3)
-    inv = np.linalg.inv(g.index_to_world)
-    p = np.c_[sc.positions.astype(np.float64), np.ones(count)]
-    x = (p @ inv.T)[:, :3]
+    x = _index_of(g, sc.positions)
     shape = np.array(g.values.shape)
     tol = 1e-3 * np.abs(x).max()
     assert np.all(x >= -tol) and np.all(x <= shape + tol), "a glyph outside the volume"
     j = np.clip(np.floor(x).astype(int), 0, shape - 1)
     v = g.values[j[:, 0], j[:, 1], j[:, 2]]
     assert np.all(v > 0), f"{int(np.sum(v <= 0))} glyphs in empty voxels"
+    assert_tv_follows_the_data(g, built, count)
     return sc
+
+
+def _index_of(g, world):
+    inv = np.linalg.inv(g.index_to_world)
+    p = np.c_[np.asarray(world, dtype=np.float64), np.ones(len(world))]
+    return (p @ inv.T)[:, :3]
+
+
+def assert_tv_follows_the_data(g, built, n):
+    """n independent glyphs (pattern "random", order 0), taken back to index space through the
+    reader's index_to_world and binned into 4^3 equal boxes, against the grid's own mass in
+    those boxes: TV <= E[TV] + t.
+
+    E[TV] is exact for n independent points on these masses (``binomial_expected_tv``). The TV
+    of n independent points changes by at most 1/n when one point moves, so McDiarmid's
+    inequality gives P(TV - E[TV] >= t) <= exp(-2 n t^2) <= delta for t = sqrt(ln(2 / delta) /
+    (2 n)) (two-sided form, as tests/blender/test_addon.py): 0.043 at n = 4000, delta = 1e-6, so
+    a correct reader fails once in a million seeds (and the seed is fixed). 4^3 bins keep E[TV]
+    small (about 0.04 here) while a wrong axis order, a flipped axis or a half-voxel shift of
+    the affine moves mass between bins by far more than E[TV] + t."""
+    sc = pipeline.scatter(built, pipeline.SampleSettings(count=n, seed=11, pattern="random",
+                                                         order=0))
+    x = _index_of(g, sc.positions)
+    shape = np.array(g.values.shape, dtype=np.float64)
+    b = np.clip(np.floor(x / shape * TV_BINS).astype(int), 0, TV_BINS - 1)
+    counts = np.bincount(np.ravel_multi_index(tuple(b.T), (TV_BINS,) * 3),
+                         minlength=TV_BINS ** 3)
+    p = grid_bin_masses(np.asarray(built.importance), TV_BINS)
+    tv = 0.5 * np.abs(counts / n - p.ravel()).sum()
+    expected = binomial_expected_tv(n, p)
+    t = np.sqrt(np.log(2 / TV_DELTA) / (2 * n))
+    assert tv <= expected + t, f"TV {tv:.4f} > E[TV] {expected:.4f} + {t:.4f}"
+    return tv, expected, t
 
 
 def blob(shape, centre=None, seed=0):
@@ -64,6 +134,19 @@ def blob(shape, centre=None, seed=0):
     rng = np.random.RandomState(seed)
     v = np.where(r2 < 1.0, (1.0 - r2) * (1.0 + 0.3 * rng.rand(*shape)), 0.0)
     return v.astype(np.float32)
+
+
+def test_tv_check_sees_a_misplaced_grid():
+    # the TV check's power: the same glyphs judged against a grid whose affine flips x (a reader
+    # that got an axis sign wrong) are far outside the bound, while the right affine passes
+    from ptree_addon.io.grid import Grid
+    g = Grid(blob((12, 10, 8), centre=(4.0, 5.0, 4.0)), np.diag([2.0, 1.0, 0.5, 1.0]))
+    built = pipeline.build(g, pipeline.BuildSettings(orient="NONE"))
+    tv, expected, t = assert_tv_follows_the_data(g, built, 4000)
+    flipped = Grid(g.values, g.index_to_world @ np.array([[-1.0, 0, 0, 12], [0, 1, 0, 0],
+                                                          [0, 0, 1, 0], [0, 0, 0, 1]]))
+    with pytest.raises(AssertionError, match="TV"):
+        assert_tv_follows_the_data(flipped, built, 4000)
 
 
 def read_cthead_bmp(path):
@@ -166,6 +249,86 @@ def test_mrc_gzip_and_downsample(tmp_path):
     # block b's centre is the centre of its 2x2x2 voxels
     np.testing.assert_allclose(centre_world(d, (1, 1, 1)),
                                0.5 * (centre_world(g, (2, 2, 2)) + centre_world(g, (3, 3, 3))))
+
+
+BOMB_MIB = 512
+
+
+@pytest.fixture(scope="module")
+def zeros_member():
+    """A gzip member of 512 MiB of zeros: 2.3 MB at level 1 (made once; a bomb is a small
+    file's own gzip member followed by this one, and gzip readers follow members)."""
+    c = zlib.compressobj(1, zlib.DEFLATED, 31)
+    z = bytes(1 << 20)
+    return b"".join(c.compress(z) for _ in range(BOMB_MIB)) + c.flush()
+
+
+def _bomb(raw: bytes, path, zeros_member):
+    path.write_bytes(gzip.compress(raw) + zeros_member)
+    return str(path)
+
+
+def _peak_traced(fn):
+    """(result, peak bytes numpy and Python allocated during fn): tracemalloc sees numpy's
+    buffers and bytearrays, so a decompress-it-all reader shows its 512 MiB here."""
+    import tracemalloc
+    tracemalloc.start()
+    try:
+        out = fn()
+        return out, tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+
+
+@pytest.mark.parametrize("trailing", [True, False])
+def test_gzip_bomb_map_decompresses_only_what_the_header_declares(tmp_path, zeros_member,
+                                                                  trailing):
+    # a 4^3 map, then 512 MiB of zeros in the same gzip file: mrcfile's own gzip reader
+    # decompresses it all (to learn the size), peaking at 1 GiB; the reader must stop at the
+    # 1024 + nsymbt + 4^3 * 4 bytes the header declares
+    d = (np.arange(64, dtype=np.float32).reshape(4, 4, 4) + 1)
+    raw = (tmp_path / "s.mrc")
+    write_mrc(raw, d)
+    data = raw.read_bytes()
+    path = _bomb(data, tmp_path / "bomb.map.gz", zeros_member if trailing else b"")
+    assert os.path.getsize(path) < 3 << 20
+    g, peak = _peak_traced(lambda: formats.read(path))
+    np.testing.assert_array_equal(g.values, d.transpose(2, 1, 0))
+    # the grid, the header and one 1 MiB chunk of decompressed output, with room: 16 MiB is
+    # 32x below what the whole stream would cost
+    assert peak < 16 << 20, f"peak {peak / 2**20:.0f} MiB"
+    said = [n for n in g.meta["notes"] if "goes on past" in n]
+    assert bool(said) == trailing
+    # a bomb whose header claims more than the stream holds is truncated, not read
+    short = _bomb(data[:1024 + 100], tmp_path / "short.map.gz", b"")
+    with pytest.raises(ReadError, match="short.map.gz") as e:
+        formats.read(short)
+    assert "decompressed" in str(e.value)
+
+
+def test_bzip2_map_is_decompressed_bounded_too(tmp_path):
+    import bz2
+    d = blob((5, 6, 7))
+    raw = tmp_path / "s.mrc"
+    write_mrc(raw, d)
+    path = tmp_path / "s.map.bz2"
+    path.write_bytes(bz2.compress(raw.read_bytes() + bytes(1 << 20)))
+    g = formats.read(str(path))
+    np.testing.assert_array_equal(g.values, d.transpose(2, 1, 0))
+    assert g.meta["compression"] == "bzip2" and any("goes on past" in n for n in g.meta["notes"])
+
+
+def test_gzip_bomb_nifti_reads_only_its_voxels(tmp_path, zeros_member):
+    # nibabel reads a .nii.gz through a gzip stream, slab by slab, up to the voxels it needs:
+    # the same bomb costs it nothing extra (checked, so a nibabel change that reads it whole
+    # would show here)
+    nib = lib("nibabel")
+    d = blob((4, 4, 4))
+    nib.save(nib.Nifti1Image(d, np.eye(4)), str(tmp_path / "s.nii"))
+    path = _bomb((tmp_path / "s.nii").read_bytes(), tmp_path / "bomb.nii.gz", zeros_member)
+    g, peak = _peak_traced(lambda: formats.read(path))
+    np.testing.assert_allclose(g.values, d)
+    assert peak < 16 << 20, f"peak {peak / 2**20:.0f} MiB"
 
 
 def test_mrc_non_orthogonal_cell_is_placed_skewed_and_says_so(tmp_path):
@@ -415,6 +578,35 @@ def test_tiff_stack_of_the_ct_head_scatters_inside(tmp_path, cthead):
     assert_scatter_in_data(g, 3000)
 
 
+@pytest.mark.parametrize("compression", ["zlib", "lzma"])
+def test_tiff_compressed_strips_read_and_a_deflate_bomb_costs_its_declared_size(tmp_path,
+                                                                                compression):
+    tifffile = lib("tifffile")
+    import struct
+    v = (blob((9, 7, 5)) * 1000).astype(np.uint16)
+    good = str(tmp_path / "c.tif")
+    tifffile.imwrite(good, v.transpose(2, 1, 0), compression=compression,
+                     photometric="minisblack")
+    np.testing.assert_array_equal(formats.read(good).values[:, ::-1, :], v)   # rows flipped
+    # 4 strips of 64 MiB zeros (a 260 KB file) whose pages declare 4x4: tifffile's own
+    # decoders decompress each strip whole (141 MiB traced); bounded by the declared strip
+    # size, the read stays under 16 MiB
+    bomb = str(tmp_path / "bomb.tif")
+    tifffile.imwrite(bomb, np.zeros((4, 8192, 8192), np.uint8), compression=compression,
+                     rowsperstrip=8192, photometric="minisblack")
+    d = bytearray(open(bomb, "rb").read())
+    assert len(d) < 2 << 20
+    with tifffile.TiffFile(bomb) as t:
+        fields = [(pg.tags[n].valueoffset, pg.tags[n].dtype) for pg in t.pages
+                  for n in ("ImageWidth", "ImageLength")]
+    for off, dt in fields:
+        d[off:off + (2 if dt == 3 else 4)] = struct.pack("<H" if dt == 3 else "<I", 4)
+    open(bomb, "wb").write(bytes(d))
+    g, peak = _peak_traced(lambda: formats.read(bomb))
+    assert g.shape[:2] == (4, 4) and not g.values.any()
+    assert peak < 16 << 20, f"peak {peak / 2**20:.0f} MiB"
+
+
 def test_tiff_bad_files(tmp_path):
     tifffile = lib("tifffile")
     path = str(tmp_path / "ok.tif")
@@ -590,6 +782,120 @@ def test_dicom_bad_series(tmp_path):
     (tmp_path / "notes" / "a.txt").write_text("hello")
     with pytest.raises(ReadError, match="neither DICOM"):
         formats.read(str(tmp_path / "notes"))
+
+
+def _edit_slice(path, **tags):
+    import pydicom
+    ds = pydicom.dcmread(path)
+    for k, v in tags.items():
+        setattr(ds, k, v)
+    ds.save_as(path)
+    return path
+
+
+@pytest.mark.parametrize("tag, value, match", [
+    # one slice turned (a localiser in the series, a re-slice with the same UID)
+    ("ImageOrientationPatient", [1.0, 0.0, 0.0, 0.0, 0.8, 0.6], "different orientations"),
+    # one slice of another pixel spacing (a zoomed reconstruction with the same UID)
+    ("PixelSpacing", [0.5, 0.5], "different pixel spacing")])
+def test_dicom_mixed_orientation_or_pixel_spacing_is_refused_naming_the_slice(
+        tmp_path, tag, value, match):
+    lib("pydicom")
+    row, col, normal = np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), np.array([0, 0, 1.0])
+    paths = write_series(str(tmp_path / "s"), np.ones((4, 6, 6), np.uint16), row, col, normal,
+                         [0, 0, 0], 1, 1, order=[0, 1, 2, 3])
+    formats.read(str(tmp_path / "s"))                        # the series itself reads
+    _edit_slice(paths[2], **{tag: value})
+    with pytest.raises(ReadError, match=match) as e:
+        formats.read(str(tmp_path / "s"))
+    assert os.path.basename(paths[2]) in str(e.value)         # the odd slice named
+    # within the tolerances (1e-4 in the direction cosines, relative 1e-4 in the spacing), a
+    # scanner's rounding of the same geometry is one series
+    _edit_slice(paths[2], ImageOrientationPatient=[1.0, 0.0, 0.00005, 0.0, 1.0, 0.0],
+                PixelSpacing=[1.00005, 1.0])
+    assert formats.read(str(tmp_path / "s")).shape == (6, 6, 4)
+
+
+def _strip_preamble(path, implicit=True):
+    """The file rewritten as a legacy raw dataset: no 128-byte preamble, no "DICM", no file
+    meta (as old scanners and ACR-NEMA exports write them)."""
+    import pydicom
+    ds = pydicom.dcmread(path)
+    del ds.file_meta
+    ds.preamble = None
+    ds.save_as(path, implicit_vr=implicit, little_endian=True, enforce_file_format=False)
+    with open(path, "rb") as f:
+        head = f.read(132)
+    assert head[128:132] != b"DICM" and head[:2] == b"\x08\x00", head[:8]
+    return path
+
+
+@pytest.mark.parametrize("implicit", [True, False])
+def test_dicom_legacy_files_without_preamble_are_read(tmp_path, implicit):
+    lib("pydicom")
+    px = (blob((5, 6, 7)).transpose(2, 1, 0) * 1000).astype(np.uint16)
+    paths = write_series(str(tmp_path / "part10"), px, *oblique()[:2], 2.0 * oblique()[2],
+                         [10, -5, 3], 0.7, 0.9)
+    want = formats.read(str(tmp_path / "part10"))
+    import shutil
+    shutil.copytree(tmp_path / "part10", tmp_path / "raw")
+    raw = [_strip_preamble(str(tmp_path / "raw" / os.path.basename(p)), implicit) for p in paths]
+    assert formats.detect(str(tmp_path / "raw")) == "dicom"       # the folder, by content
+    assert formats.detect(raw[0]) == "dicom"                      # and one file of it
+    for path in (str(tmp_path / "raw"), raw[3]):
+        g = formats.read(path)
+        np.testing.assert_array_equal(g.values, want.values)
+        np.testing.assert_allclose(g.index_to_world, want.index_to_world, atol=1e-9)
+    # a raw file without a position cannot be placed: not taken for a slice (skipped, so the
+    # folder holds no series)
+    import pydicom
+    (tmp_path / "noplace").mkdir()
+    f = str(tmp_path / "noplace" / "IM0000")
+    shutil.copy(raw[0], f)
+    ds = pydicom.dcmread(f, force=True)
+    del ds.ImagePositionPatient
+    ds.save_as(f, implicit_vr=implicit, little_endian=True, enforce_file_format=False)
+    with pytest.raises(ReadError, match="neither DICOM") as e:
+        formats.read(str(tmp_path / "noplace"))
+    assert "noplace" in str(e.value)
+
+
+def _png(w=3, h=2):
+    """A valid 8-bit grey PNG written by hand (no image library needed)."""
+    import struct
+
+    def chunk(t, body):
+        return struct.pack(">I", len(body)) + t + body + \
+            struct.pack(">I", zlib.crc32(t + body) & 0xFFFFFFFF)
+    raw = b"".join(b"\x00" + bytes(range(w)) for _ in range(h))
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0))
+            + chunk(b"IDAT", zlib.compress(raw)) + chunk(b"IEND", b""))
+
+
+def test_a_folder_is_an_image_stack_by_its_files_content_not_their_names(tmp_path):
+    from ptree_addon.io import image
+    # slices named without an extension are a stack; .png files holding text are not
+    (tmp_path / "noext").mkdir()
+    for k in range(3):
+        (tmp_path / "noext" / f"slice{k:03d}").write_bytes(_png())
+    assert formats.detect(str(tmp_path / "noext")) == "stack"
+    assert len(image.stack_files(str(tmp_path / "noext"))[0]) == 3
+    (tmp_path / "fake").mkdir()
+    for k in range(3):
+        (tmp_path / "fake" / f"{k}.png").write_text("not an image")
+    with pytest.raises(ReadError, match="neither DICOM files nor image slices"):
+        formats.detect(str(tmp_path / "fake"))
+    # each sniffed format: its magic, and nothing for text or a "BM" that opens a sentence
+    heads = {"png": _png(), "jpeg": b"\xff\xd8\xff\xe0\x00\x10JFIF", "tiff": b"II*\x00\x08",
+             "exr": b"v/1\x01\x02\x00", "hdr": b"#?RADIANCE\n",
+             "bmp": b"BM" + bytes(12) + (40).to_bytes(4, "little"),
+             "webp": b"RIFF\x00\x00\x00\x00WEBPVP8 "}
+    for fmt, head in heads.items():
+        assert image.sniff_image(head) == fmt, fmt
+    assert image.sniff_image(b"BMW owners' notes, 2026 edition") is None
+    assert image.sniff_image(b"hello") is None
+    tga = bytes([0, 0, 2]) + bytes(13) + bytes([24, 0])
+    assert image.sniff_image(tga, "a.tga") == "tga" and image.sniff_image(tga, "a") is None
 
 
 # ================================================================================ VTK .vti
@@ -772,98 +1078,45 @@ def test_a_missing_library_is_a_read_error_saying_how_to_get_it(monkeypatch, tmp
 
 
 # ===================================================================== damaged files, fuzzed
-def _seed_files(tmp_path):
-    nib = lib("nibabel")
-    tifffile = lib("tifffile")
-    v = blob((6, 7, 8))
-    out = {"mrc": write_mrc(tmp_path / "s.mrc", np.ascontiguousarray(v.transpose(2, 1, 0)))}
-    nib.save(nib.Nifti1Image(v, sheared_affine()), str(tmp_path / "s.nii"))
-    out["nifti"] = str(tmp_path / "s.nii")
-    tifffile.imwrite(str(tmp_path / "s.tif"), (v.transpose(2, 1, 0) * 100).astype(np.uint16),
-                     metadata={"axes": "ZYX", "PhysicalSizeX": 0.5}, ome=True)
-    out["tiff"] = str(tmp_path / "s.tif")
-    out["vti"] = write_vti(tmp_path / "s.vti", v, encoding="raw", compress=True)
-    write_series(str(tmp_path / "dcm"), (v.transpose(2, 1, 0) * 100).astype(np.uint16),
-                 [1, 0, 0], [0, 1, 0], [0, 0, 2], [0, 0, 0], 1, 1, order=list(range(8)))
-    out["dicom"] = str(tmp_path / "dcm" / "IM0003")
-    return out
+def _fuzz_harness():
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    import fuzz_child
+    return fuzz_child
 
 
-def _mutate(data: bytes, rng) -> bytes:
-    b = bytearray(data)
-    kind = rng.randint(4)
-    if kind == 0:                                   # bit flips
-        for _ in range(rng.randint(1, 9)):
-            i = rng.randint(len(b))
-            b[i] ^= 1 << rng.randint(8)
-    elif kind == 1:                                 # truncation
-        b = b[:rng.randint(len(b))]
-    elif kind == 2:                                 # hostile 32-bit value in the header
-        i = rng.randint(min(len(b) - 4, 1024))
-        b[i:i + 4] = rng.choice([0, 1, 0x7FFFFFFF, 0xFFFFFFFF, 1 << 30, 0x80000000]).item() \
-            .to_bytes(4, "little")
-    else:                                           # a byte range overwritten
-        i = rng.randint(len(b))
-        n = rng.randint(1, 64)
-        b[i:i + n] = rng.bytes(min(n, len(b) - i))
-    return bytes(b)
+def test_fuzzed_files_read_or_raise_read_error(tmp_path, capsys):
+    """Damaged files of every format (bit flips, truncation, hostile 32-bit header values, byte
+    overwrites, and for gzip seeds the same inside the compression), through the shared harness
+    (tests/io/fuzz_child.py): children under an address-space limit, a line per case, so a crash
+    or a hang is the case's own outcome, with the VDB and image fuzzing's outcome classes. Each
+    must read or raise ReadError naming the file, never another exception, a crash or a hang.
 
-
-FUZZ_CHILD = r"""
-import json, os, resource, sys
-import numpy as np
-sys.path.insert(0, {root!r}); sys.path.insert(0, {here!r})
-limit = {mem_mib} << 20
-resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
-from test_formats import _mutate
-from ptree_addon.io import formats
-from ptree_addon.io.errors import ReadError
-src, n, seed = {src!r}, {n}, {seed}
-data = open(src, "rb").read()
-rng = np.random.RandomState(seed)
-out = {{"valid": 0, "ReadError": 0, "unnamed": 0, "other": []}}
-for case in range(n):
-    with open(src, "wb") as f:
-        f.write(_mutate(data, rng))
-    try:
-        g = formats.read(src, budget=256 << 20)
-        assert g.values.dtype == np.float32 and np.isfinite(g.values).all()
-        out["valid"] += 1
-    except ReadError as e:
-        out["ReadError"] += 1
-        if os.path.basename(src) not in str(e) and os.path.dirname(src) not in str(e):
-            out["unnamed"] += 1
-    except Exception as e:
-        out["other"].append(f"case {{case}}: {{type(e).__name__}}: {{e}}"[:300])
-with open(src, "wb") as f:
-    f.write(data)
-print("FUZZ " + json.dumps(out))
-"""
-
-
-@pytest.mark.parametrize("fmt", ["mrc", "nifti", "tiff", "vti", "dicom"])
-def test_fuzzed_files_read_or_raise_read_error(tmp_path, fmt):
-    """Damaged files of every format (bit flips, truncation, hostile header values, byte
-    overwrites), read in a child process under an address-space limit: each must read or raise
-    ReadError naming the file; never another exception, a crash (the child dying of a
-    signal) or a hang (the timeout). PTREE_FORMAT_FUZZ_CASES sets the cases per format (60);
-    PTREE_FUZZ_MEM_MIB the child's limit (2048)."""
-    seeds = _seed_files(tmp_path)
-    n = int(os.environ.get("PTREE_FORMAT_FUZZ_CASES", 60))
-    code = FUZZ_CHILD.format(root=ROOT, here=os.path.dirname(os.path.abspath(__file__)),
-                             mem_mib=int(os.environ.get("PTREE_FUZZ_MEM_MIB", 2048)),
-                             src=seeds[fmt], n=n, seed=sum(map(ord, fmt)))
-    try:
-        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                           timeout=60 + 2 * n, env=dict(os.environ, PYTHONPATH=ROOT))
-    except subprocess.TimeoutExpired:
-        pytest.fail(f"{fmt}: the fuzz child hung")
-    assert r.returncode == 0, f"{fmt}: the child died ({r.returncode}): {r.stderr[-2000:]}"
-    import json
-    out = json.loads(next(l for l in r.stdout.splitlines() if l.startswith("FUZZ "))[5:])
-    print(f"| {fmt} | {n} | {out['ReadError']} ReadError | {out['valid']} valid | "
-          f"{len(out['other'])} other | 0 crashes | 0 hangs |")
-    assert not out["other"], out["other"][:5]
-    assert out["unnamed"] == 0
-    assert out["valid"] + out["ReadError"] == n
-    formats.read(seeds[fmt])             # the seed itself still reads
+    Seeds: MRC plain and gzip, NIfTI plain, gzip and 4D, OME-TIFF, .vti appended zlib, raw and
+    base64, a DICOM series with one slice damaged (Part 10, and legacy files without the
+    preamble). PTREE_FORMAT_FUZZ_CASES sets the cases per seed (default 40: 440 cases, ~7 s), PTREE_FUZZ_MEM_MIB the child's limit (2048),
+    PTREE_FUZZ_REPORT=1 writes the table into docs/reliability.md."""
+    for name in ("mrcfile", "nibabel", "tifffile", "pydicom"):
+        lib(name)
+    fz = _fuzz_harness()
+    n = int(os.environ.get("PTREE_FORMAT_FUZZ_CASES", 40))
+    seed = int(os.environ.get("PTREE_FUZZ_SEED", 1))
+    bases = fz.make_format_bases(str(tmp_path / "bases"))
+    for name, b in bases.items():        # every seed itself reads
+        if b["series"] is None:
+            formats.read(str(tmp_path / "bases" / name))
+    for folder in ("dcm", "dcm_raw"):
+        formats.read(str(tmp_path / "bases" / folder))
+    cases = fz.make_format_cases(bases, n, seed)
+    assert {c["fmt"] for c in cases} == {"mrc", "nifti", "tiff", "vti", "dicom"}
+    results = fz.run_cases(cases, str(tmp_path / "work"),
+                           mem_mib=int(os.environ.get("PTREE_FUZZ_MEM_MIB", 2048)),
+                           jobs=int(os.environ.get("PTREE_FUZZ_JOBS", 1)))
+    import numpy
+    md = fz.format_table(cases, results, f"Python {sys.version.split()[0]}, numpy "
+                         f"{numpy.__version__}: seed {seed}, {n} cases per seed file")
+    with capsys.disabled():
+        print("\n" + md)
+    if os.environ.get("PTREE_FUZZ_REPORT") == "1":
+        fz.write_report("formats", md)
+    bad = fz.failures(cases, results)
+    assert not bad, "\n".join(fz.describe_failure(c, r) for c, r in bad[:20])
