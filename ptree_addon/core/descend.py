@@ -167,6 +167,10 @@ def _walk(lv: Levels, u: np.ndarray, force, work: _Work) -> np.ndarray:
     ua = u[axes[0]] if force[0] is None else force[0]
     np.greater_equal(ua, t0, out=up)
     np.add(up, _TWO, out=j)
+    if 1 in work.bands:                      # a dense top of the root alone: band 1 at once
+        lv.remap[1].take(j, out=j2, mode="wrap")
+        jr, j2r = j2r, jr
+        j, j2 = j2, j
     for level in range(1, lv.depth):
         t = hist[level, :m]                  # this level's thresholds: the history's row
         # the dense top's indices are always in range: no clipping (a third of the gather)

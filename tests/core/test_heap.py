@@ -47,10 +47,12 @@ def test_chunking_does_not_change_the_tree(monkeypatch, shape, tol):
         np.testing.assert_array_equal(x, y)
 
 
-@pytest.mark.parametrize("dense,height", [(16, 8), (4, 3), (2, 1)])
+@pytest.mark.parametrize("dense,height", [(16, 8), (4, 3), (2, 1), (13, 13)])
 def test_band_layouts_give_the_same_samples(monkeypatch, dense, height):
     """However the levels are cut into bands (and so however many remaps a descent crosses,
-    with leaves captured above each band start), the same uniforms give the same bits."""
+    with leaves captured above each band start), the same uniforms give the same bits.
+    (13, 13) on these 14 levels: band 1 starts at level 1, a dense top of the root alone,
+    whose remap the descent once skipped (it crossed band starts only from level 2 on)."""
     g = grid_with_everything((23, 18, 11), seed=2)
     ref = ProbabilityTree.from_grid(g)
     u = np.random.default_rng(3).random((30_000, 3))
@@ -60,6 +62,8 @@ def test_band_layouts_give_the_same_samples(monkeypatch, dense, height):
     for tol in (0.0, 0.05):
         t = ProbabilityTree.from_grid(g, tolerance=tol)
         assert len(t.levels.starts) > 1 or dense >= t.depth
+        if dense == 13:
+            assert t.levels.starts.tolist() == [0, 1]
         x, p = t.generate(u)
         np.testing.assert_array_equal(t.density(x), p)
         if tol == 0:
