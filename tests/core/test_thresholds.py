@@ -16,28 +16,35 @@ across the box's faces).
 
 ``stored_thresholds`` below is the only place this file reads the tree's internals.
 """
+import contextlib
+import time
+
 import numpy as np
 import pytest
 
 hyp = pytest.importorskip("hypothesis")
 from hypothesis import example, given, settings, strategies as st  # noqa: E402
 
-from ptree_addon.core import ProbabilityTree  # noqa: E402
+from ptree_addon.core import ProbabilityTree, build, heap, smooth  # noqa: E402
 from ptree_addon.core.bspline import kernel_cdf  # noqa: E402
+from ptree_addon.core.voxel_box import fold  # noqa: E402
 
 ONE_BELOW = float(np.nextafter(1.0, 0.0))
 
 
-def stored_thresholds(tree, fixed=None):
+def stored_thresholds(tree, fixed=None, plane=None):
     """Every internal node of ``tree`` (or, with ``fixed`` as for ``unify``, of its restricted
-    tree on that plane): (axis (M,), threshold T (M,), lo (M, k), hi (M, k)), where [lo, hi) is
+    tree on that plane; or with ``plane`` {axis: voxel index}, of that plane's restricted tree):
+    (axis (M,), threshold T (M,), lo (M, k), hi (M, k)), where [lo, hi) is
     the box of uniforms (all k columns; a fixed axis keeps [0, 1)) whose descent reaches the node.
 
     Walks the nodes top down from the root: each level splits one axis; an internal node sends
     u[axis] < T to its lower child and u[axis] >= T to the upper one (``child``, ``child + 1``);
     a leaf's threshold is NaN.
     """
-    if fixed is None:
+    if plane is not None:
+        lv, _ = tree.plane(plane)
+    elif fixed is None:
         lv = tree.levels
     else:
         fixed = np.asarray(fixed, dtype=np.float64)
@@ -67,19 +74,24 @@ def stored_thresholds(tree, fixed=None):
 
 
 # -------------------------------------------------------------------------------- helpers
-def threshold_uniforms(tree, rng, fixed=None):
+def threshold_uniforms(tree, rng, fixed=None, plane=None, with_axis=False):
     """(3M, k) uniforms: for each internal node, u[axis] = T, one ulp below and one above,
-    the other columns uniform inside the node's box. Values outside [0, 1] are dropped."""
-    axis, T, lo, hi = stored_thresholds(tree, fixed)
+    the other columns uniform inside the node's box. Values outside [0, 1] are dropped.
+    ``with_axis``: also the (3M,) axis and threshold of each row's node."""
+    axis, T, lo, hi = stored_thresholds(tree, fixed, plane)
     if T.size == 0:
-        return np.zeros((0, tree.k))
+        u = np.zeros((0, tree.k))
+        return (u, np.zeros(0, np.intp), np.zeros(0)) if with_axis else u
     rows = []
     for ua in (T, np.nextafter(T, 0.0), np.nextafter(T, 1.0)):
         u = lo + (hi - lo) * rng.random(lo.shape)
         u[np.arange(T.size), axis] = ua
         rows.append(u)
     u = np.concatenate(rows)
-    return u[np.all((u >= 0.0) & (u <= 1.0), axis=1)]
+    keep = np.all((u >= 0.0) & (u <= 1.0), axis=1)
+    if with_axis:
+        return u[keep], np.tile(axis, 3)[keep], np.tile(T, 3)[keep]
+    return u[keep]
 
 
 def check_in_mass(tree, grid, x, pdf, u, what=""):
@@ -91,6 +103,17 @@ def check_in_mass(tree, grid, x, pdf, u, what=""):
     assert bad.size == 0, (f"{what}: u = {u[bad[0]].tolist()!r} -> voxel {j[bad[0]].tolist()}, "
                            f"value {float(grid[tuple(j[bad[0]])])!r}, pdf {float(pdf[bad[0]])!r}; "
                            f"grid {grid.tolist()!r}")
+    np.testing.assert_array_equal(pdf, tree.density(x), err_msg=what)
+
+
+def check_in_leaf_mass(tree, grid, x, pdf, u, what=""):
+    """An adaptive tree's samples: inside the box, in a leaf with mass (pdf > 0; its voxel's
+    grid value may be 0), pdf == density(x)."""
+    assert np.all(np.isfinite(x)) and np.all(x >= tree.bounds[:, 0]) and \
+        np.all(x < tree.bounds[:, 1]), what
+    bad = np.flatnonzero(~(pdf > 0))
+    assert bad.size == 0, (f"{what}: u = {u[bad[0]].tolist()!r} -> x {x[bad[0]].tolist()!r}, "
+                           f"pdf {float(pdf[bad[0]])!r}; grid {grid.tolist()!r}")
     np.testing.assert_array_equal(pdf, tree.density(x), err_msg=what)
 
 
@@ -106,6 +129,33 @@ def check_inverse_cdf(tree, grid, x, u):
     assert bad.size == 0, (f"u = {ua[bad[0]]!r} gave voxel {int(j[bad[0]])} "
                            f"([{cdf[j[bad[0]]]!r}, {cdf[j[bad[0]] + 1]!r}] of the CDF); "
                            f"grid {grid.tolist()!r}")
+
+
+# The heap's layout: its dense top is ``heap.BAND0`` = 16 levels, deeper than any grid these
+# tests draw, so by default they meet neither the band remaps, nor the negative indices of
+# leaves captured above a band start, nor the last band's final tables. "banded" cuts the same
+# trees into bands of 2 levels below a dense top of 2 (a depth-7 tree crosses three remaps) and
+# reads the grid in chunks of 2^3 voxels (``build.CHUNK_BITS``): ``band_starts`` and the build
+# read these at call time, so every tree, plane tree and table made inside ``layout`` has them.
+LAYOUTS = ("default", "banded")
+
+
+@contextlib.contextmanager
+def layout(name):
+    with pytest.MonkeyPatch.context() as mp:
+        if name == "banded":
+            mp.setattr(heap, "BAND0", 2)
+            mp.setattr(heap, "BAND", 2)
+            mp.setattr(build, "CHUNK_BITS", 3)
+        yield
+
+
+def check_layout(lv, name):
+    """The layout took: a banded tree deeper than its dense top has a band start at level 2
+    and one every 2 levels after it (so a test cannot pass on dense trees only)."""
+    if name == "banded" and lv.depth > 2:
+        starts = lv.starts.tolist()
+        assert len(starts) >= 2 and starts[1] <= 2 and np.all(np.diff(starts[1:]) == 2), starts
 
 
 # ----------------------------------------------------------------------------- strategies
@@ -147,19 +197,22 @@ REGRESSION = ([0.0, 1.0, 5.0, 0.0, 1.0], [1.0, 3.0, 5.0, 0.0, 1.0],
 
 
 @settings(max_examples=300, deadline=None)
-@given(grid=grids(1), seed=st.integers(0, 2**32 - 1))
-@example(grid=np.array(REGRESSION[0]), seed=0)
-@example(grid=np.array(REGRESSION[1]), seed=0)
-@example(grid=np.array(REGRESSION[2]), seed=0)
-@example(grid=np.array(REGRESSION[3]), seed=0)
-@example(grid=np.array(REGRESSION[4]), seed=0)
-def test_1d_thresholds_never_reach_zero_mass(grid, seed):
-    tree = ProbabilityTree.from_grid(grid)
-    u = threshold_uniforms(tree, np.random.default_rng(seed))
-    # in 1-D the stored thresholds are the u values themselves
-    x, pdf = tree.generate(u)
-    check_in_mass(tree, grid, x, pdf, u, "1-D")
-    check_inverse_cdf(tree, grid, x, u)
+@given(grid=grids(1), seed=st.integers(0, 2**32 - 1), lay=st.sampled_from(LAYOUTS))
+@example(grid=np.array(REGRESSION[0]), seed=0, lay="default")
+@example(grid=np.array(REGRESSION[1]), seed=0, lay="default")
+@example(grid=np.array(REGRESSION[2]), seed=0, lay="default")
+@example(grid=np.array(REGRESSION[3]), seed=0, lay="default")
+@example(grid=np.array(REGRESSION[4]), seed=0, lay="default")
+@example(grid=np.array(REGRESSION[0] * 20), seed=0, lay="banded")
+def test_1d_thresholds_never_reach_zero_mass(grid, seed, lay):
+    with layout(lay):
+        tree = ProbabilityTree.from_grid(grid)
+        check_layout(tree.levels, lay)
+        u = threshold_uniforms(tree, np.random.default_rng(seed))
+        # in 1-D the stored thresholds are the u values themselves
+        x, pdf = tree.generate(u)
+        check_in_mass(tree, grid, x, pdf, u, "1-D")
+        check_inverse_cdf(tree, grid, x, u)
 
 
 def test_1d_thresholds_on_3000_seeded_grids():
@@ -185,24 +238,43 @@ REGRESSION_2D = [[0.0, 5.0], [3.0, 7.0], [4.0, 5.0], [0.0, 6.0], [0.0, 3.0]]
 REGRESSION_SLICE = [[2.0, 0.0, 7.0, 0.0, 1.0], [8.0, 0.0, 5.0, 5.0, 3.0], [5.0, 0.0, 0.0, 1.0, 5.0]]
 
 
-@settings(max_examples=150, deadline=None)
-@given(grid=st.sampled_from([2, 3]).flatmap(grids), seed=st.integers(0, 2**32 - 1))
-@example(grid=np.array(REGRESSION_2D), seed=0)
-def test_kd_thresholds_never_reach_zero_mass(grid, seed):
-    tree = ProbabilityTree.from_grid(grid)
-    u = threshold_uniforms(tree, np.random.default_rng(seed))
-    x, pdf = tree.generate(u)
-    check_in_mass(tree, grid, x, pdf, u, f"{grid.ndim}-D")
+@settings(max_examples=200, deadline=None)
+@given(grid=st.sampled_from([2, 3]).flatmap(grids), seed=st.integers(0, 2**32 - 1),
+       lay=st.sampled_from(LAYOUTS), tol=st.sampled_from([0.0, 0.05]))
+@example(grid=np.array(REGRESSION_2D), seed=0, lay="default", tol=0.0)
+@example(grid=np.array(REGRESSION_2D * 3), seed=0, lay="banded", tol=0.05)
+def test_kd_thresholds_never_reach_zero_mass(grid, seed, lay, tol):
+    """With ``tolerance`` > 0 the adaptive tree's collapsed leaves (placed by the descent's
+    leaf table, ``_large_leaves``) are the mean of their cell, which may hold zero voxels: a
+    sample may then land in a voxel whose grid value is 0, and that is right. What holds is
+    that it lands in a leaf with mass: pdf > 0 and pdf == density(x), the tree's own
+    approximation there (the density's lookup is a walk of its own, not the descent)."""
+    with layout(lay):
+        tree = ProbabilityTree.from_grid(grid, tolerance=tol)
+        check_layout(tree.levels, lay)
+        u = threshold_uniforms(tree, np.random.default_rng(seed))
+        x, pdf = tree.generate(u)
+        if tol == 0:
+            check_in_mass(tree, grid, x, pdf, u, f"{grid.ndim}-D")
+        else:
+            check_in_leaf_mass(tree, grid, x, pdf, u, f"{grid.ndim}-D, tolerance {tol}")
 
 
 @settings(max_examples=150, deadline=None)
 @given(grid=st.sampled_from([2, 3]).flatmap(grids), seed=st.integers(0, 2**32 - 1),
        axis_pick=st.integers(0, 2), layer_pick=st.integers(0, 5),
-       frac=st.one_of(st.just(0.0), st.floats(0.0, 0.999)))
-@example(grid=np.array(REGRESSION_SLICE), seed=0, axis_pick=0, layer_pick=0, frac=0.0)
-def test_slice_tree_thresholds_never_reach_zero_mass(grid, seed, axis_pick, layer_pick, frac):
+       frac=st.one_of(st.just(0.0), st.floats(0.0, 0.999)), lay=st.sampled_from(LAYOUTS))
+@example(grid=np.array(REGRESSION_SLICE), seed=0, axis_pick=0, layer_pick=0, frac=0.0,
+         lay="default")
+def test_slice_tree_thresholds_never_reach_zero_mass(grid, seed, axis_pick, layer_pick, frac,
+                                                     lay):
     """The restricted tree of a plane has its own thresholds, rebuilt from the plane's masses.
     The plane is anywhere in a layer with mass, its lower boundary included (frac = 0)."""
+    with layout(lay):
+        _slice_tree_thresholds(grid, seed, axis_pick, layer_pick, frac, lay)
+
+
+def _slice_tree_thresholds(grid, seed, axis_pick, layer_pick, frac, lay):
     tree = ProbabilityTree.from_grid(grid)
     k = grid.ndim
     axis = axis_pick % k
@@ -219,6 +291,7 @@ def test_slice_tree_thresholds_never_reach_zero_mass(grid, seed, axis_pick, laye
     if u.shape[0] == 0:                      # a one-voxel plane: nothing to split
         u = rng.random((4, k))
     x, pdf = tree.unify(u, fixed)
+    check_layout(tree.plane({axis: layer})[0], lay)
     assert np.all(x[:, axis] == fixed[axis])
     check_in_mass(tree, grid, x, pdf, u, f"slice axis {axis} = {fixed[axis]!r}")
 
@@ -257,10 +330,10 @@ def expected_spread(tree, z, order):
 
 @settings(max_examples=150, deadline=None)
 @given(grid=st.sampled_from([1, 1, 2, 3]).flatmap(grids), seed=st.integers(0, 2**32 - 1),
-       order=st.sampled_from([1, 2]))
-@example(grid=np.array(REGRESSION[0]), seed=0, order=1)
-@example(grid=np.array(REGRESSION_2D), seed=0, order=2)
-def test_smoothed_orders_from_thresholds(grid, seed, order):
+       order=st.sampled_from([1, 2]), lay=st.sampled_from(LAYOUTS))
+@example(grid=np.array(REGRESSION[0]), seed=0, order=1, lay="default")
+@example(grid=np.array(REGRESSION_2D), seed=0, order=2, lay="default")
+def test_smoothed_orders_from_thresholds(grid, seed, order, lay):
     """Orders 1, 2: u on the thresholds. The warped point (order 0, the same descent) is in a
     voxel with mass; spread by the kernel it has pdf > 0 equal to density(x, order) and sits
     where the kernel's inverse CDF of its in-voxel position puts it.
@@ -268,7 +341,13 @@ def test_smoothed_orders_from_thresholds(grid, seed, order):
     Thresholds put warped points on voxel faces, i.e. at in-voxel position 0 or just below 1:
     the ends of the kernel's support, where the sample's own voxel has weight 0 unless the
     spread stays strictly inside (test_smoothed_offsets_at_their_ends)."""
+    with layout(lay):
+        _smoothed_orders(grid, seed, order, lay)
+
+
+def _smoothed_orders(grid, seed, order, lay):
     tree = ProbabilityTree.from_grid(grid)
+    check_layout(tree.levels, lay)
     rng = np.random.default_rng(seed)
     k = grid.ndim
     warp = threshold_uniforms(tree, rng)
