@@ -377,3 +377,69 @@ def test_smoothed_offsets_at_their_ends(order):
     for u in (0.0, float(np.nextafter(1.0, 0.0)), 1.0):
         x, pdf = tree.generate([[u]], order=order)
         assert pdf[0] > 0, f"u = {u!r}: x = {x[0, 0]!r}, pdf = {pdf[0]!r}"
+
+
+# ------------------------------------------------------------- deep trees, default layout
+def runs_grid(rng, n):
+    """n voxels (flat) of runs of zeros, of one repeated value (leaves above the voxels where a
+    run covers an aligned cell) and of noise with zeros in it, log-uniform lengths 1 .. 4096."""
+    g = np.empty(n)
+    p = 0
+    while p < n:
+        length = min(n - p, int(2 ** rng.uniform(0, 12)))
+        kind = int(rng.integers(3))
+        if kind == 0:
+            g[p:p + length] = 0.0
+        elif kind == 1:
+            g[p:p + length] = float(rng.integers(1, 10))
+        else:
+            g[p:p + length] = rng.random(length) * (rng.random(length) > 0.3)
+        p += length
+    return g
+
+
+def check_deep_layout(lv):
+    """The default layout (dense top of 16 levels, bands of 8) past its dense top: a band
+    remap holding negative indices (leaves captured above the band start), leaves with mass
+    above it, and final tables in the last band (leaves with mass above its last level)."""
+    assert lv.depth > 16 and len(lv.starts) >= 2, lv.starts
+    assert (lv.remap[1] < 0).any()
+    assert (lv.leaf_level[2:] < lv.starts[1]).any()
+    assert lv.fin_off is not None and (lv.fin_off >= 0).any()
+
+
+def test_1d_thresholds_on_a_deep_tree():
+    """2^17 voxels: 17 levels, one band below the dense top; every threshold, one ulp either
+    side too, against the grid's own inverse CDF."""
+    rng = np.random.default_rng(2017)
+    g = runs_grid(rng, 1 << 17)
+    tree = ProbabilityTree.from_grid(g)
+    check_deep_layout(tree.levels)
+    u = threshold_uniforms(tree, rng)
+    assert u.shape[0] > 10_000
+    x, pdf = tree.generate(u)
+    check_in_mass(tree, g, x, pdf, u, "2^17 voxels")
+    check_inverse_cdf(tree, g, x, u)
+
+
+@pytest.mark.parametrize("tol", [0.0, 0.05])
+def test_3d_thresholds_on_a_deep_tree(tol):
+    """64 x 64 x 48 voxels (18 levels) with runs of zeros, an empty block and a constant one;
+    exact and adaptive (whose collapsed leaves may hold zero voxels: see the k-D test)."""
+    rng = np.random.default_rng(2018)
+    g = runs_grid(rng, 64 * 64 * 48).reshape(64, 64, 48)
+    g[:32, :32, :16] = 0.0
+    g[32:, 32:, 32:] = 2.5
+    tree = ProbabilityTree.from_grid(g, tolerance=tol)
+    if tol == 0:
+        check_deep_layout(tree.levels)
+    else:
+        assert len(tree.levels.starts) >= 2 and tree.error <= tol
+    u = threshold_uniforms(tree, rng)
+    x, pdf = tree.generate(u)
+    if tol == 0:
+        check_in_mass(tree, g, x, pdf, u, "64x64x48")
+    else:
+        check_in_leaf_mass(tree, g, x, pdf, u, f"64x64x48, tolerance {tol}")
+        # why the weaker check: collapsed leaves do hold zero voxels, and samples land in them
+        assert (g[tuple(tree.voxel_index(x).T)] == 0).any()
