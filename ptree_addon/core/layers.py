@@ -74,7 +74,10 @@ def constant_slab(tree, u, axis, lo: float, hi: float):
     x = np.empty((u.shape[0], box.k))
     joint = np.empty(u.shape[0])
     draw(box, lambda i: tree.plane({axis: int(layers[i])})[0], pick, u[:, 1:], free, x, joint)
-    x[:, axis] = np.minimum(coord, box.below_high(axis))
+    # in the picked layer to the bit: coord rounds onto the next layer's lower boundary where
+    # frac is within an ulp of 1 (and is 1 when u0 is at or above the last rounded CDF value),
+    # which would put the sample in the layer above with this layer's density
+    x[:, axis] = np.minimum(coord, box.voxel_below_end(axis, layers[pick]))
     return x, joint, float(total)
 
 

@@ -155,3 +155,28 @@ def test_smoothed_slab_is_smooth_slab(order):
     b = smooth.slab(tree, u, 0, 0.2, 0.7, order)
     for p, q in zip(a, b):
         np.testing.assert_array_equal(p, q)
+
+
+@pytest.mark.parametrize("index_space", [False, True])
+def test_order_0_slab_coordinate_stays_in_the_picked_layer(index_space):
+    """The coordinate on the axis is the picked layer's start plus frac times its overlap; frac
+    within an ulp of 1 (or 1: u0 = 1 is past the last rounded CDF value, and the last layer with
+    mass takes it) rounded onto the next layer's lower boundary, so the sample lay in the layer
+    above with the picked layer's density. Here the layer above is empty: pdf > 0 in a voxel of
+    value 0. u0 at 1 and one ulp below the top of every layer's share (found by
+    tests/core/test_thresholds.py)."""
+    g = np.zeros((5, 4))
+    g[0] = [1.0, 2.0, 0.0, 1.0]
+    g[2] = [0.0, 3.0, 3.0, 0.5]
+    g[3] = [7.0, 0.0, 0.0, 0.0]                # layers 1 and 4 empty
+    tree = index_tree(g) if index_space else ProbabilityTree.from_grid(g)
+    n = g.shape[0]
+    lo, hi = (0.0, float(n)) if index_space else (0.0, 1.0)
+    mass = g.sum(axis=1)
+    cdf = np.cumsum(mass) / mass.sum()
+    u0 = np.concatenate([[1.0, np.nextafter(1.0, 0.0)], np.nextafter(cdf[mass > 0], 0.0)])
+    u = np.stack([np.repeat(u0, 50), np.tile(np.linspace(0.0, 1.0, 50), u0.size)], axis=1)
+    x, joint, total = tree.slab(u, 0, lo, hi)
+    layer = tree.voxel_index(x)[:, 0]
+    assert np.all(mass[layer] > 0), sorted(set(layer.tolist()))
+    np.testing.assert_array_equal(joint, tree.density(x))
