@@ -443,3 +443,174 @@ def test_3d_thresholds_on_a_deep_tree(tol):
         check_in_leaf_mass(tree, g, x, pdf, u, f"64x64x48, tolerance {tol}")
         # why the weaker check: collapsed leaves do hold zero voxels, and samples land in them
         assert (g[tuple(tree.voxel_index(x).T)] == 0).any()
+
+
+# ---------------------------------------------------------- smoothed slices and slabs
+def _ulps(v, steps):
+    """v moved by ``steps`` ulps (towards +inf when positive)."""
+    v = v.copy()
+    for _ in range(abs(steps)):
+        v = np.nextafter(v, np.inf if steps > 0 else -np.inf)
+    return v
+
+
+def _mass_with_layer(grid, axis):
+    return np.flatnonzero(np.moveaxis(grid, axis, 0).reshape(grid.shape[axis], -1).any(1))
+
+
+@settings(max_examples=120, deadline=None)
+@given(grid=st.sampled_from([2, 3]).flatmap(grids), seed=st.integers(0, 2**32 - 1),
+       order=st.sampled_from([1, 2]), axis_pick=st.integers(0, 2), layer_pick=st.integers(0, 5),
+       frac=st.one_of(st.sampled_from([0.0, 0.5]), st.floats(0.0, 0.999)),
+       lay=st.sampled_from(LAYOUTS))
+@example(grid=np.array(REGRESSION_SLICE), seed=0, order=1, axis_pick=0, layer_pick=0, frac=0.0,
+         lay="default")
+def test_smoothed_slice_thresholds(grid, seed, order, axis_pick, layer_pick, frac, lay):
+    """``unify(order=1, 2)``: the first free uniform picks one of the neighbouring layers (by
+    its kernel weight times plane mass, inverse CDF over them) and is rescaled within the
+    picked layer's share, then all free uniforms descend that layer's restricted tree. So for
+    every layer and every internal node of its restricted tree, u is that node's threshold
+    (the other free columns inside the node's box), the first free column mapped back through
+    the layer's share, start + T * width, and 2 ulps either side of that (the rescaled value
+    need not hit T exactly, but must fall on both sides of it). Every sample: on the plane,
+    in the box, pdf > 0 and pdf == density(x, order)."""
+    with layout(lay):
+        _smoothed_slice(grid, seed, order, axis_pick, layer_pick, frac, lay)
+
+
+def _smoothed_slice(grid, seed, order, axis_pick, layer_pick, frac, lay):
+    tree = ProbabilityTree.from_grid(grid)
+    k = grid.ndim
+    axis = axis_pick % k
+    layers = _mass_with_layer(grid, axis)
+    layer = int(layers[layer_pick % layers.size])
+    fixed = np.full(k, np.nan)
+    fixed[axis] = (layer + frac) / grid.shape[axis]
+    a0 = [a for a in range(k) if a != axis][0]            # the first free axis
+    mixture = [(idx, w * tree.plane(idx)[1])
+               for idx, w in smooth.layer_mixture(tree, {axis: fixed[axis]}, order)]
+    mixture = [(idx, m) for idx, m in mixture if m > 0]
+    probs = np.array([m for _, m in mixture])
+    cdf = np.cumsum(probs)
+    cdf /= cdf[-1]
+    cdf[-1] = 1.0
+    rng = np.random.default_rng(seed)
+    us, meant = [], []
+    for i, (idx, _) in enumerate(mixture):
+        check_layout(tree.plane(idx)[0], lay)
+        start = cdf[i - 1] if i else 0.0
+        width = cdf[i] - start
+        ul, ax, T = threshold_uniforms(tree, rng, plane=idx, with_axis=True)
+        v = start + ul[:, a0] * width
+        # a share narrower than 2^-30 (a layer whose kernel weight is ~0: a plane just off a
+        # layer's centre) holds too few doubles to fall on both sides of every T; it may even
+        # be empty in floating point (start + width rounds to start): no u picks it at all
+        resolved = width > 2.0 ** -30
+        for steps in (-2, -1, 0, 1, 2):
+            u = ul.copy()
+            u[:, a0] = np.clip(_ulps(v, steps), 0.0, 1.0)
+            us.append(u)
+            meant.append((np.full(T.size, i), np.where((ax == a0) & resolved, T, np.nan)))
+    u = np.concatenate(us + [rng.random((4, k))])
+    x, pdf = tree.unify(u, fixed, order=order)
+    what = f"order {order}, axis {axis} = {fixed[axis]!r}"
+    assert np.all(x[:, axis] == fixed[axis]), what
+    assert np.all(x >= tree.bounds[:, 0]) and np.all(x < tree.bounds[:, 1]), what
+    bad = np.flatnonzero(~(pdf > 0))
+    assert bad.size == 0, (f"{what}: u {u[bad[0]].tolist()!r} -> x {x[bad[0]].tolist()!r}, "
+                           f"pdf {float(pdf[bad[0]])!r}; grid {grid.tolist()!r}")
+    np.testing.assert_array_equal(pdf, tree.density(x, order=order), err_msg=what)
+    # the rescaled first uniform fell on both sides of each of its layer's thresholds
+    if meant:
+        layer_of = np.concatenate([m[0] for m in meant])
+        T = np.concatenate([m[1] for m in meant])
+        pick, rest = smooth.split_uniform(u[:T.size, a0], probs)
+        sel = (T > 0) & (T < 1)
+        key = np.unique(np.stack([layer_of[sel], T[sel]], 1), axis=0, return_inverse=True)[1]
+        key = key.reshape(-1)
+        mine = pick[sel] == layer_of[sel]
+        below = np.bincount(key, weights=mine & (rest[sel] < T[sel]))
+        above = np.bincount(key, weights=mine & (rest[sel] >= T[sel]))
+        assert np.all(below > 0) and np.all(above > 0), what
+
+
+@settings(max_examples=120, deadline=None)
+@given(grid=st.sampled_from([2, 3]).flatmap(grids), seed=st.integers(0, 2**32 - 1),
+       order=st.sampled_from([0, 1, 2]), axis_pick=st.integers(0, 2),
+       layer_pick=st.integers(0, 5), span=st.integers(1, 2), lay=st.sampled_from(LAYOUTS))
+@example(grid=np.array(REGRESSION_SLICE), seed=0, order=0, axis_pick=0, layer_pick=0, span=1,
+         lay="default")
+# the slab [0.6, 0.8] holds a sliver [0.6, 3 * 0.2) of layer 2, whose coordinate rounded onto
+# layer 3 (empty where layer 2's plane tree put the sample): fixed in core/layers.py
+@example(grid=np.array([[0.0] * 5, [0.0] * 5, [0.0, 0.0, 0.0, 1.0, 1.37],
+                        [1.74, 0.0, 0.0, 0.0, 0.0], [0.0] * 5]),
+         seed=0, order=0, axis_pick=0, layer_pick=1, span=1, lay="default")
+def test_slab_thresholds(grid, seed, order, axis_pick, layer_pick, span, lay):
+    """``slab``: u[:, 0] picks the layer (by its mass inside the slab) and the coordinate on
+    the axis, u[:, 1:] descend the picked layer's restricted tree directly. So for every layer
+    the slab weighs (computed here from the marginals and the kernel's CDF), u[:, 0] is the
+    middle of that layer's share and u[:, 1:] the thresholds of its restricted tree. Every
+    sample: in the slab, pdf > 0 and pdf == density(x, order); order 0 also in a voxel with
+    mass, in the layer meant."""
+    with layout(lay):
+        _slab(grid, seed, order, axis_pick, layer_pick, span, lay)
+
+
+def _slab(grid, seed, order, axis_pick, layer_pick, span, lay):
+    tree = ProbabilityTree.from_grid(grid)
+    k = grid.ndim
+    axis = axis_pick % k
+    n = grid.shape[axis]
+    if k < 2:
+        return
+    layers = _mass_with_layer(grid, axis)
+    j0 = int(layers[layer_pick % layers.size])
+    lo, hi = j0 / n, min(n, j0 + span) / n
+    free = [a for a in range(k) if a != axis]
+    w = 1.0 / n
+
+    def plane_mass(j):
+        c = np.full(k, np.nan)
+        c[axis] = (int(fold(j, n)) + 0.5) * w            # the layer's centre: its plane
+        return tree.marginal(c)
+
+    if order == 0:
+        Ls = np.arange(n)
+        overlap = np.maximum(0.0, np.minimum((Ls + 1) * w, hi) - np.maximum(Ls * w, lo))
+        mass = np.array([plane_mass(j) for j in Ls]) * overlap
+    else:
+        reach = 0.5 * (order + 1)
+        s_lo, s_hi = lo / w - 0.5, hi / w - 0.5
+        Ls = np.arange(int(np.floor(s_lo - reach)), int(np.ceil(s_hi + reach)) + 1)
+        mass = np.array([plane_mass(j) for j in Ls]) * w * (
+            kernel_cdf(s_hi - Ls, order) - kernel_cdf(s_lo - Ls, order))
+    cdf = np.cumsum(mass) / mass.sum()
+    rng = np.random.default_rng(seed)
+    us, meant = [], []
+    for i in np.flatnonzero(mass > 0):
+        plane = {axis: int(fold(Ls[i], n))}
+        check_layout(tree.plane(plane)[0], lay)
+        ul = threshold_uniforms(tree, rng, plane=plane)
+        u = np.empty((ul.shape[0], k))
+        u[:, 0] = 0.5 * ((cdf[i - 1] if i else 0.0) + cdf[i])
+        u[:, 1:] = ul[:, free]
+        us.append(u)
+        meant.append(np.full(u.shape[0], Ls[i]))
+    u = np.concatenate(us)
+    meant = np.concatenate(meant)
+    x, joint, total = tree.slab(u, axis, lo, hi, order=order)
+    what = f"order {order}, slab [{lo!r}, {hi!r}] of axis {axis}"
+    assert total == pytest.approx(mass.sum(), rel=1e-9), what
+    assert np.all(x[:, axis] >= lo) and np.all(x[:, axis] <= hi), what
+    if order == 0:
+        check_in_mass(tree, grid, x, joint, u, what)
+        np.testing.assert_array_equal(tree.voxel_index(x)[:, axis], meant, err_msg=what)
+        return
+    assert np.all(x >= tree.bounds[:, 0]) and np.all(x < tree.bounds[:, 1]), what
+    bad = np.flatnonzero(~(joint > 0))
+    assert bad.size == 0, (f"{what}: u {u[bad[0]].tolist()!r} -> x {x[bad[0]].tolist()!r}, "
+                           f"pdf {float(joint[bad[0]])!r}; grid {grid.tolist()!r}")
+    np.testing.assert_array_equal(joint, tree.density(x, order=order), err_msg=what)
+    inside = (meant >= 0) & (meant < n)                  # a layer of the grid, not an image:
+    dist = np.abs(x[inside, axis] - (meant[inside] + 0.5) * w)   # within its kernel's reach
+    assert np.all(dist <= 0.5 * (order + 1) * w * (1 + 1e-12)), what
