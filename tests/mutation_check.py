@@ -15,11 +15,14 @@ is never touched.
 
 Mutations are found by a regular expression on a source line, searched in every core file (in
 sorted order, first match wins), not by file and line number, so they survive code moving between
-files. One whose pattern matches no line any more is reported "not applicable" (and does not
-count) rather than silently passed: update its pattern to the code it was aimed at.
+files. Before any test runs, every chosen mutation must match a line and change it: one that no
+longer does (the code it was aimed at has moved or been rewritten) stops the script with exit
+status 3, naming it, so a mutation cannot rot into a silent "not applicable". Repoint its
+pattern at the code that now does that job, or retire it (``RETIRED``, with the reason).
 
-Prints one line per mutation and the score, killed / applied. Exit status 0 when every applied
-mutation was killed, 1 when one survived, 2 when the unmutated run fails.
+Prints one line per mutation and the score, killed / applied. Exit status 0 when every
+mutation was killed, 1 when one survived, 2 when the unmutated run fails, 3 when a mutation no
+longer applies.
 """
 from __future__ import annotations
 
@@ -36,26 +39,30 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 CORE = Path("ptree_addon") / "core"
 
+# Mutations retired, and why (kept so that nobody adds them back as they were).
+RETIRED = {
+    "zero_mass_endpoint": "build.py's np.where(m1 == 0, hi, np.where(m0 == 0, lo, ...)) is now "
+    "heap.split_thresholds: its upper endpoint is heap_zero_mass_endpoint; dropping the lower "
+    "one (np.copyto(t, lo, where=m0 == 0)) is an equivalent mutant, since p0 = 0 exactly gives "
+    "lo + (hi - lo) * 0 = lo, and a node without any mass is never internal",
+    "threshold_swaps_halves": "the threshold's arithmetic is now heap.split_thresholds: the "
+    "same mutation is heap_threshold_swaps_halves",
+    "adaptive_budget_doubled": "the half-budget (0.5 * tolerance) of the old criterion is gone; "
+    "the budget is build's tolerance * total, doubled by tolerance_budget_doubled",
+}
+
 # (name, pattern on one source line, replacement, what it breaks)
 MUTATIONS = [
-    ("zero_mass_endpoint",
-     r"^(\s*)(\w+) = np\.where\(\s*m1 == 0,\s*hi,\s*np\.where\(\s*m0 == 0,\s*lo,\s*(.*)\)\)\s*$",
-     r"\1\2 = \3",
-     "a node with an empty half gets the computed lo + (hi - lo) * p0 instead of the exact "
-     "endpoint, which can round one ulp inside and reach the empty half"),
-    ("threshold_swaps_halves",
-     r"\(hi - lo\) \* \(m0 / \(m0 \+ m1\)\)",
-     "(hi - lo) * (m1 / (m0 + m1))",
-     "the threshold uses the upper half's probability"),
     ("descent_ties_go_down",
      r"np\.greater_equal\(ua, t, out=up\)",
      "np.greater(ua, t, out=up)",
      "u exactly on a threshold goes to neither child's side (an exact endpoint T = lo is then "
      "the empty lower half)"),
-    ("descent_corner_moves_on_lower",
-     r"np\.add\(corner\[a\], h, out=corner\[a\], where=up\)",
-     "np.add(corner[a], h, out=corner[a], where=lower)",
-     "the cell corner moves when the sample goes down instead of up"),
+    ("descent_corner_moves_on_lower",                 # the corners the descent's tables hold
+     r"out\[self\.axes\[level0 \+ i\]\] \+= bit \* self\.half\[level0 \+ i\]",
+     "out[self.axes[level0 + i]] += (1 - bit) * self.half[level0 + i]",
+     "a node's voxel corner (leaf table, last band's blocks and offsets) moves on the lower "
+     "child's bits instead of the upper's"),
     ("position_may_reach_next_voxel",
      r"(\w+) = np\.nextafter\(((?:self\.)?_?boundary\(a, target \+ 1\)), -np\.inf\)",
      r"\1 = \2",
@@ -64,14 +71,10 @@ MUTATIONS = [
      r"if e > 500 or e < -500:",
      "if False:",
      "huge or denormal grids are summed unscaled (overflow, lost bits)"),
-    ("adaptive_budget_doubled",
-     r"\(0\.5 \* tolerance\)",
-     "(2.0 * tolerance)",
-     "the adaptive criterion spends four times the error budget (the bound eps no longer holds)"),
-    ("plane_takes_lower_layer",
-     r"bit = 1 if fixed_idx\[a\] & h else 0",
-     "bit = 0",
-     "the restricted (slice) tree always follows the lower child of a fixed axis"),
+    ("plane_takes_lower_layer",                       # the one-pass unify's forced axes
+     r"out\[level\] = _FORCE if int\(j\) & int\(lv\.half\[level\]\) else -_FORCE",
+     "out[level] = -_FORCE",
+     "the one-pass unify (exact=False) always follows the lower child of a fixed axis"),
     ("reflection_clamps",
      r"np\.copyto\(jj, tm, where=jj < low\)",
      "np.maximum(jj, low, out=jj)",
@@ -127,6 +130,15 @@ MUTATIONS = [
      r"price = e / \(m \+ share\)",
      "price = e / m",
      "cells are priced by their mass alone"),
+    # found by feeding thresholds to banded trees and slabs (issue 17's follow-up)
+    ("descent_skips_band_at_level_1",
+     r"if 1 in work\.bands:",
+     "if False:",
+     "a band starting at level 1 (a dense top of the root alone) is never remapped"),
+    ("slab_coordinate_leaves_layer",
+     r"np\.minimum\(coord, box\.voxel_below_end\(axis, layers\[pick\]\)\)",
+     "np.minimum(coord, box.below_high(axis))",
+     "an order-0 slab's coordinate may round onto the next layer's lower boundary"),
     ("restrict_fixed_voxel",
      r"^(\s*)idx\[a\] = j\s*$",
      r"\1idx[a] = 0",
@@ -152,6 +164,20 @@ def find_line(root: Path, pattern: str):
     return None
 
 
+def mutate(root: Path, pattern: str, repl: str):
+    """(file, line index, lines, the mutated line) for ``pattern``, or None when no core line
+    matches or the replacement does not change the line (a mutation that mutates nothing)."""
+    hit = find_line(root, pattern)
+    if hit is None:
+        return None
+    path, i, lines = hit
+    old = lines[i].rstrip("\n")
+    new = re.sub(pattern, repl, old, count=1)
+    if new == old:
+        return None
+    return path, i, lines, new + "\n"
+
+
 def run_tests(root: Path, python: str, timeout: float):
     """(passed?, seconds, last lines of output); a timeout counts as a failure (killed)."""
     env = dict(os.environ, PYTHONPATH=str(root), PYTHONDONTWRITEBYTECODE="1")
@@ -174,9 +200,21 @@ def main(argv=None) -> int:
     ap.add_argument("--list", action="store_true", help="list the mutations and exit")
     args = ap.parse_args(argv)
     chosen = [m for m in MUTATIONS if args.k in m[0]]
+    if not chosen:
+        print(f"no mutation's name contains {args.k!r}")
+        return 3
+    stale = [name for name, pattern, repl, _ in chosen if mutate(REPO, pattern, repl) is None]
     if args.list:
         for name, pattern, repl, why in chosen:
-            print(f"{name}: {why}\n    /{pattern}/ -> {repl!r}")
+            hit = mutate(REPO, pattern, repl)
+            where = "NO LONGER APPLIES" if hit is None else f"{hit[0].relative_to(REPO)}:{hit[1] + 1}"
+            print(f"{name} ({where}): {why}\n    /{pattern}/ -> {repl!r}")
+    if stale:
+        print(f"mutations that no longer apply (no core line matches, or the replacement leaves "
+              f"it as it was): {', '.join(stale)}. Repoint each at the code that now does that "
+              f"job, or retire it (RETIRED, with the reason).", file=sys.stderr)
+        return 3
+    if args.list:
         return 0
 
     with tempfile.TemporaryDirectory(prefix="ptree-mutation-") as tmp:
@@ -191,13 +229,11 @@ def main(argv=None) -> int:
         killed = applied = 0
         survived = []
         for name, pattern, repl, why in chosen:
-            hit = find_line(pristine, pattern)
-            if hit is None:
-                print(f"{name:32s} not applicable (no line matches /{pattern}/)", flush=True)
-                continue
-            path, i, lines = hit
+            hit = mutate(pristine, pattern, repl)
+            if hit is None:                          # checked above: the copy is the same code
+                raise RuntimeError(f"{name} no longer applies to the copy")
+            path, i, lines, new = hit
             rel = path.relative_to(pristine)
-            new = re.sub(pattern, repl, lines[i].rstrip("\n"), count=1) + "\n"
             target = work / rel
             mutated = list(lines)
             mutated[i] = new
