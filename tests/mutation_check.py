@@ -207,7 +207,8 @@ def main(argv=None) -> int:
     if args.list:
         for name, pattern, repl, why in chosen:
             hit = mutate(REPO, pattern, repl)
-            where = "NO LONGER APPLIES" if hit is None else f"{hit[0].relative_to(REPO)}:{hit[1] + 1}"
+            where = ("NO LONGER APPLIES" if hit is None
+                     else f"{hit[0].relative_to(REPO)}:{hit[1] + 1}")
             print(f"{name} ({where}): {why}\n    /{pattern}/ -> {repl!r}")
     if stale:
         print(f"mutations that no longer apply (no core line matches, or the replacement leaves "

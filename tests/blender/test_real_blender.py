@@ -84,18 +84,52 @@ def _read_pid(path):
         return None
 
 
-def _end(pid, marker: str) -> None:
-    """End one process this test started, by its pid, if it is still there and its command line
-    still holds ``marker`` (so a pid reused by someone else's process is left alone)."""
+def _born(pid):
+    """When process ``pid`` started, in clock ticks since boot (/proc/<pid>/stat, field 22), or
+    None. With the pid it names one process: a pid reused later has a later start."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return int(f.read().rsplit(")", 1)[1].split()[19])   # fields from the 3rd on
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _ticks_at(t: float) -> int:
+    """``time.time()`` t as clock ticks since boot (btime is whole seconds: within a second)."""
+    with open("/proc/stat") as f:
+        btime = next(int(line.split()[1]) for line in f if line.startswith("btime "))
+    return int((t - btime - 1.0) * os.sysconf("SC_CLK_TCK"))
+
+
+def _ours(pid_file: str, since: float):
+    """(pid, start) from a pid file that ``gui-start`` wrote during this test (modified after
+    ``since``) for a process started after ``since``; None for anything else (no file, a stale
+    one, a pid that names another process)."""
+    pid = _read_pid(pid_file)
+    try:
+        fresh = os.path.getmtime(pid_file) >= since - 1.0
+    except OSError:
+        return None
+    born = _born(pid) if pid else None
+    if not fresh or born is None or born < _ticks_at(since):
+        return None
+    return pid, born
+
+
+def _end(pid, marker: str, born=None) -> None:
+    """End one process this test started, by its pid, if it is still there and is still that
+    process: the one started at ``born`` (see ``_ours``), or, without that, one whose command
+    line holds ``marker`` (so a pid reused by someone else's process is left alone)."""
     if pid is None or not _alive(pid):
         return
-    try:
-        with open(f"/proc/{pid}/cmdline", "rb") as f:
-            cmd = f.read().replace(b"\0", b" ").decode(errors="replace")
-    except OSError:
-        return
-    if marker not in cmd:
-        return
+    if born is None or _born(pid) != born:
+        try:
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                cmd = f.read().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            return
+        if marker not in cmd:
+            return
     import signal
     import time
     for sig in (signal.SIGTERM, signal.SIGKILL):
@@ -115,11 +149,14 @@ def gui_run(script, args, out, flags=(), wait=90):
 
     The window gets a display number of its own (``REAL_BLENDER_DISPLAY``), so two runs never
     share one. ``gui-stop`` ends the Blender and the Xvfb that ``gui-start`` started; whichever
-    of those two pids is still alive after it is ended here, by pid. Nothing else is touched."""
+    of those two pids is still alive after it is ended here, by pid: a pid from a pid file
+    written during this call, whose process started during it and is still the same process
+    (its start time), or else whose command line names it. Nothing else is touched."""
     import json
     import time
     path = os.path.join(ROOT, "tests", "blender", script)
     display, lock = _reserve_display()
+    since = time.time()
     env = dict(os.environ, REAL_BLENDER_DISPLAY=str(display))
     pid_files = {f"/tmp/real-blender-xvfb-{display}.pid": f"Xvfb :{display}",
                  f"/tmp/real-blender-gui-{display}.pid": path}
@@ -134,10 +171,13 @@ def gui_run(script, args, out, flags=(), wait=90):
             time.sleep(1)
     finally:
         # the pids gui-start wrote (gui-stop removes the files)
-        started = {_read_pid(f): marker for f, marker in pid_files.items()}
+        started = [(_read_pid(f), marker, _ours(f, since)) for f, marker in pid_files.items()]
         subprocess.run([TOOL, "gui-stop"], cwd=ROOT, env=env, capture_output=True, timeout=60)
-        for pid, marker in started.items():
-            _end(pid, marker)
+        for pid, marker, ours in started:
+            if ours is not None:
+                _end(ours[0], marker, born=ours[1])
+            else:
+                _end(pid, marker)
         lock.close()
     return json.loads(out.read_text())
 

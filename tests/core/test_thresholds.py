@@ -17,7 +17,6 @@ across the box's faces).
 ``stored_thresholds`` below is the only place this file reads the tree's internals.
 """
 import contextlib
-import time
 
 import numpy as np
 import pytest
