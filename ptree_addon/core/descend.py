@@ -19,6 +19,8 @@ uniform, which picks a child by the fixed voxel index and still goes low under a
 """
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 
 from .levels import Levels
@@ -29,6 +31,7 @@ _CHUNK = 1 << 15          # samples per pass: fewer numpy calls; the history (de
 _PLACE = 1 << 13          # samples placed per pass: the placing's (d, n) temporaries stay in L2
 _FORCE = 1e300            # a "uniform" above every threshold and below the +inf of a leaf
 _TWO = np.int64(2)
+_NO_CHANGE = contextlib.nullcontext()
 
 
 class _Work:
@@ -259,9 +262,13 @@ def _place(lv: Levels, j, u, box, axes, work: _Work, x, pdf, at: int = 0) -> Non
     hi_at += col
     work.flat_hist.take(lo_at, out=lo, mode="wrap")
     work.flat_hist.take(hi_at, out=hi, mode="wrap")
-    hi -= lo
-    y = np.subtract(u if work.all_axes else u[work.ax], lo, out=lo)   # u >= lo: y >= 0
-    y /= hi
+    # a sample in a larger leaf (lid) is placed again below (``_large_leaves``); here its end
+    # point's voxel rows are meaningless and may give an empty or infinite interval (0/0,
+    # inf - inf): not worth a warning
+    with np.errstate(divide="ignore", invalid="ignore") if lid is not None else _NO_CHANGE:
+        hi -= lo
+        y = np.subtract(u if work.all_axes else u[work.ax], lo, out=lo)   # u >= lo: y >= 0
+        y /= hi
     # y < 1 even where rounding says 1.0: y = min(y, ONE_MINUS_EPSILON), applied below to the
     # few samples near their voxel's end (the others are below it already)
     near = y > work.near_end                     # only these can round onto the voxel's end
