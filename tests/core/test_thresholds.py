@@ -29,6 +29,9 @@ from ptree_addon.core.bspline import kernel_cdf  # noqa: E402
 from ptree_addon.core.voxel_box import fold  # noqa: E402
 
 ONE_BELOW = float(np.nextafter(1.0, 0.0))
+# a threshold-fed sample in a leaf above a band start once drew "divide by zero" from the
+# descent's voxel pass (which that sample's leaf-table pass then overwrites): none may
+pytestmark = pytest.mark.filterwarnings("error::RuntimeWarning")
 
 
 def stored_thresholds(tree, fixed=None, plane=None):
@@ -161,14 +164,19 @@ def check_layout(lv, name):
 # Non-zero values: small integers (their sums give the ties and exact fractions where rounding
 # bites) and floats over twelve decades.
 nonzero = st.one_of(st.integers(1, 9).map(float), st.floats(1e-6, 1e6))
-runs = st.lists(st.tuples(st.booleans(), st.integers(1, 8), nonzero), min_size=1, max_size=16)
+# Runs: zeros, one value repeated (an aligned cell of equal voxels is a leaf above the voxels:
+# in a banded tree, the last band's final tables), or values varied along the run.
+ZERO, EQUAL, VARIED = 0, 1, 2
+runs = st.lists(st.tuples(st.sampled_from([ZERO, ZERO, EQUAL, VARIED, VARIED]),
+                          st.integers(1, 8), nonzero), min_size=1, max_size=16)
 
 
 def grid_of(spec, size=None):
-    """A flat grid of zero runs and non-zero runs (values varied along the run)."""
+    """A flat grid of zero runs and non-zero runs (one value, or values varied along the run)."""
     out = []
-    for zero, length, v in spec:
-        out += [0.0] * length if zero else [v * (1.0 + 0.37 * i) for i in range(length)]
+    for kind, length, v in spec:
+        out += ([0.0] * length if kind == ZERO else [v] * length if kind == EQUAL
+                else [v * (1.0 + 0.37 * i) for i in range(length)])
     g = np.array(out)
     if size is not None:
         g = np.resize(g, size)
@@ -242,6 +250,7 @@ REGRESSION_SLICE = [[2.0, 0.0, 7.0, 0.0, 1.0], [8.0, 0.0, 5.0, 5.0, 3.0], [5.0, 
        lay=st.sampled_from(LAYOUTS), tol=st.sampled_from([0.0, 0.05]))
 @example(grid=np.array(REGRESSION_2D), seed=0, lay="default", tol=0.0)
 @example(grid=np.array(REGRESSION_2D * 3), seed=0, lay="banded", tol=0.05)
+@example(grid=np.array([[0.0] * 4, [1.0] * 4]), seed=0, lay="banded", tol=0.0)   # warned
 def test_kd_thresholds_never_reach_zero_mass(grid, seed, lay, tol):
     """With ``tolerance`` > 0 the adaptive tree's collapsed leaves (placed by the descent's
     leaf table, ``_large_leaves``) are the mean of their cell, which may hold zero voxels: a
