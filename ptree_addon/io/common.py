@@ -80,6 +80,28 @@ def regular_file(path: str, fmt: str) -> int:
     return st.st_size
 
 
+def any_file_head(folder: str, n_bytes: int, test, limit: int = 64) -> bool:
+    """Whether ``test(head, name)`` holds for one of the first ``limit`` regular, not hidden
+    files of ``folder`` (sorted by name), ``head`` its first ``n_bytes``: how a folder is told
+    by its content. Files that cannot be opened are passed over; a folder that cannot be listed
+    raises OSError."""
+    seen = 0
+    for name in sorted(os.listdir(folder)):
+        f = os.path.join(folder, name)
+        if name.startswith(".") or not os.path.isfile(f):
+            continue
+        seen += 1
+        try:
+            with open(f, "rb") as fh:
+                if test(fh.read(n_bytes), f):
+                    return True
+        except OSError:
+            pass
+        if seen >= limit:
+            break
+    return False
+
+
 def check_factor(downsample, path: str) -> int:
     factor = int(downsample)
     if factor < 1 or factor != downsample:

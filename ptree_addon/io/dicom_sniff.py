@@ -3,8 +3,6 @@ uses to pick files: a Part 10 file ("DICM" after the preamble), or a legacy data
 the preamble that pydicom, forced, reads as a placed image."""
 from __future__ import annotations
 
-import os
-
 from . import common
 from .errors import ReadError
 
@@ -51,23 +49,9 @@ def raw_image(path: str) -> bool:
 
 def folder_has_dicom(folder: str, limit: int = 64) -> bool:
     """Whether a folder holds DICOM files (the first ``limit`` regular files are sniffed)."""
+    def dicom(head: bytes, f: str) -> bool:
+        return looks_like(head) or looks_like_raw(head) and raw_image(f)
     try:
-        names = sorted(os.listdir(folder))
+        return common.any_file_head(folder, 132, dicom, limit)
     except OSError:
         return False
-    seen = 0
-    for n in names:
-        f = os.path.join(folder, n)
-        if n.startswith(".") or not os.path.isfile(f):
-            continue
-        seen += 1
-        try:
-            with open(f, "rb") as fh:
-                head = fh.read(132)
-            if looks_like(head) or looks_like_raw(head) and raw_image(f):
-                return True
-        except OSError:
-            pass
-        if seen >= limit:
-            break
-    return False

@@ -55,24 +55,10 @@ def _folder_has_images(folder: str, limit: int = 64) -> bool:
     first ``limit`` regular files, whatever they are named)."""
     from .image import sniff_image
     try:
-        names = sorted(os.listdir(folder))
+        return common.any_file_head(
+            folder, 32, lambda head, f: sniff_image(head, os.path.basename(f)), limit)
     except OSError as e:
         raise ReadError(f"cannot list the folder: {e.strerror or e}", folder) from None
-    seen = 0
-    for n in names:
-        f = os.path.join(folder, n)
-        if n.startswith(".") or not os.path.isfile(f):
-            continue
-        seen += 1
-        try:
-            with open(f, "rb") as fh:
-                if sniff_image(fh.read(32), n):
-                    return True
-        except OSError:
-            pass
-        if seen >= limit:
-            break
-    return False
 
 
 def detect(path) -> str:

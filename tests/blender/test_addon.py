@@ -12,6 +12,7 @@ bpy = pytest.importorskip("bpy")
 
 from ptree_addon import pipeline  # noqa: E402
 from ptree_addon.io import vdb  # noqa: E402
+from tests.core.stats import binomial_expected_tv  # noqa: E402
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -325,20 +326,6 @@ def active_box_bin_masses(values, bins=8):
     p = fine.reshape(bins, s[0], bins, s[1], bins, s[2]).sum(axis=(1, 3, 5))
     return p / p.sum()
 
-
-def binomial_expected_tv(n, p):
-    """E TV = 1/2 sum_i E|c_i / n - p_i| of n independent points, c_i ~ Binomial(n, p_i): summed
-    exactly over every count (log pmf from a log-factorial table), no normal approximation."""
-    p = np.asarray(p, dtype=np.float64).ravel()
-    p = p[p > 0]
-    logfact = np.concatenate([[0.0], np.cumsum(np.log(np.arange(1, n + 1)))])
-    x = np.arange(n + 1)[None, :]
-    q = p[:, None]
-    with np.errstate(divide="ignore"):
-        logpmf = (logfact[n] - logfact[x] - logfact[n - x] + x * np.log(q)
-                  + (n - x) * np.log1p(-q))
-    mad = (np.abs(x - n * q) * np.exp(logpmf)).sum(axis=1)
-    return 0.5 * float(mad.sum()) / n
 
 
 def test_figures_include_the_expected_distribution_error(scene, tmp_path):

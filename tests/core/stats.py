@@ -54,3 +54,18 @@ def histogram(x, bounds, shape):
 def total_variation(counts, probs) -> float:
     c = np.asarray(counts, dtype=np.float64).ravel()
     return 0.5 * float(np.abs(c / c.sum() - np.asarray(probs).ravel()).sum())
+
+
+def binomial_expected_tv(n, p):
+    """E TV = 1/2 sum_i E|c_i / n - p_i| of n independent points, c_i ~ Binomial(n, p_i): summed
+    exactly over every count (log pmf from a log-factorial table), no normal approximation."""
+    p = np.asarray(p, dtype=np.float64).ravel()
+    p = p[p > 0]
+    logfact = np.concatenate([[0.0], np.cumsum(np.log(np.arange(1, n + 1)))])
+    x = np.arange(n + 1)[None, :]
+    q = p[:, None]
+    with np.errstate(divide="ignore"):
+        logpmf = (logfact[n] - logfact[x] - logfact[n - x] + x * np.log(q)
+                  + (n - x) * np.log1p(-q))
+    mad = (np.abs(x - n * q) * np.exp(logpmf)).sum(axis=1)
+    return 0.5 * float(mad.sum()) / n

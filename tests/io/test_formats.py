@@ -24,6 +24,7 @@ import pytest
 from ptree_addon import pipeline
 from ptree_addon.io import common, dicom, formats, mrc, nifti, tiff, vti
 from ptree_addon.io.errors import BudgetError, ReadError
+from tests.core.stats import binomial_expected_tv
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 CTHEAD = next((p for p in (os.path.join(ROOT, "..", "shared", "data", "cthead-8bit"),
@@ -39,20 +40,6 @@ def centre_world(g, ijk):
     """World position of the centre of voxel ijk of a Grid (corner-based index space)."""
     return g.index_to_world_points(np.asarray(ijk, dtype=np.float64)[None, :] + 0.5)[0]
 
-
-def binomial_expected_tv(n, p):
-    """E TV = 1/2 sum_i E|c_i / n - p_i| of n independent points, c_i ~ Binomial(n, p_i), summed
-    exactly over every count (as tests/blender/test_addon.py computes it)."""
-    p = np.asarray(p, dtype=np.float64).ravel()
-    p = p[p > 0]
-    logfact = np.concatenate([[0.0], np.cumsum(np.log(np.arange(1, n + 1)))])
-    x = np.arange(n + 1)[None, :]
-    q = p[:, None]
-    with np.errstate(divide="ignore"):
-        logpmf = (logfact[n] - logfact[x] - logfact[n - x] + x * np.log(q)
-                  + (n - x) * np.log1p(-q))
-    mad = (np.abs(x - n * q) * np.exp(logpmf)).sum(axis=1)
-    return 0.5 * float(mad.sum()) / n
 
 
 def _overlap(n: int, bins: int) -> np.ndarray:

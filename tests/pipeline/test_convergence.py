@@ -10,6 +10,7 @@ import pytest
 
 from ptree_addon import convergence
 from ptree_addon.core import ProbabilityTree, PTreeError
+from tests.core.stats import binomial_expected_tv as exact_random_tv
 
 
 def _blob(n=24, k=3):
@@ -86,19 +87,6 @@ def test_estimate_falls_with_n_and_never_below_the_floor_of_few_points():
         for n in (100, 200, 300, 500):
             assert convergence.estimated_tv(n, pattern, 3, 8) >= 1 - n / 512, (pattern, n)
 
-
-def exact_random_tv(n, p):
-    """E TV = 1/2 sum_i E|c_i / n - p_i| for n independent points, c_i ~ Binomial(n, p_i),
-    summed over every count (log pmf from a log-factorial table)."""
-    p = np.asarray(p, dtype=np.float64).ravel()
-    p = p[p > 0]
-    logfact = np.concatenate([[0.0], np.cumsum(np.log(np.arange(1, n + 1)))])
-    x = np.arange(n + 1)[None, :]
-    q = p[:, None]
-    with np.errstate(divide="ignore"):
-        logpmf = (logfact[n] - logfact[x] - logfact[n - x] + x * np.log(q)
-                  + (n - x) * np.log1p(-q))
-    return 0.5 * float((np.abs(x - n * q) * np.exp(logpmf)).sum()) / n
 
 
 @pytest.mark.parametrize("k,bins", [(1, 32), (2, 8), (3, 8)])
