@@ -217,6 +217,18 @@ def _drop(w: Written) -> None:
             pass
 
 
+def clear(ident: str) -> int:
+    """Remove the add-on's volume object of source ``ident`` (Clear glyphs), and its volume
+    datablock once unused; 1 if there was one. The .vdb stays on disk, where undo finds it."""
+    obj = find(ident)
+    if obj is None:
+        return 0
+    vol = obj.data
+    bpy.data.objects.remove(obj)
+    remove_unused(vol)
+    return 1
+
+
 def remove_unused(previous) -> None:
     """The volume datablock a re-scatter replaced, once nothing uses it."""
     if previous is not None and previous.users == 0:

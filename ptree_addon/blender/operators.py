@@ -9,7 +9,7 @@ from bpy.props import EnumProperty, FloatProperty
 
 from .. import failures, pipeline, settings as table
 from ..core.errors import PTreeError
-from . import figures, output, props, scatter, sources
+from . import data_volume, figures, output, props, scatter, sources
 
 
 class BuildJob(threading.Thread):
@@ -255,7 +255,9 @@ class PTREE_OT_clear_glyphs(bpy.types.Operator):
             self.report({'ERROR'}, str(e))
             return {'CANCELLED'}
         n = output.clear(src.ident)
-        self.report({'INFO'}, f"removed {n} glyph object(s) of {src.label}")
+        vol = data_volume.clear(src.ident)          # the data's volume object, if it added one
+        self.report({'INFO'}, f"removed {n} glyph object(s) of {src.label}"
+                    + (" and its volume object" if vol else ""))
         return {'FINISHED'}
 
 

@@ -23,6 +23,8 @@ ZERO = 1        # the leaf-table entry of every leaf without mass
 def band_starts(depth: int) -> list[int]:
     """First level of each band: bands of ``BAND`` levels counted up from the last level, and a
     dense top of at most ``BAND0`` levels above them."""
+    if BAND0 < BAND:      # the top would hold no level: a band would start at level 0 again
+        raise ValueError(f"heap layout: BAND0 ({BAND0}) must be at least BAND ({BAND})")
     if depth <= BAND0:
         return [0]
     n = -(-(depth - BAND0) // BAND)

@@ -351,6 +351,9 @@ def test_add_volume_places_the_data_where_the_glyphs_are_and_rerun_replaces_it(
     assert p.stat_cached and len(_volume_objects()) == 1
     np.testing.assert_allclose(np.array(vol.matrix_world), np.diag([0.02, 0.02, 0.02, 1]))
     assert vol.data == shown            # the same data: only the object's matrix changed
+    # Clear glyphs removes the add-on's volume object with the glyphs, and the unused datablock
+    assert bpy.ops.ptree.clear_glyphs() == {'FINISHED'}
+    assert _volume_objects() == [] and len(bpy.data.volumes) == 0
 
 
 def test_add_volume_of_a_4d_nifti_follows_the_timeline(addon, tmp_path, temp_folder):

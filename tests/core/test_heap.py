@@ -194,3 +194,12 @@ def test_descent_passes_and_skipped_pdf_give_the_same_samples(monkeypatch, tol):
         x, p = descend.descend(lv, u, box, range(3), with_pdf=False)
         assert p is None
         np.testing.assert_array_equal(x, x0)
+
+
+def test_a_layout_without_a_dense_top_is_refused(monkeypatch):
+    """BAND0 < BAND would start a band at level 0, the top's own level: refused by name rather
+    than built into a heap whose first remap is never crossed."""
+    monkeypatch.setattr(heap, "BAND0", 2)
+    monkeypatch.setattr(heap, "BAND", 3)
+    with pytest.raises(ValueError, match="BAND0"):
+        heap.band_starts(10)
