@@ -276,6 +276,10 @@ SETTINGS: tuple = (
             "when its worker died", min=0, max=100, panel=False, operator=False),
     Setting("redo", "farm", "bool", False, "Redo", "Redo every frame, even those the manifest "
             "has complete", panel=False, operator=False),
+    Setting("velocity_frames", "farm", "str", "", "Velocity frames", "The whole animation's "
+            "frames A-B[:STEP] when --frames is one chunk of it (a farm task): a frame's velocity "
+            "differences against its neighbours in these, so the glyphs do not depend on the "
+            "chunking (default: --frames)", panel=False, operator=False),
 )
 
 BY_NAME = {s.name: s for s in SETTINGS}

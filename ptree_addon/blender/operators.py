@@ -112,6 +112,8 @@ class _ScatterBase:
             return {'CANCELLED'}
         self.show(f["values"])
         self.report({'INFO'}, self.describe(v, f))
+        if f.get("static"):             # the last report is the one the status bar shows
+            self.report({'WARNING'}, f["static"])
         return {'FINISHED'}
 
     # A click in the panel: a tree that is not cached yet is built in a worker thread while

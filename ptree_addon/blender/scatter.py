@@ -258,7 +258,8 @@ def write(context, s: Sampled, store: bool = True):
                    cached=s.cached, write_ms=1000.0 * (time.perf_counter() - t0),
                    source=pl.source.ident, est_tv=estimated_error(built, pl.sample),
                    relaxed=bool(sc.meta.get("relaxed")), values=pl.values,
-                   volume=data_volume.figure(vol_obj))
+                   volume=data_volume.figure(vol_obj),
+                   static=sources.static_note(pl.source, pl.values))
     if s.auto_size is not None:
         obj[AUTO_SIZE_PROP] = s.auto_size
     _remember(obj, pl)

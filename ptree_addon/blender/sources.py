@@ -31,6 +31,7 @@ class Source:
     read: Callable[[], Grid]
     obj: Optional[bpy.types.Object] = None
     placement: Optional[Callable[[], np.ndarray]] = None   # current object matrix, for moves
+    frames: bool = False           # the data changes with the scene frame (a sequence, 4D)
 
 
 def _stamp(path):
@@ -99,7 +100,7 @@ def _volume(context, v, settings_key, obj=None, frame=None) -> Source:
         g.meta["index_to_object"] = np.linalg.inv(world) @ g.index_to_world
         return g
     return Source("VOLUME", obj.name, f"VOLUME:{obj.name}", key, read, obj,
-                  placement=lambda: matrix(obj.matrix_world))
+                  placement=lambda: matrix(obj.matrix_world), frames=bool(vol.is_sequence))
 
 
 def _on_lattice(g: Grid, v: dict, budget: int) -> Grid:
@@ -200,4 +201,14 @@ def _file(context, v, settings_key, frame=None) -> Source:
         g.index_to_world = np.diag([scale, scale, scale, 1.0]) @ g.index_to_world
         return g
     return Source("FILE", label, f"FILE:{label}", key, read, None,
-                  placement=lambda: np.diag([scale, scale, scale, 1.0]))
+                  placement=lambda: np.diag([scale, scale, scale, 1.0]), frames=index is not None)
+
+
+def static_note(source: Source, v: dict) -> Optional[str]:
+    """What to tell a user who asked to follow the timeline on data that has one frame."""
+    if not v.get("animate") or source.frames or source.kind not in ("VOLUME", "FILE"):
+        return None
+    how = ("select all its frame files in File > Import > OpenVDB, or tick Sequence in the "
+           "volume's properties") if source.kind == "VOLUME" else "choose a 4D file"
+    return (f"Follow the timeline: {source.label} is one frame, not a sequence, so its glyphs "
+            f"stay as they are ({how})")

@@ -60,6 +60,9 @@ class FrameRunner:
             if row.kind == "datablock" and isinstance(v[row.name], str):
                 v[row.name] = scatter.datablock(row, v[row.name])
         self.values = v
+        from ..cli import parse_frames
+        vf = v.get("velocity_frames")
+        self.velocity_frames = tuple(parse_frames(vf)) if vf else job.frames
         self.volume = bpy.context.view_layer.objects.active if v["source"] == "VOLUME" else None
         self.fps = self.scene.render.fps / self.scene.render.fps_base
         self.dims = 2 if job.role == "SLICE" else 3
@@ -108,8 +111,9 @@ class FrameRunner:
         if cur is None:
             res["error"] = why
             return self._done(res, t0)
-        # the job's neighbouring frames only (one-sided at the ends of the range)
-        a, b = self._animation.neighbours(frame, self.job.frames)
+        # the job's neighbouring frames only (one-sided at the ends of the range); a farm task's
+        # chunk differences against the whole animation's (--velocity-frames), as one run would
+        a, b = self._animation.neighbours(frame, self.velocity_frames)
         prev = None if a is None else self._sample(a)[0]
         nxt = None if b is None else self._sample(b)[0]
         pts = cur.points

@@ -42,6 +42,13 @@ def check(args, values: dict) -> None:
     if values["points"] and not values["points"].lower().endswith(".npz"):
         raise table.SettingsError(f"--points writes numpy .npz files: give a name like "
                                   f"out/glyphs_####.npz, got {values['points']!r}")
+    if values["velocity_frames"]:
+        from ..cli import parse_frames
+        asked, whole = parse_frames(values["frames"]), set(parse_frames(values["velocity_frames"]))
+        missing = [f for f in asked if f not in whole]
+        if missing:
+            raise table.SettingsError(f"--velocity-frames {values['velocity_frames']} must hold "
+                                      f"every frame of --frames; it lacks {missing[:5]}")
     if values["dask"] and getattr(args, "workers", None) is not None:
         raise table.SettingsError("--workers sizes the local pool; with --dask the cluster's "
                                   "workers run the frames (--dask local:N for N local ones)")

@@ -556,3 +556,27 @@ def test_the_farm_frames_are_the_animated_outputs_frames(scene, tmp_path):
         scene.frame_set(f)
         farm = np.load(str(tmp_path / f"g_{f:04d}.npz"))["positions"]
         assert np.array_equal(positions(out), farm), f
+
+
+def test_following_the_timeline_on_one_file_says_there_is_nothing_to_follow(scene, tmp_path):
+    """A volume imported from one file of a bake is no sequence (Blender's import of a single
+    file): Follow the timeline then warns in the status bar, naming the volume and how to load
+    its frames; a real sequence gets no such warning."""
+    from ptree_addon.blender import scatter, sources
+    path = write_sequence(tmp_path)
+    obj = sequence_object(path)
+    obj.data.is_sequence = False
+    v = scatter.checked(scatter.scene_values(scene))
+    v["animate"] = True
+    note = sources.static_note(sources.resolve(bpy.context, v), v)
+    assert note is not None and "Seq is one frame, not a sequence" in note
+    assert "File > Import > OpenVDB" in note
+    assert bpy.ops.ptree.scatter_glyphs(count=200, animate=True) == {'FINISHED'}
+    _, f = scatter.scatter(bpy.context, v)
+    assert f["static"] == note
+    obj.data.is_sequence = True
+    _, f = scatter.scatter(bpy.context, v)
+    assert f["static"] is None
+    v["animate"] = False
+    obj.data.is_sequence = False
+    assert sources.static_note(sources.resolve(bpy.context, v), v) is None

@@ -191,6 +191,7 @@ def test_frame_lists_as_flamenco_chunks_write_them(text, frames):
     (["--frames", "1-4", "--points", "o/g.npz", "--dask", "local:2", "--workers", "2"],
      "--workers sizes"),
     (["--frames", "1-4", "--points", "o/g.npz", "--workers", "-1"], "workers must be >= 0"),
+    (["--frames", "3-6", "--velocity-frames", "1-4", "--points", "o/g.npz"], "lacks [5, 6]"),
 ])
 def test_farm_options_refused_before_any_work(argv, match, capsys):
     with pytest.raises(SystemExit) as e:

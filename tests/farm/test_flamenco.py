@@ -131,9 +131,11 @@ def _run_tasks(tasks, blender, tmp_path, timeout=300):
         assert r.returncode == 0, f"{argv}\n{r.stdout[-2000:]}\n{r.stderr[-2000:]}"
 
 
-def _reference(first, out):
+def _reference(first, out, frames="1-6"):
+    """The same frames in one local run: the chunks must not change a frame's glyphs (its
+    velocity differences against the job's neighbouring frames, not the chunk's)."""
     r = subprocess.run([sys.executable, "-m", "ptree_addon.batch", "--volume", first,
-                        "--sequence", "--frames", "1-6", "--count", "200", "--points",
+                        "--sequence", "--frames", frames, "--count", "200", "--points",
                         str(out / "g_####.npz"), "--workers", "1"], cwd=ROOT,
                        env=dict(os.environ, PYTHONPATH=ROOT), capture_output=True, text=True,
                        timeout=300)
@@ -167,7 +169,7 @@ def test_compiled_commands_run_the_batch(scene_file, frames, chunk, tmp_path):
     assert sorted(p.name for p in out.glob("g_*.npz")) == [f"g_{f:04d}.npz" for f in want]
     ref = tmp_path / "ref"
     ref.mkdir()
-    _reference(first, ref)
+    _reference(first, ref, frames)
     _same_points(out, ref, want)
     # re-queued, the job redoes nothing: the manifest has every frame
     before = {p.name: p.stat().st_mtime_ns for p in out.glob("g_*.npz")}
@@ -189,5 +191,5 @@ def test_compiled_commands_in_the_real_blender(scene_file, tmp_path):
     _run_tasks(tasks, [real.TOOL, "blender"], tmp_path, timeout=600)
     ref = tmp_path / "ref"
     ref.mkdir()
-    _reference(first, ref)
+    _reference(first, ref, "1-3")
     _same_points(out, ref, [1, 2, 3])

@@ -4,7 +4,8 @@
 // chunk of frames, each task one Blender run of the batch:
 //
 //   {blender} {blenderArgs} FILE.blend --python-exit-code 1 -P {ptree_addon}/batch.py --
-//       --object Smoke --frames 1-8 --workers 1 --points .../glyphs_####.npz ...
+//       --object Smoke --frames 1-8 --velocity-frames 1-48 --workers 1 \
+//       --points .../glyphs_####.npz ...
 //
 // Install: copy this file into the `scripts` folder next to the flamenco-manager executable
 // (`python -m ptree_addon.farm.flamenco SCRIPTS_DIR` does it) and restart the Manager; define
@@ -60,9 +61,11 @@ function compileJob(job) {
             argsBefore: [],
             blendfile: settings.blendfile,
             // the batch runs the chunk in Blender's own process (--workers 1): Flamenco is the
-            // farm, one task per worker; a frame that fails makes the task fail (exit 1)
+            // farm, one task per worker; a frame that fails makes the task fail (exit 1); its
+            // velocities difference against the whole job's frames, whatever the chunking
             args: ["--python-exit-code", "1", "-P", settings.ptree_batch, "--"]
-                .concat(base, ["--frames", chunk, "--workers", "1"]),
+                .concat(base, ["--frames", chunk, "--velocity-frames", settings.frames,
+                               "--workers", "1"]),
         }));
         job.addTask(task);
     }
