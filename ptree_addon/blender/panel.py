@@ -73,6 +73,20 @@ def draw_file_source(col, p) -> None:
     col.prop(p, "add_volume")
 
 
+
+def wrapped(items, first: str = "", width: int = 42) -> list:
+    """``items`` joined by commas into lines of about ``width`` characters (the sidebar's),
+    the first line led by ``first``: a label per line, none cut short."""
+    lines, line = [], first
+    for i, item in enumerate(items):
+        piece = item + ("," if i + 1 < len(items) else "")
+        if line.strip() and len(line) + len(piece) > width and line != first:
+            lines.append(line.rstrip())
+            line = "   "
+        line += piece + " "
+    lines.append(line.rstrip())
+    return lines
+
 class _Sidebar:
     bl_space_type = 'VIEW_3D'
     bl_region_type = 'UI'
@@ -106,8 +120,9 @@ class PTREE_PT_scatter_glyphs(_Sidebar, bpy.types.Panel):
                     names = {n for n, _ in grids}
                     if p.grid not in names:
                         col.label(text=f"no grid {p.grid!r} in this file", icon='ERROR')
-                    col.label(text="Grids: " + ", ".join(
-                        f"{n} ({k.lower()})" for n, k in grids))
+                    # a line per few grids: Blender cuts a long label short, mid-word
+                    for line in wrapped([f"{n} ({k.lower()})" for n, k in grids], "Grids: "):
+                        col.label(text=line)
                 if p.orient == "VECTOR":
                     col.prop(p, "vector_grid")
             else:

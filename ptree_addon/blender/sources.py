@@ -208,7 +208,6 @@ def static_note(source: Source, v: dict) -> Optional[str]:
     """What to tell a user who asked to follow the timeline on data that has one frame."""
     if not v.get("animate") or source.frames or source.kind not in ("VOLUME", "FILE"):
         return None
-    how = ("select all its frame files in File > Import > OpenVDB, or tick Sequence in the "
-           "volume's properties") if source.kind == "VOLUME" else "choose a 4D file"
-    return (f"Follow the timeline: {source.label} is one frame, not a sequence, so its glyphs "
-            f"stay as they are ({how})")
+    how = ("File > Import > OpenVDB all its frame files, or tick Sequence in its volume "
+           "data") if source.kind == "VOLUME" else "choose a 4D file"
+    return f"Follow the timeline: {source.label} is one frame, not a sequence ({how})"

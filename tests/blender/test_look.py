@@ -140,3 +140,16 @@ def test_panel_material_recolours_the_output_at_once(scene, tmp_path):
     assert nodes.get_modifier_input(mod, "Material") == mine
     with pytest.raises(RuntimeError, match="glyph_material: no material named 'Nope'"):
         bpy.ops.ptree.scatter_glyphs(count=400, glyph_material="Nope")
+
+
+def test_the_grid_list_wraps_instead_of_being_cut():
+    """Blender cuts a long label short mid-word ("velocity (vect... (float)"): the panel lists
+    the grids over lines of about the sidebar's width, every grid whole, in order."""
+    from ptree_addon.blender.panel import wrapped
+    items = ["density (float)", "velocity (vector)", "heat (float)", "flame (float)",
+             "temperature (float)"]
+    lines = wrapped(items, "Grids: ")
+    assert lines[0].startswith("Grids: density (float)") and len(lines) > 1
+    assert all(len(line) <= 42 for line in lines)
+    assert ", ".join(items) == " ".join(line.strip() for line in lines)[len("Grids: "):]
+    assert wrapped(["density (float)"], "Grids: ") == ["Grids: density (float)"]
