@@ -120,7 +120,6 @@ class PTREE_PT_scatter_glyphs(_Sidebar, bpy.types.Panel):
                     names = {n for n, _ in grids}
                     if p.grid not in names:
                         col.label(text=f"no grid {p.grid!r} in this file", icon='ERROR')
-                    # a line per few grids: Blender cuts a long label short, mid-word
                     for line in wrapped([f"{n} ({k.lower()})" for n, k in grids], "Grids: "):
                         col.label(text=line)
                 if p.orient == "VECTOR":
