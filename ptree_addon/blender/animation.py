@@ -44,8 +44,7 @@ def baked_mesh(obj, frame: int):
 
 
 def _source_object(obj):
-    src = obj.get("ptree_source_object")
-    return src if isinstance(src, bpy.types.Object) else None
+    return output.source_object(obj)
 
 
 def frame_sample(context, obj, frame: int):

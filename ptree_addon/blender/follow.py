@@ -15,6 +15,7 @@ import bpy
 from bpy.app.handlers import persistent
 
 from ..core.errors import PTreeError
+from . import output
 
 THROTTLE = 0.1                      # seconds between redraws while a plane moves
 PLANE_PROP = "ptree_plane_object"   # on a slice output: the plane object it follows
@@ -46,8 +47,7 @@ def remember(obj, pl) -> None:
 
 
 def _volume(obj):
-    src = obj.get("ptree_source_object")
-    return src if isinstance(src, bpy.types.Object) else None
+    return output.source_object(obj)
 
 
 def following(scene=None) -> list:

@@ -273,7 +273,7 @@ def _animated_target(context):
     src = sources.source_object(context)
     outs = animation.animated_outputs(context.scene)
     for o in outs:
-        if src is not None and o.get("ptree_source_object") == src:
+        if src is not None and output.source_object(o) == src:
             return o
     # a file source (a 4D NIfTI...) has no object: the scene's one animated output, if one
     return outs[0] if len(outs) == 1 else None

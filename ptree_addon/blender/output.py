@@ -4,11 +4,14 @@ leaves the scene as it was; re-running replaces only this source's own output ob
 keeps the modifier (the user's glyph, size and material choices survive a re-scatter)."""
 import json
 import time
+from typing import Optional
 
 import bpy
 import numpy as np
 
 from . import nodes, norms
+
+SOURCE_OBJECT_PROP = "ptree_source_object"   # the source volume object's name
 
 COLLECTION = "PTree Glyphs"
 ROLES = ("SCATTER", "SLICE")
@@ -109,7 +112,10 @@ def write(context, source, role: str, scatter, configure=None,
         obj["ptree_output"] = role
         obj["ptree_source"] = source.ident
         if source.obj is not None:
-            obj["ptree_source_object"] = source.obj
+            # by name, not an ID pointer: Blender's depsgraph evaluates every ID an object's
+            # properties point to, so a pointer made a hidden volume load its grids at every
+            # frame change (18 GB on a torn frame in bpy 4.5 and 5.0)
+            obj[SOURCE_OBJECT_PROP] = source.obj.name
         if settings is not None:
             obj["ptree_settings"] = json.dumps(settings, sort_keys=True)   # plain data only
         if not existing:
@@ -141,3 +147,12 @@ def clear(ident: str) -> int:
         if mesh is not None and mesh.users == 0:
             bpy.data.meshes.remove(mesh)
     return len(objs)
+
+
+def source_object(obj) -> Optional["bpy.types.Object"]:
+    """The volume object output ``obj`` was scattered from, or None (an ID pointer in files
+    written before the name was stored is still read)."""
+    src = obj.get(SOURCE_OBJECT_PROP)
+    if isinstance(src, str):
+        src = bpy.data.objects.get(src)
+    return src if isinstance(src, bpy.types.Object) else None

@@ -15,7 +15,7 @@ import numpy as np
 from .. import frames, memory, settings as table
 from ..core.errors import PTreeError
 from ..io.grid import Grid
-from . import image_read, volume_read
+from . import image_read, output, volume_read
 
 
 class SourceError(PTreeError):
@@ -52,8 +52,8 @@ def source_object(context) -> Optional[bpy.types.Object]:
     """The volume a scatter reads: the active object, or the source of an active glyph output."""
     obj = context.active_object
     if obj is not None and obj.get("ptree_output"):
-        src = obj.get("ptree_source_object")
-        if isinstance(src, bpy.types.Object):
+        src = output.source_object(obj)
+        if src is not None:
             return src
     return obj
 

@@ -418,3 +418,20 @@ def test_no_prefetch_for_slabs(scene, tmp_path):
     bpy.ops.ptree.glyph_slice(slice_axis='Z', slice_position=0.4, count=100, slab=0.1)
     s = service.sample(bpy.context, service.scene_values(scene), "SLICE")
     assert service.neighbour_layers(s) is None
+
+
+def test_the_output_names_its_volume_without_pointing_at_it(scene, tmp_path):
+    """The output keeps its source volume by name: an ID pointer among an object's properties
+    puts that ID in Blender's depsgraph, so a volume the user hid was still loaded at every
+    frame change (a torn frame then took 18 GB in Blender's own reader). Selecting the output
+    still scatters from its volume."""
+    obj = volume_object(tmp_path, two_blobs())
+    bpy.ops.ptree.scatter_glyphs(count=100)
+    (out,) = outputs()
+    assert out not in bpy.data.user_map(subset=[obj])[obj]
+    from ptree_addon.blender import output, sources
+    assert output.source_object(out) == obj
+    bpy.context.view_layer.objects.active = out          # the glyphs selected, not the volume
+    assert sources.source_object(bpy.context) == obj
+    assert bpy.ops.ptree.scatter_glyphs(count=150) == {'FINISHED'}
+    assert outputs() == [out] and len(out.data.vertices) == 150

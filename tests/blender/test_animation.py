@@ -459,20 +459,23 @@ def test_a_bake_cancelled_after_some_frames_writes_nothing(scene, tmp_path):
 
 
 def test_corrupt_and_gridless_frames_get_no_glyphs_and_a_reason(scene, tmp_path):
-    """Frame 3's file is garbage, frame 4's has no density grid: each gets no glyphs and a
+    """Frame 3's file is torn, frame 4's has no density grid: each gets no glyphs and a
     reason naming the frame, the file and why; the bake reports both; frames 2 and 5 are
     exactly what they were."""
     from ptree_addon.blender import animation
-    sequence_object(write_sequence(tmp_path))
+    obj = sequence_object(write_sequence(tmp_path))
     assert bpy.ops.ptree.scatter_glyphs(count=200, seed=4, animate=True) == {'FINISHED'}
     out = _glyphs()
     good = {}
     for f in (2, 5):
         scene.frame_set(f)
         good[f] = positions(out).copy()
-    with open(tmp_path / "seq_0003.vdb", "r+b") as fh:       # a torn, overwritten file
-        fh.seek(64)
-        fh.write(os.urandom(256))
+    # a torn file, cut short after its header. Blender's own reader, which loads a shown
+    # volume's frame at frame_set before the add-on sees it, allocates 18 GB on this file (bpy
+    # 4.5 and 5.0; docs/reliability.md): the volume is hidden, so only the add-on reads frames
+    # (and the output names its volume rather than pointing at it, which would load it anyway)
+    obj.hide_viewport = True
+    with open(tmp_path / "seq_0003.vdb", "r+b") as fh:
         fh.truncate(400)
     vdb.write_vdb(str(tmp_path / "seq_0004.vdb"), {"heat": blob(16, 8.8)}, voxel_size=0.1)
     pipeline.CACHE.clear()

@@ -181,7 +181,9 @@ def test_a_corrupt_frame_is_reported_with_its_number_and_the_others_finish(tmp_p
     d = tmp_path / "seq"
     d.mkdir()
     first = write_sequence(d, n=16, frames=FRAMES)
-    (d / "seq_0003.vdb").write_bytes(b"\x20\x42\x44\x56" + os.urandom(300))   # damaged
+    # damaged: the magic, then the same 300 seeded bytes every run (never os.urandom: a test
+    # that passes must pass again)
+    (d / "seq_0003.vdb").write_bytes(b"\x20\x42\x44\x56" + np.random.default_rng(3).bytes(300))
     out = tmp_path / "out"
     out.mkdir()
     r = run(batch_args(first, out, "--workers", "2", render=False))
