@@ -220,25 +220,28 @@ def scatter(built: GridTree, s: SampleSettings,
     t0 = time.perf_counter()
     n = int(s.count)
     if s.relax:                      # candidates for the elimination, drawn the same way
-        n = RELAX_CANDIDATES * n
+        n = table.RELAX_CANDIDATES * n
     extra = {}
     if plane is not None and s.slab > 0:
         region = regions.slab(plane, M, tree.shape, float(s.slab))
+    # dim: what pdf_world is a density over (k: per volume, in a region or slab; k - 1 on a plane)
+    dim = tree.k
     if region is not None:
         x, pdf_world, extra = regions.sample(tree, built.importance, region, M, n, s.pattern,
                                              s.seed, int(s.order))
     elif plane is not None:
         x, pdf_world, extra = plane_slice.sample(tree, plane, M, n, s.pattern, s.seed,
                                                  int(s.order))
+        dim = tree.k - 1
     elif s.slice_axis is None:
         x, pdf = tree.sample(n, seed=s.seed, pattern=s.pattern, return_pdf=True,
                              order=int(s.order))
         pdf_world = pdf / _measure(M, range(tree.k))
     else:
         x, pdf_world = _slice(built, s, n, M)
+        dim = tree.k - 1 if s.slab <= 0.0 else tree.k
     if s.relax:
-        x, pdf_world = _relax(x, pdf_world, int(s.count), M, tree.k - 1 if region is None and (
-            plane is not None or s.slice_axis is not None) else tree.k)
+        x, pdf_world = _relax(x, pdf_world, int(s.count), M, dim)
         extra = dict(extra, relaxed=True, candidates=n)
     t1 = time.perf_counter()
     value = np.asarray(fields.sample_at(built.grid.values, x), dtype=np.float32)
@@ -305,7 +308,6 @@ def _to_world(M: np.ndarray, x: np.ndarray) -> np.ndarray:
     return p
 
 
-RELAX_CANDIDATES = table.RELAX_CANDIDATES     # candidates per kept glyph (Yuksel's 3-5)
 
 
 def _relax(x, pdf_world, n: int, M, k: int):

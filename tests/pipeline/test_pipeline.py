@@ -293,6 +293,33 @@ def test_relax_on_a_slice_spaces_glyphs_by_area():
     assert _collisions(sc.positions[:, :2], sc.pdf, n, k=2) < 0.03
 
 
+@pytest.mark.parametrize("where, dim", [({}, 3), ({"slice_axis": "Z"}, 2),
+                                        ({"slice_axis": "Z", "slab": 0.4}, 3)])
+def test_relax_judges_spacing_in_the_dimension_of_its_pdf(monkeypatch, where, dim):
+    """The elimination's radii are (N pdf)^(-1/dim): a plane's pdf is per unit area (dim 2), an
+    axis slab's per unit volume like the whole volume's (dim 3; it was once taken as 2, which
+    moves the radii by the wrong power). Relaxed slab glyphs are then rarely closer than half
+    their local spacing, where plain Sobol' points often are."""
+    v = _blob((16, 12, 10))
+    built = pipeline.build(_grid(v), pipeline.BuildSettings(orient="NONE"))
+    seen = []
+    inner = pipeline.eliminate
+
+    def eliminate(p, pdf, n, k):
+        seen.append(k)
+        return inner(p, pdf, n, k=k)
+    monkeypatch.setattr(pipeline, "eliminate", eliminate)
+    n = 1500
+    kw = dict(count=n, seed=2, slice_position=0.5, **where)
+    sc = pipeline.scatter(built, pipeline.SampleSettings(relax=True, **kw))
+    assert seen == [dim] and sc.positions.shape == (n, 3)
+    if where.get("slab"):
+        plain = pipeline.scatter(built, pipeline.SampleSettings(**kw))
+        assert np.ptp(sc.positions[:, 2]) > 0
+        assert _collisions(plain.positions, plain.pdf, n) > 0.05
+        assert _collisions(sc.positions, sc.pdf, n) < 0.01
+
+
 @pytest.mark.parametrize("other", [{"animate": True}, {"frames": "1-4"}])
 def test_relax_is_refused_for_animations(other):
     from ptree_addon import settings
