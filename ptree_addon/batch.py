@@ -52,10 +52,6 @@ def main(argv=None) -> int:
         print(f"ptree batch: error: {cli_text(e)}", file=sys.stderr)
     except failures.EXPECTED_BATCH as e:
         print(f"ptree batch: error: {failures.failure_text(e)}", file=sys.stderr)
-    finally:              # a batch run in a session (the bpy wheel) leaves no folder behind
-        dv = sys.modules.get("ptree_addon.blender.data_volume")
-        if dv is not None:
-            dv.folder_hint = None
     return EXIT_DATA
 
 
@@ -107,10 +103,8 @@ def _main(argv=None) -> int:
     from ptree_addon.core.errors import PTreeError
     if not hasattr(bpy.types.Scene, "ptree"):
         addon.register()
-    from ptree_addon.blender import data_volume, figures, scatter
+    from ptree_addon.blender import figures, scatter
     scene = bpy.context.scene
-    if values.get("add_volume") and values["out"]:     # the volume's .vdb beside the --out .blend
-        data_volume.folder_hint = os.path.dirname(os.path.abspath(values["out"]))
     role = "SLICE" if args.slice or values.get("plane_object") else "SCATTER"
     try:
         set_source(bpy, scene, args, values)

@@ -38,7 +38,6 @@ from . import output, render
 
 VOLUME_PROP = "ptree_volume_of"     # on the volume object: the source identity it shows
 GRID_NAME = "density"
-folder_hint: Optional[str] = None   # the batch: beside --out
 
 
 class VolumeError(PTreeError):
@@ -51,7 +50,6 @@ class Written:
     stored: str               # as the datablock stores it ("//..." beside a saved .blend)
     new_file: bool            # written by this scatter (removed again on a rollback)
     matrix_world: np.ndarray  # the unit scale (the glyphs' placement)
-    in_temp: bool
 
 
 def find(ident: str):
@@ -62,13 +60,19 @@ def find(ident: str):
     return None
 
 
-def folder() -> tuple:
-    """(folder, in_temp): the saved .blend's folder, the batch's --out folder, else temp."""
-    if folder_hint:
-        return os.path.abspath(folder_hint), False
+def temp_folder() -> str:
+    """Where the volumes of an unsaved .blend go (the temp folder as it is now)."""
+    return os.path.join(tempfile.gettempdir(), "ptree_volumes")
+
+
+def folder(out: str = "") -> str:
+    """Where the .vdb goes: beside the batch's --out .blend (``out``), else the saved .blend's
+    folder, else ``temp_folder()``."""
+    if out:
+        return os.path.dirname(os.path.abspath(out))
     if bpy.data.filepath:
-        return os.path.dirname(os.path.abspath(bpy.data.filepath)), False
-    return os.path.join(tempfile.gettempdir(), "ptree_volumes"), True
+        return os.path.dirname(os.path.abspath(bpy.data.filepath))
+    return temp_folder()
 
 
 def _digest(values: np.ndarray, vdb_matrix: np.ndarray) -> str:
@@ -83,21 +87,20 @@ def _safe(label: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", label).strip("._") or "volume"
 
 
-def write(source, grid, placement: np.ndarray) -> Written:
-    """The grid as a .vdb in ``folder()`` (nothing in the scene changes). ``grid.meta
+def write(source, grid, placement: np.ndarray, out: str = "") -> Written:
+    """The grid as a .vdb in ``folder(out)`` (nothing in the scene changes). ``grid.meta
     ["index_to_object"]`` (the file's own affine) is the VDB transform where the source has
     one, ``placement`` (the unit scale) the object's matrix; else the grid's index_to_world."""
     m = grid.meta.get("index_to_object")
     if m is None:
         m, placement = grid.index_to_world, np.eye(4)
-    values = np.ascontiguousarray(grid.values, dtype=np.float32)
-    where, in_temp = folder()
+    where = folder(out)
     # the cached grid keeps its digest: a re-scatter from the same tree (a new count, a live
     # slice tick) hashes nothing
     key = ("ptree_vdb_digest", id(grid.values), np.asarray(m).tobytes())
     digest = grid.meta.get(key[0])
     if digest is None or digest[0] != key[1:]:
-        digest = (key[1:], _digest(values, m))
+        digest = (key[1:], _digest(np.ascontiguousarray(grid.values, dtype=np.float32), m))
         grid.meta[key[0]] = digest
     name = f"{_safe(source.label)}.{digest[1]}.ptree.vdb"
     path = os.path.join(where, name)
@@ -114,12 +117,12 @@ def write(source, grid, placement: np.ndarray) -> Written:
             if os.path.exists(tmp):
                 os.remove(tmp)
     stored = path
-    if bpy.data.filepath and not in_temp and folder_hint is None:
+    if bpy.data.filepath and not out:         # the batch stores it relative to --out itself
         try:
             stored = bpy.path.relpath(path)
         except ValueError:        # another drive: stays absolute
             pass
-    return Written(path, stored, new_file, np.asarray(placement, dtype=np.float64), in_temp)
+    return Written(path, stored, new_file, np.asarray(placement, dtype=np.float64))
 
 
 OPTICAL_DEPTH = 4.0     # through the whole box at the peak value: the data reads, not a fog
@@ -153,12 +156,12 @@ def _material(label: str, factor: float):
     return mat
 
 
-def attach(context, source, w: Written, collection, peak: float = 0.0, extent: float = 0.0):
+def attach(context, source, w: Written, collection, looks=lambda: (0.0, 0.0)):
     """The volume object of ``source`` showing ``w`` (replacing the datablock of the existing
     one, so there is never a second); returns (object, replaced datablock or None, undo).
-    Blender must load the grid, else nothing changes. ``peak`` (the largest |value|) and
-    ``extent`` (the box's world diagonal) set the material's and the viewport's density
-    (``density_factor``)."""
+    Blender must load the grid, else nothing changes. ``looks()`` gives the largest |value| and
+    the box's world diagonal, which set the material's and the viewport's density
+    (``density_factor``); asked only for a new datablock, not when the object shows ``w``."""
     obj = find(source.ident)
     if obj is not None and obj.type == 'VOLUME' and \
             os.path.normpath(bpy.path.abspath(obj.data.filepath)) == os.path.normpath(w.path):
@@ -185,7 +188,7 @@ def attach(context, source, w: Written, collection, peak: float = 0.0, extent: f
         if not vol.grids.load() or vol.grids.get(GRID_NAME) is None:
             raise VolumeError(f"Blender could not load the written volume {w.path!r}: "
                               f"{vol.grids.error_message or 'no density grid'}")
-        factor = density_factor(peak, extent)
+        factor = density_factor(*looks())
         vol.display.density = factor
         vol.materials.append(_material(source.label, factor))
         if obj is not None:
@@ -244,11 +247,14 @@ def add(context, source, values: dict, grid, placement: np.ndarray):
     if grid.values.ndim != 3:
         raise VolumeError(f"Add volume: {source.label} is a 2D image, not a volume; turn Add "
                           "volume off")
-    w = write(source, grid, source.placement() if source.placement else np.eye(4))
-    peak = float(np.max(np.abs(grid.values))) if grid.values.size else 0.0
-    box = np.reshape(render.source_box(grid.shape, placement), (8, 3))
-    extent = float(np.linalg.norm(box.max(axis=0) - box.min(axis=0)))
-    return attach(context, source, w, output.collection(context.scene), peak, extent)
+    w = write(source, grid, source.placement() if source.placement else np.eye(4),
+              values.get("out") or "")
+
+    def looks():
+        peak = float(max(grid.values.max(initial=0), -grid.values.min(initial=0)))
+        box = np.reshape(render.source_box(grid.shape, placement), (8, 3))
+        return peak, float(np.linalg.norm(box.max(axis=0) - box.min(axis=0)))
+    return attach(context, source, w, output.collection(context.scene), looks)
 
 
 def figure(obj) -> Optional[dict]:
@@ -258,5 +264,4 @@ def figure(obj) -> Optional[dict]:
         return None
     path = bpy.path.abspath(obj.data.filepath)
     return {"object": obj.name, "path": path,
-            "temporary": path.startswith(folder()[0]) and not bpy.data.filepath
-            and folder_hint is None}
+            "temporary": os.path.dirname(os.path.normpath(path)) == temp_folder()}
