@@ -115,19 +115,28 @@ class TreeCache:
         """Drop the least recently used entries over the bounds. ``put`` does; a tree grows
         after it was put (what sampling memoises on it: the gradient field, plane trees), so
         the scatter service calls this again once it has sampled."""
-        def count(frames):
-            return sum(1 for k in self._items if self.is_frame(k) == frames)
-        while len(self._items) > 1:
-            newest = next(reversed(self._items))
-            over = [k for k in self._items if k != newest and (
-                (self.is_frame(k) and count(True) > self.frame_capacity)
-                or (not self.is_frame(k) and count(False) > self.capacity))]
-            if not over and self.nbytes > self.byte_bound:
-                over = [k for k in self._items if k != newest]
-            if not over:
+        items = self._items
+        if len(items) <= 1:
+            return
+        newest = next(reversed(items))
+        older = [k for k in items if k != newest]           # least recently used first
+        frames = [k for k in older if self.is_frame(k)]
+        others = [k for k in older if not self.is_frame(k)]
+        newest_frame = self.is_frame(newest)
+        drop = frames[:max(len(frames) + newest_frame - self.frame_capacity, 0)] + \
+            others[:max(len(others) + (not newest_frame) - self.capacity, 0)]
+        for k in drop:
+            self._drop(k)
+        total = sum(b.nbytes for b in items.values())
+        for k in [k for k in older if k in items]:
+            if total <= self.byte_bound:
                 return
-            del self._items[over[0]]          # the least recently used of those over
-            self._fresh.discard(over[0])
+            total -= items[k].nbytes
+            self._drop(k)
+
+    def _drop(self, key) -> None:
+        del self._items[key]
+        self._fresh.discard(key)
 
     def clear(self):
         self._items.clear()
