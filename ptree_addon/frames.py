@@ -46,12 +46,6 @@ def dyadic_block(lo: int, hi: int) -> tuple:
         size *= 2
 
 
-def padded_shape(grid: Grid) -> Optional[tuple]:
-    """The shape ``anchored`` pads ``grid`` to, or None where it leaves the grid as it is."""
-    box = _blocks(grid)
-    return None if box is None else tuple(size for _, size, _ in box)
-
-
 def _blocks(grid: Grid):
     lo, hi = grid.meta.get("bbox_min"), grid.meta.get("bbox_max")
     if lo is None or hi is None or np.ndim(grid.values) != 3:

@@ -43,14 +43,10 @@ def baked_mesh(obj, frame: int):
     return None
 
 
-def _source_object(obj):
-    return output.source_object(obj)
-
-
 def frame_sample(context, obj, frame: int):
     """This output's scatter at ``frame``, not written (the tree cache keeps frames)."""
     v = scatter.values_from_json(obj[scatter.VALUES_PROP])
-    return scatter.sample(context, v, obj["ptree_output"], _source_object(obj), frame)
+    return scatter.sample(context, v, obj["ptree_output"], output.source_object(obj), frame)
 
 
 def local_spacing(points, n: int, d: int = 3) -> np.ndarray:

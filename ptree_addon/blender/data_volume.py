@@ -36,7 +36,7 @@ from ..core.errors import PTreeError
 from ..io import vdb_write
 from . import output, render
 
-VOLUME_PROP = "ptree_volume_of"     # on the volume object: the source identity it shows
+VOLUME_PROP = output.VOLUME_PROP
 GRID_NAME = "density"
 
 

@@ -46,10 +46,6 @@ def remember(obj, pl) -> None:
                 del obj[key]
 
 
-def _volume(obj):
-    return output.source_object(obj)
-
-
 def following(scene=None) -> list:
     """The slice outputs that follow a plane object (in ``scene``, when given)."""
     out = []
@@ -65,7 +61,7 @@ def following(scene=None) -> list:
 def due(obj) -> bool:
     """Has the plane (or the volume) moved since this slice was drawn?"""
     stamp = obj.get(STAMP_PROP)
-    now = _stamp(obj[PLANE_PROP], _volume(obj))
+    now = _stamp(obj[PLANE_PROP], output.source_object(obj))
     return stamp is None or list(stamp) != now
 
 
@@ -73,7 +69,7 @@ def redraw(obj, scene) -> bool:
     """Redraw one following slice from the panel's settings on its own plane and volume;
     False (and the reason on the output) when it cannot be drawn there."""
     from . import scatter, sources
-    plane, volume = obj[PLANE_PROP], _volume(obj)
+    plane, volume = obj[PLANE_PROP], output.source_object(obj)
     context = SimpleNamespace(scene=scene, active_object=volume, window_manager=None,
                               view_layer=getattr(bpy.context, "view_layer", None))
     try:

@@ -11,7 +11,8 @@ import numpy as np
 
 from . import nodes, norms
 
-SOURCE_OBJECT_PROP = "ptree_source_object"   # the source volume object's name
+SOURCE_OBJECT_PROP = "ptree_source_object"   # on an output: its source volume object's name
+VOLUME_PROP = "ptree_volume_of"     # on a volume object Add volume made: the source it shows
 
 COLLECTION = "PTree Glyphs"
 ROLES = ("SCATTER", "SLICE")

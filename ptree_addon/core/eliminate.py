@@ -155,9 +155,9 @@ def _rounds(m: int, n: int, i, j, w, order) -> np.ndarray:
     weight = np.bincount(src, wt, minlength=m)
     need = m - n
     while need and src.size:
-        key = weight + 0.0
         # local maxima: heavier than every live neighbour (ties: the later index goes first)
-        beaten = (key[dst] > key[src]) | ((key[dst] == key[src]) & (order[dst] > order[src]))
+        w_src, w_dst = weight[src], weight[dst]
+        beaten = (w_dst > w_src) | ((w_dst == w_src) & (order[dst] > order[src]))
         top = np.ones(m, dtype=bool)
         top[src[beaten]] = False
         cand = np.flatnonzero(alive & top & (weight > 0))
