@@ -5,6 +5,7 @@ A value beyond its row's limit exits 2 with the limit; nothing is clamped."""
 import argparse
 import math
 import os
+import re
 import sys
 
 from . import settings as table
@@ -176,16 +177,19 @@ def cli_values(args) -> dict:
     return v
 
 
-# a refusal written for scripts (keyword arguments) as the CLI's flags say it
-_CLI_FORMS = (("negatives='ABS' or 'CLIP'", "--negatives ABS or CLIP"),)
+# a setting as a refusal names it for scripts: name='A' (or name='A' or 'B')
+_SCRIPT_FORM = re.compile(r"\b([a-z_]+)=('[^']*'(?: or '[^']*')*)")
 
 
 def cli_text(e) -> str:
-    """An error's message with the script-argument forms it names as CLI flags."""
-    text = str(e)
-    for script, flag in _CLI_FORMS:
-        text = text.replace(script, flag)
-    return text
+    """An error's message with every setting it names in the script form (``negatives='ABS'
+    or 'CLIP'``) written as the CLI's flag (``--negatives ABS or CLIP``), from the table."""
+    def flag(m):
+        row = table.BY_NAME.get(m.group(1))
+        if row is None or not row.options:
+            return m.group(0)
+        return f"{row.options[0]} {m.group(2).replace(chr(39), '')}"
+    return _SCRIPT_FORM.sub(flag, str(e))
 
 
 def parse_frames(text: str) -> list:

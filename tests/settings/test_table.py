@@ -158,3 +158,13 @@ def test_the_tables_choices_are_the_fields_modes():
     assert set(table.BY_NAME["negatives"].choices) == set(fields.NEGATIVES)
     assert table.BY_NAME["orient"].choices == fields.ORIENT
     assert table.BY_NAME["importance"].choices == fields.IMPORTANCE
+
+
+def test_refusals_name_settings_as_the_cli_spells_them():
+    """A refusal written for scripts (name='A' or 'B') reads as the batch's flags there, for
+    any setting of the table; other name=value text is left as it is."""
+    from ptree_addon.cli import cli_text
+    assert cli_text("use negatives='ABS' or 'CLIP', or shift the data") == \
+        "use --negatives ABS or CLIP, or shift the data"
+    assert cli_text("orient='VECTOR' needs a vec3 grid") == "--orient VECTOR needs a vec3 grid"
+    assert cli_text("relax='x' and foo='bar'") == "--relax x and foo='bar'"
