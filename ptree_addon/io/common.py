@@ -141,9 +141,14 @@ def compression(path: str) -> str:
             head = f.read(3)
     except OSError as e:
         raise ReadError(f"cannot open the file: {e.strerror or e}", path) from None
+    return compression_of(head)
+
+
+def compression_of(head: bytes) -> str:
+    """"gzip", "bzip2" or "" by a file's first bytes ``head``."""
     if head[:2] == GZIP_MAGIC:
         return "gzip"
-    if head == BZIP2_MAGIC:
+    if head[:3] == BZIP2_MAGIC:
         return "bzip2"
     return ""
 

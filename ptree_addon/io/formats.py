@@ -41,8 +41,8 @@ def _head(path: str, n: int = 4096) -> bytes:
             head = f.read(n)
     except OSError as e:
         raise ReadError(f"cannot open the file: {e.strerror or e}", path) from None
-    if head[:2] == b"\x1f\x8b" or head[:3] == b"BZh":   # look inside (.nii.gz, .map.gz, .bz2)
-        kind = "gzip" if head[:2] == b"\x1f\x8b" else "bzip2"
+    kind = common.compression_of(head)
+    if kind:                                   # look inside (.nii.gz, .map.gz, .bz2)
         try:
             return common.bounded_decompress(path, n, kind, "compressed")[0] or head
         except ReadError:

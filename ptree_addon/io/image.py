@@ -29,6 +29,7 @@ from typing import Callable, Optional, Sequence
 
 import numpy as np
 
+from . import tiff
 from .errors import ReadError
 from .grid import Grid, check_budget, downsample as _downsample
 
@@ -228,8 +229,7 @@ def natural_key(s: str):
 
 # magic bytes of the still-image formats Blender reads (what ``sniff_image`` names)
 _MAGICS = ((b"\x89PNG\r\n\x1a\n", "png"), (b"\xff\xd8\xff", "jpeg"), (b"BM", "bmp"),
-           (b"II*\x00", "tiff"), (b"MM\x00*", "tiff"), (b"II+\x00", "tiff"),
-           (b"MM\x00+", "tiff"), (b"v/1\x01", "exr"), (b"#?RADIANCE", "hdr"),
+           *((m, "tiff") for m in tiff.MAGICS), (b"v/1\x01", "exr"), (b"#?RADIANCE", "hdr"),
            (b"#?RGBE", "hdr"), (b"\x00\x00\x00\x0cjP  \r\n\x87\n", "jp2"),
            (b"\xffO\xffQ", "j2c"), (b"SDPX", "dpx"), (b"XPDS", "dpx"),
            (b"\x80\x2a\x5f\xd7", "cin"), (b"\x01\xda", "sgi"), (b"8BPS", "psd"))
