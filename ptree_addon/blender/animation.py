@@ -69,6 +69,16 @@ def neighbours(frame: int, frames) -> tuple:
     return (fs[i - 1] if i > 0 else None), (fs[i + 1] if i + 1 < len(fs) else None)
 
 
+def velocity_at(frame: int, around: tuple, cur, points_of, fps: float, d: int = 3) -> np.ndarray:
+    """``velocity`` of ``cur`` (frame ``frame``'s points) against the frames ``around`` it
+    (``neighbours``: None at an end of the range), each frame's points from ``points_of(f)``
+    (None where it failed), the gaps to them divided out."""
+    a, b = around
+    return velocity(None if a is None else points_of(a), cur,
+                    None if b is None else points_of(b), fps, d,
+                    gaps=(frame - a if a is not None else 1, b - frame if b is not None else 1))
+
+
 def velocity(prev, cur, nxt, fps: float, d: int = 3, gaps=(1, 1)) -> np.ndarray:
     """World velocity per glyph (units per second) by central differences of the same glyph's
     positions in the neighbouring asked frames, ``gaps`` frames before and after (one-sided at
@@ -119,15 +129,15 @@ def update_frame(context, obj, frame: int, with_velocity: bool) -> None:
         if with_velocity:
             # the neighbours inside the scene's frame range (what a render -a asks for)
             sc = context.scene
-            nb = []
-            for f in neighbours(frame, range(sc.frame_start, sc.frame_end + 1)):
+
+            def points_of(f):
                 try:
-                    nb.append(None if f is None else frame_sample(context, obj, f))
+                    return frame_sample(context, obj, f).points
                 except PTreeError:
-                    nb.append(None)
-            cur.points.meta["velocity"] = velocity(nb[0].points if nb[0] else None, cur.points,
-                                                   nb[1].points if nb[1] else None,
-                                                   _fps(context.scene), _dims(obj))
+                    return None
+            cur.points.meta["velocity"] = velocity_at(
+                frame, neighbours(frame, range(sc.frame_start, sc.frame_end + 1)), cur.points,
+                points_of, _fps(sc), _dims(obj))
         scatter.write(context, cur, store=False)
         if ERROR_PROP in obj:
             del obj[ERROR_PROP]
@@ -194,15 +204,11 @@ class Bake:
 
     def step(self) -> None:
         f = self.frames[self.i]
+        around = neighbours(f, self.frames)      # only the frames asked for: one-sided at ends
         try:
             cur = self._get(f)
             if cur is not None:
-                # only the frames asked for: one-sided at the ends of the range
-                a, b = neighbours(f, self.frames)
-                cur.meta["velocity"] = velocity(
-                    None if a is None else self._get(a), cur,
-                    None if b is None else self._get(b), self.fps, self.d,
-                    gaps=(f - a if a is not None else 1, b - f if b is not None else 1))
+                cur.meta["velocity"] = velocity_at(f, around, cur, self._get, self.fps, self.d)
                 mesh = output.build_mesh(baked_name(self.obj, f), cur)
                 mesh[FRAME_PROP] = int(f)
                 mesh[BAKED_OF] = self.obj.name
@@ -210,7 +216,7 @@ class Bake:
         except BaseException:
             self.cancel()
             raise
-        a, _ = neighbours(f, self.frames)
+        a = around[0]
         for old in [g for g in self.samples if a is not None and g < a]:  # a window of 3
             del self.samples[old]
         self.i += 1

@@ -113,13 +113,13 @@ class FrameRunner:
             return self._done(res, t0)
         # the job's neighbouring frames only (one-sided at the ends of the range); a farm task's
         # chunk differences against the whole animation's (--velocity-frames), as one run would
-        a, b = self._animation.neighbours(frame, self.velocity_frames)
-        prev = None if a is None else self._sample(a)[0]
-        nxt = None if b is None else self._sample(b)[0]
+        def points_of(f):
+            s = self._sample(f)[0]
+            return s.points if s is not None else None
+        a, b = around = self._animation.neighbours(frame, self.velocity_frames)
         pts = cur.points
-        pts.meta["velocity"] = self._animation.velocity(
-            prev.points if prev else None, pts, nxt.points if nxt else None, self.fps, self.dims,
-            gaps=(frame - a if a is not None else 1, b - frame if b is not None else 1))
+        pts.meta["velocity"] = self._animation.velocity_at(frame, around, pts, points_of,
+                                                           self.fps, self.dims)
         finals = self.job.outputs(frame)
         try:
             if "points" in finals:
