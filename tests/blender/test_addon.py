@@ -396,14 +396,16 @@ def test_a_live_slice_prepares_its_neighbouring_layers(scene, tmp_path, order, r
     before = set(tree._planes._planes)
     step = service.neighbour_layers(s)
     made = []
-    while step is not None:
+    for _ in range(2 * reach + 1):                       # one layer a call, then done
         keys = set(tree._planes._planes)
         again = step()
         made += sorted(set(tree._planes._planes) - keys)
         if again is None:
             break
+    else:
+        raise AssertionError("the idle-time step did not finish")
     want = [((2, j + d),) for d in sorted(range(-reach, reach + 1), key=abs) if d]
-    assert set(made) | (before & set(want)) == set(want)
+    assert made == [w for w in want if w not in before]       # nearest first, each once
     scene.ptree.slice_position = (j + 1.5) / na          # the next layer: its tree is there
     sl = [o for o in outputs() if o["ptree_output"] == "SLICE"][0]
     got = positions(sl).copy()

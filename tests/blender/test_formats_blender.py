@@ -227,12 +227,15 @@ os._exit(0 if mrcfile.__file__.startswith(USER) else 3)
     assert str(tmp_path / "blender-user") in r.stdout
 
 
+def _real_blender():
+    """The real-Blender test module: imported once (its import asks the tool whether Blender
+    runs, which takes seconds)."""
+    from tests.blender import test_real_blender
+    return test_real_blender
+
+
 def _real_blender_reason():
-    import importlib.util
-    spec = importlib.util.spec_from_file_location(
-        "_ptree_real_blender", os.path.join(ROOT, "tests", "blender", "test_real_blender.py"))
-    rb = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(rb)
+    rb = _real_blender()
     return rb.REASON, rb.TOOL
 
 
@@ -424,12 +427,7 @@ def test_real_blender_window_renders_the_added_volume(tmp_path, plume_map):
     reason, _ = _real_blender_reason()
     if reason:
         pytest.skip(reason)
-    import importlib.util
-    spec = importlib.util.spec_from_file_location(
-        "_ptree_real_blender_gui", os.path.join(ROOT, "tests", "blender", "test_real_blender.py"))
-    rb = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(rb)
-    res = rb.gui_run("realblender_volume_render_check.py", [plume_map], tmp_path / "vol.json",
+    res = _real_blender().gui_run("realblender_volume_render_check.py", [plume_map], tmp_path / "vol.json",
                      wait=150)
     print(res)
     assert "error" not in res, res.get("error")

@@ -21,7 +21,7 @@ import zlib
 import numpy as np
 import pytest
 
-from ptree_addon import pipeline
+from ptree_addon import convergence, pipeline
 from ptree_addon.io import common, dicom, formats, mrc, nifti, tiff, vti
 from ptree_addon.io.errors import BudgetError, ReadError
 from tests.core.stats import binomial_expected_tv
@@ -40,22 +40,6 @@ def centre_world(g, ijk):
     """World position of the centre of voxel ijk of a Grid (corner-based index space)."""
     return g.index_to_world_points(np.asarray(ijk, dtype=np.float64)[None, :] + 0.5)[0]
 
-
-
-def _overlap(n: int, bins: int) -> np.ndarray:
-    """(n, bins): the length of voxel [i, i+1) inside bin [b n / bins, (b+1) n / bins)."""
-    edges = np.arange(bins + 1) * (n / bins)
-    lo, hi = np.arange(n)[:, None], np.arange(n)[:, None] + 1.0
-    return np.clip(np.minimum(hi, edges[None, 1:]) - np.maximum(lo, edges[None, :-1]), 0, None)
-
-
-def grid_bin_masses(importance: np.ndarray, bins: int) -> np.ndarray:
-    """The importance's mass in each of bins^3 equal boxes of index space, exactly: a voxel
-    straddling a bin edge (sizes not a multiple of ``bins``) shares its mass by overlap, as the
-    uniform points a tree draws inside a voxel do (order 0)."""
-    w = [_overlap(n, bins) for n in importance.shape]
-    m = np.einsum("ijk,ia,jb,kc->abc", importance.astype(np.float64), *w)
-    return m / m.sum()
 
 
 TV_BINS = 4
@@ -101,12 +85,11 @@ def assert_tv_follows_the_data(g, built, n):
     sc = pipeline.scatter(built, pipeline.SampleSettings(count=n, seed=11, pattern="random",
                                                          order=0))
     x = _index_of(g, sc.positions)
-    shape = np.array(g.values.shape, dtype=np.float64)
-    b = np.clip(np.floor(x / shape * TV_BINS).astype(int), 0, TV_BINS - 1)
-    counts = np.bincount(np.ravel_multi_index(tuple(b.T), (TV_BINS,) * 3),
-                         minlength=TV_BINS ** 3)
-    p = grid_bin_masses(np.asarray(built.importance), TV_BINS)
-    tv = 0.5 * np.abs(counts / n - p.ravel()).sum()
+    counts = convergence.histogram(x, [[0, m] for m in g.values.shape], TV_BINS)
+    # exact bin masses (a voxel across a bin edge shares its mass; tests/pipeline/
+    # test_convergence.py checks them)
+    p = convergence.bin_masses(np.asarray(built.importance), TV_BINS)
+    tv = convergence.total_variation(counts, p)
     expected = binomial_expected_tv(n, p)
     t = np.sqrt(np.log(2 / TV_DELTA) / (2 * n))
     assert tv <= expected + t, f"TV {tv:.4f} > E[TV] {expected:.4f} + {t:.4f}"
