@@ -12,6 +12,8 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
+from tests.blender.pictures import glyph_mask, png_rgb  # noqa: E402
+
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
@@ -73,16 +75,10 @@ def test_batch_scatter_save_and_render(tmp_path, plume):
     assert r.returncode == 0, r.stderr[-3000:]
     assert "2000 glyphs" in r.stdout and out.exists() and png.exists()
     # the picture shows glyphs: many pixels differ from the flat background (the corner)
-    img = bpy.data.images.load(str(png))
-    w, h = img.size
-    px = np.empty(w * h * 4, np.float32)
-    img.pixels.foreach_get(px)
-    bpy.data.images.remove(img)
-    rgb = px.reshape(h, w, 4)[..., :3]
-    background = rgb[0, 0]
-    differs = np.abs(rgb - background).max(axis=-1) > 0.05
+    differs = glyph_mask(png_rgb(png))
     assert differs.mean() > 0.01, f"only {differs.mean():.4f} of the pixels show glyphs"
     # and they sit where the volume is: the middle third of the frame holds most of them
+    w = differs.shape[1]
     mid = differs[:, w // 3: 2 * w // 3].sum()
     assert mid > 0.5 * differs.sum()
 

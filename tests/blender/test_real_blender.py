@@ -8,6 +8,8 @@ import sys
 
 import pytest
 
+from tests.blender.pictures import glyph_mask, png_rgb
+
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 _CANDIDATES = [os.environ.get("REAL_BLENDER_TOOL", ""),
                os.path.join(ROOT, "..", "shared", "tools", "real-blender"),
@@ -266,17 +268,10 @@ def test_escape_cancels_a_build_and_leaves_nothing(work):
 
 def _glyph_centres(paths):
     """Per picture, the mean column of the pixels that differ from the background."""
-    import bpy
     import numpy as np
     centre = {}
     for key, path in paths.items():
-        img = bpy.data.images.load(str(path))
-        w, h = img.size
-        px = np.empty(w * h * 4, np.float32)
-        img.pixels.foreach_get(px)
-        bpy.data.images.remove(img)
-        rgb = px.reshape(h, w, 4)[..., :3]
-        glyph = np.abs(rgb - rgb[0, 0]).max(axis=-1) > 0.05
+        glyph = glyph_mask(png_rgb(path))
         assert glyph.mean() > 0.005, f"{path}: no glyphs in the picture"
         centre[key] = np.nonzero(glyph)[1].mean()
     return centre
@@ -374,12 +369,8 @@ def test_motion_blur_follows_the_velocity_in_real_blender(work):
     r = blender(["-b", "--factory-startup", "-P", "tests/benchmarks/motion_blur_picture.py",
                  "--", "render", z, str(seq), str(out)])
     assert r.returncode == 0 and out.exists(), r.stdout[-3000:] + r.stderr[-2000:]
-    img = bpy.data.images.load(str(out))
-    w, h = img.size
-    px = np.empty(w * h * 4, np.float32)
-    img.pixels.foreach_get(px)
-    bpy.data.images.remove(img)
-    a = px.reshape(h, w, 4)[..., :3]
+    a = png_rgb(out)
+    h, w = a.shape[:2]
     half = (w - 6) // 2
     got = {}
     for name, part in (("still", a[:, :half]), ("blur", a[:, half + 6:])):

@@ -14,6 +14,7 @@ from ptree_addon import pipeline  # noqa: E402
 from ptree_addon.blender import legend, material, nodes, render  # noqa: E402
 from ptree_addon.io import vdb  # noqa: E402
 
+from .pictures import glyph_mask, png_rgb  # noqa: E402
 from .test_batch import batch, plume  # noqa: E402,F401  (the plume fixture)
 
 SLACK = 1e-4          # float32 points, the projection's own rounding
@@ -186,13 +187,8 @@ def test_the_scatter_records_its_volumes_box(scene, tmp_path):
 
 # -------------------------------------------------------------------------- the batch picture
 def glyph_fraction(png):
-    img = bpy.data.images.load(str(png))
-    w, h = img.size
-    px = np.empty(w * h * 4, np.float32)
-    img.pixels.foreach_get(px)
-    bpy.data.images.remove(img)
-    rgb = px.reshape(h, w, 4)[..., :3]
-    return np.abs(rgb - rgb[0, 0]).max(axis=-1) > 0.05, rgb
+    rgb = png_rgb(png)
+    return glyph_mask(rgb), rgb
 
 
 def test_batch_tall_plume_front_is_not_cropped(tmp_path, plume):  # noqa: F811
