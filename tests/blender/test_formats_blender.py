@@ -262,7 +262,7 @@ def test_real_blender_installs_the_zip_and_reads_every_format(tmp_path, plume_ma
     r = subprocess.run([tool, "blender", "-b", "--factory-startup", "-P",
                         "tests/blender/realblender_formats_check.py", "--", zip_path,
                         plume_map, nii, tif, vti, str(tmp_path / "dcm")],
-                       cwd=ROOT, capture_output=True, text=True, timeout=600)
+                       cwd=_real_blender().tree(), capture_output=True, text=True, timeout=600)
     print(r.stdout[-4000:])
     assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-2000:]
     assert "FAILURES []" in r.stdout and "python 3.14" in r.stdout

@@ -15,13 +15,33 @@ _CANDIDATES = [os.environ.get("REAL_BLENDER_TOOL", ""),
                os.path.join(ROOT, "..", "shared", "tools", "real-blender"),
                "/work/shared/tools/real-blender"]
 TOOL = next((c for c in _CANDIDATES if c and os.path.exists(c)), _CANDIDATES[1])
+_TREE = []
+
+
+def tree() -> str:
+    """A copy of the add-on, the tests and the examples under /tmp, made once per test process
+    and removed at its exit: the directory every real-Blender run starts in and takes its scripts
+    from. The tool bind-mounts the current directory into its chroot once and keeps that mount;
+    a clone deleted and made again at the same path (as CI does) then shows the chroot an empty,
+    deleted directory ("Could not get the current working directory", no script found). /tmp is
+    mounted whole, so a fresh directory under it is always seen."""
+    if not _TREE:
+        import atexit
+        import tempfile
+        d = tempfile.mkdtemp(prefix="ptree-real-blender-", dir="/tmp")
+        atexit.register(shutil.rmtree, d, True)
+        skip = shutil.ignore_patterns("__pycache__", "*.pyc", ".hypothesis")
+        for sub in ("ptree_addon", "tests", "blend_examples"):
+            shutil.copytree(os.path.join(ROOT, sub), os.path.join(d, sub), ignore=skip)
+        _TREE.append(d)
+    return _TREE[0]
 
 
 def _available():
     if not os.path.exists(TOOL):
         return f"no real-blender tool at {TOOL}"
     try:
-        r = subprocess.run([TOOL, "blender", "--version"], cwd=ROOT, capture_output=True,
+        r = subprocess.run([TOOL, "blender", "--version"], cwd="/tmp", capture_output=True,
                            text=True, timeout=120)
     except (OSError, subprocess.TimeoutExpired) as e:
         return f"real-blender did not run: {e}"
@@ -156,7 +176,7 @@ def gui_run(script, args, out, flags=(), wait=90):
     (its start time), or else whose command line names it. Nothing else is touched."""
     import json
     import time
-    path = os.path.join(ROOT, "tests", "blender", script)
+    path = os.path.join(tree(), "tests", "blender", script)
     display, lock = _reserve_display()
     since = time.time()
     env = dict(os.environ, REAL_BLENDER_DISPLAY=str(display))
@@ -165,7 +185,7 @@ def gui_run(script, args, out, flags=(), wait=90):
     try:
         # no pipes: the GUI outlives this call
         subprocess.run([TOOL, "gui-start", *flags, "-P", path, "--", *map(str, args), str(out)],
-                       cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                       cwd=tree(), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                        timeout=180)
         for _ in range(wait):
             if out.exists():
@@ -174,7 +194,7 @@ def gui_run(script, args, out, flags=(), wait=90):
     finally:
         # the pids gui-start wrote (gui-stop removes the files)
         started = [(_read_pid(f), marker, _ours(f, since)) for f, marker in pid_files.items()]
-        subprocess.run([TOOL, "gui-stop"], cwd=ROOT, env=env, capture_output=True, timeout=60)
+        subprocess.run([TOOL, "gui-stop"], cwd=tree(), env=env, capture_output=True, timeout=60)
         for pid, marker, ours in started:
             if ours is not None:
                 _end(ours[0], marker, born=ours[1])
@@ -185,7 +205,7 @@ def gui_run(script, args, out, flags=(), wait=90):
 
 
 def blender(args, timeout=600):
-    return subprocess.run([TOOL, "blender"] + args, cwd=ROOT, capture_output=True, text=True,
+    return subprocess.run([TOOL, "blender"] + args, cwd=tree(), capture_output=True, text=True,
                           timeout=timeout)
 
 

@@ -120,13 +120,15 @@ import os; os._exit(0)
     return d / "shot.blend", first
 
 
-def _run_tasks(tasks, blender, tmp_path, timeout=300):
-    env = dict(os.environ, PYTHONPATH=ROOT)
+def _run_tasks(tasks, blender, tmp_path, timeout=300, root=ROOT):
+    """Run each task's command; ``root``: the tree the add-on is taken from (for the real
+    Blender that of ``test_real_blender.tree()``, which its chroot can see)."""
+    env = dict(os.environ, PYTHONPATH=root)
     for t in tasks:
         argv = _blender_like(t["commands"][0], blender,
-                             {"blenderArgs": "-b -y", "ptree_addon": os.path.join(ROOT,
+                             {"blenderArgs": "-b -y", "ptree_addon": os.path.join(root,
                                                                                   "ptree_addon")})
-        r = subprocess.run(argv, cwd=ROOT, env=env, capture_output=True, text=True,
+        r = subprocess.run(argv, cwd=root, env=env, capture_output=True, text=True,
                            timeout=timeout)
         assert r.returncode == 0, f"{argv}\n{r.stdout[-2000:]}\n{r.stderr[-2000:]}"
 
@@ -188,7 +190,7 @@ def test_compiled_commands_in_the_real_blender(scene_file, tmp_path):
     tasks = compile_job(dict(BASE, blendfile=str(blend), volume_object="Seq", frames="1-3",
                              chunk_size=2, count=200,
                              points_output=str(out / "g_####.npz")), tmp_path)
-    _run_tasks(tasks, [real.TOOL, "blender"], tmp_path, timeout=600)
+    _run_tasks(tasks, [real.TOOL, "blender"], tmp_path, timeout=600, root=real.tree())
     ref = tmp_path / "ref"
     ref.mkdir()
     _reference(first, ref, "1-3")

@@ -25,8 +25,8 @@ FRAMES = 6
 COUNT = "300"
 
 
-def env(pause=0.0):
-    e = dict(os.environ, PYTHONPATH=ROOT)
+def env(pause=0.0, root=ROOT):
+    e = dict(os.environ, PYTHONPATH=root)
     e.pop("PTREE_FARM_TEST_PAUSE", None)
     if pause:
         e["PTREE_FARM_TEST_PAUSE"] = str(pause)
@@ -41,9 +41,11 @@ def batch_args(seq, out, *more, render=True):
     return a + list(more)
 
 
-def run(args, pause=0.0, timeout=300):
-    return subprocess.run([sys.executable, "-m", "ptree_addon.batch"] + args, cwd=ROOT,
-                          env=env(pause), capture_output=True, text=True, timeout=timeout)
+def run(args, pause=0.0, timeout=300, root=ROOT):
+    """The batch as a fresh process; ``root``: the tree it runs from (for real-Blender workers
+    that of ``test_real_blender.tree()``, whose worker script the chroot can see)."""
+    return subprocess.run([sys.executable, "-m", "ptree_addon.batch"] + args, cwd=root,
+                          env=env(pause, root), capture_output=True, text=True, timeout=timeout)
 
 
 def start(args, pause=0.0):
@@ -237,7 +239,7 @@ def test_workers_as_the_real_blender(seq, reference, tmp_path):
     if real.REASON:
         pytest.skip(real.REASON)
     r = run(batch_args(seq, tmp_path, "--workers", "2", "--blender",
-                       f"{real.TOOL} blender", render=False), timeout=600)
+                       f"{real.TOOL} blender", render=False), timeout=600, root=real.tree())
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
     assert "Blender (" in r.stdout
     for f in range(1, FRAMES + 1):
@@ -259,12 +261,13 @@ def test_a_mantaflow_bake_on_real_blender_workers(tmp_path):
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
     first = str(cache / "data" / "fluid_data_0001.vdb")
     outs = {}
-    for name, opts in (("real", ["--workers", "2", "--blender", f"{real.TOOL} blender"]),
-                       ("wheel", ["--workers", "1"])):
+    for name, opts, root in (
+            ("real", ["--workers", "2", "--blender", f"{real.TOOL} blender"], real.tree()),
+            ("wheel", ["--workers", "1"], ROOT)):
         outs[name] = tmp_path / name
         outs[name].mkdir()
         r = run(["--volume", first, "--sequence", "--frames", "4-12", "--count", "2000",
-                 "--points", str(outs[name] / "g_####.npz")] + opts, timeout=900)
+                 "--points", str(outs[name] / "g_####.npz")] + opts, timeout=900, root=root)
         assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
     moving = []
     for f in range(4, 13):
