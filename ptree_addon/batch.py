@@ -285,12 +285,9 @@ def _sequence(bpy, vol, path: str) -> None:
 
 def _volume_format(path: str) -> str:
     """The format of a --volume file, from its content (io.formats.detect); says which it
-    read. A folder of image slices belongs to --stack."""
-    from ptree_addon.blender.sources import SourceError
+    read. A folder of image slices is read as --stack reads it (its --voxel-size applies)."""
     from ptree_addon.io import formats
     fmt = formats.detect(path)
-    if fmt == "stack":
-        raise SourceError(f"{path!r} is a folder of image slices: give it as --stack FOLDER")
     if fmt != "vdb":
         print(f"ptree batch: {path}: {formats.describe(formats.inspect(path, fmt))}")
     return fmt

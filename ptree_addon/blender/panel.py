@@ -69,6 +69,10 @@ def draw_file_source(col, p) -> None:
                 col.label(text="Axes: " + info["axes"])
             for note in info.get("notes", [])[:3]:
                 col.label(text=note[:200], icon='INFO')
+            if info.get("format") == formats.NAMES["stack"]:   # the stack's own settings
+                col.prop(p, "channel")
+                col.prop(p, "voxel_size")
+                col.prop(p, "top_down")
     col.prop(p, "unit_scale")
     col.prop(p, "add_volume")
 

@@ -179,9 +179,9 @@ def _file(context, v, settings_key, frame=None) -> Source:
                           "glyphs panel")
     path = os.path.normpath(bpy.path.abspath(v["file_path"]))
     fmt = formats.detect(path)
+    scale = float(v["unit_scale"])
     if fmt == "stack":
-        raise SourceError(f"{path!r} is a folder of image slices: choose the source Slice "
-                          "stack for it")
+        return _file_stack(path, v, settings_key, scale)
     scene_frame = context.scene.frame_current if frame is None else int(frame)
     index = file_frame(path, fmt, scene_frame)
     # a DICOM series is its folder: a slice added or replaced changes the folder's stamp
@@ -189,7 +189,6 @@ def _file(context, v, settings_key, frame=None) -> Source:
     key = ("FILE", path, fmt, _stamp(path), _stamp(folder) if fmt == "dicom" else None,
            index) + settings_key
     label = file_label(folder if fmt == "dicom" else path)      # a series by its folder
-    scale = float(v["unit_scale"])
 
     def read():
         budget = memory.budget_bytes(v["budget"])
@@ -202,6 +201,26 @@ def _file(context, v, settings_key, frame=None) -> Source:
         return g
     return Source("FILE", label, f"FILE:{label}", key, read, None,
                   placement=lambda: np.diag([scale, scale, scale, 1.0]), frames=index is not None)
+
+
+def _file_stack(folder: str, v, settings_key, scale: float) -> Source:
+    """A File that is a folder of image slices (a CT exported as BMPs, a microscopy series):
+    read as the Slice stack source reads it, with the stack's own settings (channel, voxel
+    size, first slice on top, in the key with the File's), and the File's unit scale and Add
+    volume on top. Images carry no voxel size: the stack's Voxel size gives it."""
+    key = ("FILE", folder, "stack", _stamp(folder)) + settings_key + \
+        table.cache_key("STACK", v)
+    label = file_label(folder)
+
+    def read():
+        g = image_read.read_stack(folder, channel=v["channel"], voxel_size=v["voxel_size"],
+                                  downsample=int(v["downsample"]), top_down=v["top_down"],
+                                  budget=memory.budget_bytes(v["budget"]))
+        g.meta["index_to_object"] = g.index_to_world.copy()
+        g.index_to_world = np.diag([scale, scale, scale, 1.0]) @ g.index_to_world
+        return g
+    return Source("FILE", label, f"FILE:{label}", key, read, None,
+                  placement=lambda: np.diag([scale, scale, scale, 1.0]))
 
 
 def static_note(source: Source, v: dict) -> Optional[str]:

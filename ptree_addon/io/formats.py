@@ -126,8 +126,8 @@ def read(path, *, fmt: Optional[str] = None, frame: Optional[int] = None, downsa
     if fmt == "vti":
         return vti.read_vti(path, downsample=downsample, budget=budget)
     if fmt == "stack":
-        raise ReadError("a folder of image slices is read through Blender (the Slice stack "
-                        "source)", path)
+        raise ReadError("a folder of image slices is read through Blender (the File and "
+                        "Slice stack sources, blender.image_read.read_stack)", path)
     raise ReadError(f"unknown format {fmt!r}", path)
 
 
@@ -144,7 +144,8 @@ def inspect(path, fmt: Optional[str] = None) -> dict:
                 "notes": ["grids: " + ", ".join(f"{n} ({k.lower()})" for n, k in grids)]}
     if fmt == "stack":
         return {"format": "image slices", "shape": None, "voxel_size": None, "units": "",
-                "frames": 1, "dtype": "", "axes": "", "notes": []}
+                "frames": 1, "dtype": "", "axes": "",
+                "notes": ["images carry no voxel size: set it (x, y, slice spacing)"]}
     module = {"mrc": mrc, "nifti": nifti, "tiff": tiff, "dicom": dicom, "vti": vti}[fmt]
     return module.inspect(path)
 

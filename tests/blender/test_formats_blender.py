@@ -149,6 +149,64 @@ def test_file_source_4d_nifti_reads_the_scene_frame(addon, tmp_path):
         assert np.all((x >= 2 * t) & (x <= 2 * t + 2)), (frame, x.min(), x.max())
 
 
+def _slice_folder(tmp_path, shape=(12, 10, 6)):
+    """A blob as a folder of 8-bit PNG slices (as a CT exported by a viewer)."""
+    sys.path.insert(0, os.path.join(ROOT, "tests", "io"))
+    from test_image import write_png
+    v = tf.blob(shape)
+    v = v / v.max()
+    folder = tmp_path / "slices"
+    folder.mkdir()
+    for z in range(shape[2]):
+        rgba = np.ones(shape[:2] + (4,))
+        rgba[..., :3] = v[:, :, z, None]
+        write_png(folder / f"slice_{z + 1:03d}.png", rgba)
+    return str(folder)
+
+
+def test_file_source_reads_a_folder_of_image_slices_as_the_slice_stack_does(addon, tmp_path):
+    """A folder of slices chosen as File (the panel says "image slices" for it) scatters as the
+    Slice stack source does, with the stack's voxel size; its unit scale places the glyphs and
+    keeps the tree; a new voxel size builds a new one. It was refused before."""
+    from ptree_addon.blender import panel
+    folder = _slice_folder(tmp_path)
+    info, error = panel.file_info(folder)
+    assert error == "" and formats.describe(info) == "image slices"
+    p = addon.scene.ptree
+    p.source = "STACK"
+    p.stack_folder = folder
+    p.voxel_size = (1.0, 1.0, 2.0)
+    assert bpy.ops.ptree.scatter_glyphs(count=600, orient="NONE") == {'FINISHED'}
+    (stack_obj,) = _outputs()
+    want = _glyph_positions(stack_obj)
+    bpy.ops.ptree.clear_glyphs()
+    p.source = "FILE"
+    p.file_path = folder
+    assert bpy.ops.ptree.scatter_glyphs(count=600, orient="NONE") == {'FINISHED'}
+    (obj,) = _outputs()
+    assert obj.get("ptree_source") == "FILE:slices"
+    world = _glyph_positions(obj)
+    np.testing.assert_allclose(world, want, rtol=1e-6, atol=1e-6)
+    assert np.ptp(world[:, 2]) > 6.0         # 6 slices 2 apart: z spans up to 12, not 6
+    p.unit_scale = 0.5
+    assert bpy.ops.ptree.scatter_glyphs(count=600, orient="NONE") == {'FINISHED'}
+    assert p.stat_cached
+    np.testing.assert_allclose(_glyph_positions(_outputs()[0]), 0.5 * want, rtol=1e-5,
+                               atol=1e-6)
+    p.voxel_size = (1.0, 1.0, 1.0)           # the stack's setting is in the File's tree key
+    assert bpy.ops.ptree.scatter_glyphs(count=600, orient="NONE") == {'FINISHED'}
+    assert not p.stat_cached
+
+
+def test_batch_volume_reads_a_folder_of_image_slices(tmp_path):
+    folder = _slice_folder(tmp_path)
+    out = tmp_path / "slices.blend"
+    r = run_py(["-m", "ptree_addon.batch", "--volume", folder, "--voxel-size", "1", "1", "2",
+                "--count", "300", "--orient", "NONE", "--out", str(out)], tmp_path)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
+    assert "image slices" in r.stdout and "300 glyphs" in r.stdout and out.exists()
+
+
 def test_batch_volume_reads_a_map_by_its_content(tmp_path, plume_map):
     out = tmp_path / "map.blend"
     r = run_py(["-m", "ptree_addon.batch", "--volume", plume_map, "--count", "700",
