@@ -62,13 +62,13 @@ def draw_file_source(col, p) -> None:
     if p.file_path:
         info, error = file_info(os.path.normpath(bpy.path.abspath(p.file_path)))
         if info is None:
-            col.label(text=error[:200], icon='ERROR')
+            lines(col, error[:300], 'ERROR')
         else:
             col.label(text=formats.describe(info), icon='FILE_VOLUME')
             if info.get("axes"):
                 col.label(text="Axes: " + info["axes"])
             for note in info.get("notes", [])[:3]:
-                col.label(text=note[:200], icon='INFO')
+                lines(col, note[:300], 'INFO')
             if info.get("format") == formats.NAMES["stack"]:   # the stack's own settings
                 col.prop(p, "channel")
                 col.prop(p, "voxel_size")
@@ -76,6 +76,14 @@ def draw_file_source(col, p) -> None:
     col.prop(p, "unit_scale")
     col.prop(p, "add_volume")
 
+
+
+def lines(col, text: str, icon: str, width: int = 40) -> None:
+    """``text`` as labels of about the sidebar's width (Blender cuts a long label mid-word),
+    the icon on the first."""
+    import textwrap
+    for i, line in enumerate(textwrap.wrap(text, width) or [""]):
+        col.label(text=line, icon=icon if i == 0 else 'BLANK1')
 
 
 def wrapped(items, first: str = "", width: int = 42) -> list:

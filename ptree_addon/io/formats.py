@@ -145,7 +145,7 @@ def inspect(path, fmt: Optional[str] = None) -> dict:
     if fmt == "stack":
         return {"format": "image slices", "shape": None, "voxel_size": None, "units": "",
                 "frames": 1, "dtype": "", "axes": "",
-                "notes": ["images carry no voxel size: set it (x, y, slice spacing)"]}
+                "notes": ["images carry no voxel size: set it below (x, y, slice spacing)"]}
     module = {"mrc": mrc, "nifti": nifti, "tiff": tiff, "dicom": dicom, "vti": vti}[fmt]
     return module.inspect(path)
 

@@ -153,3 +153,22 @@ def test_the_grid_list_wraps_instead_of_being_cut():
     assert all(len(line) <= 42 for line in lines)
     assert ", ".join(items) == " ".join(line.strip() for line in lines)[len("Grids: "):]
     assert wrapped(["density (float)"], "Grids: ") == ["Grids: density (float)"]
+
+
+def test_file_notes_and_errors_wrap_instead_of_being_cut():
+    """The File source's notes and errors (a skewed cell, "images carry no voxel size: ...")
+    are labels of the sidebar's width, every word kept, the icon on the first."""
+    from ptree_addon.blender.panel import lines
+
+    class Col:
+        def __init__(self):
+            self.labels = []
+
+        def label(self, text, icon):
+            self.labels.append((text, icon))
+    note = "images carry no voxel size: set it below (x, y, slice spacing)"
+    col = Col()
+    lines(col, note, 'INFO')
+    assert len(col.labels) > 1 and all(len(t) <= 40 for t, _ in col.labels)
+    assert " ".join(t for t, _ in col.labels) == note
+    assert [i for _, i in col.labels] == ['INFO'] + ['BLANK1'] * (len(col.labels) - 1)
