@@ -23,10 +23,18 @@ def store_figures(p, f):
     p.stat_clipped_mass = c["mass"]
 
 
+def percent(x: float) -> str:
+    """A share as a percentage that is 0% only when it is 0: 26 voxels of 33,825 read
+    "0.077%", not "0%"."""
+    if x <= 0 or x >= 0.01:
+        return f"{x:.0%}"
+    return f"{100 * x:.2g}%"
+
+
 def clipped_text(c) -> str:
     """What negatives CLIP dropped, for the status bar and the batch's output line."""
-    return (f"negatives clipped: {c['voxels']:,} voxels ({c['fraction']:.0%}), "
-            f"{c['mass']:.0%} of the |value| mass; Negatives: Absolute or Importance: "
+    return (f"negatives clipped: {c['voxels']:,} voxels ({percent(c['fraction'])}), "
+            f"{percent(c['mass'])} of the |value| mass; Negatives: Absolute or Importance: "
             "Contour level keeps them")
 
 

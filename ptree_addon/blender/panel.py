@@ -6,7 +6,7 @@ import bpy
 from .. import memory
 from ..core.errors import PTreeError
 from ..io import vdb as vdb_io
-from . import sources
+from . import figures, sources
 
 _grid_cache = {}
 
@@ -299,7 +299,8 @@ class PTREE_PT_figures(_Sidebar, bpy.types.Panel):
                 ("Expected error", "-" if p.stat_est_tv < 0 else f"{p.stat_est_tv:.3g}"))
         if p.stat_clipped_voxels > 0:
             rows += (("Negatives clipped", f"{p.stat_clipped_voxels:,} voxels "
-                      f"({p.stat_clipped_fraction:.0%}), {p.stat_clipped_mass:.0%} of mass"),)
+                      f"({figures.percent(p.stat_clipped_fraction)}), "
+                      f"{figures.percent(p.stat_clipped_mass)} of mass"),)
         for name, value in rows:
             grid.label(text=name)
             grid.label(text=value)

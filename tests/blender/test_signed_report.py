@@ -36,8 +36,17 @@ def em_map(tmp_path_factory):
 
 
 def _expected_text(c):
+    assert c["fraction"] >= 0.01 and c["mass"] >= 0.01     # whole percents (else percent())
     return (f"negatives clipped: {c['voxels']:,} voxels ({c['fraction']:.0%}), "
             f"{c['mass']:.0%} of the |value| mass")
+
+
+def test_a_small_share_is_not_rounded_to_nothing():
+    """26 clipped voxels of 33,825 (a NIfTI's rim) read 0.077%, not 0%; 0 stays 0%."""
+    from ptree_addon.blender.figures import percent
+    assert percent(26 / 33825) == "0.077%"
+    assert percent(0.0) == "0%" and percent(0.56) == "56%" and percent(0.01) == "1%"
+    assert percent(3e-9) == "3e-07%"
 
 
 def test_batch_line_reports_what_clip_dropped(tmp_path, em_map):
