@@ -323,11 +323,12 @@ def set_source(bpy, scene, args, v) -> None:
             obj = bpy.data.objects.new(name, vol)
             scene.collection.objects.link(obj)
         else:
+            from ptree_addon.blender.fluid_domain import is_domain
             obj = bpy.data.objects.get(args.object)
-            if obj is None or obj.type != 'VOLUME':
-                names = [o.name for o in bpy.data.objects if o.type == 'VOLUME']
-                raise SourceError(f"no volume object {args.object!r} in the scene "
-                                  f"(volume objects: {names or 'none'})")
+            if obj is None or (obj.type != 'VOLUME' and not is_domain(obj)):
+                names = [o.name for o in bpy.data.objects if o.type == 'VOLUME' or is_domain(o)]
+                raise SourceError(f"no volume object or smoke domain {args.object!r} in the "
+                                  f"scene (there are: {names or 'none'})")
         for o in scene.objects:
             o.select_set(False)
         bpy.context.view_layer.objects.active = obj

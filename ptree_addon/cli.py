@@ -113,7 +113,8 @@ def parser():
                      "DICOM (a file of the series, or its folder), VTK .vti; a VDB sequence as "
                      "cache/fluid_data_####.vdb (# = the frame number, padded) or one of its "
                      "files with --sequence")
-    src.add_argument("--object", metavar="NAME", help="a volume object in the opened scene")
+    src.add_argument("--object", metavar="NAME", help="a volume object or a baked smoke domain "
+                     "(its OpenVDB cache) in the opened scene")
     src.add_argument("--image", metavar="FILE", help="an image file: 2D importance")
     src.add_argument("--stack", metavar="FOLDER", help="a folder of image slices: 3D volume")
     # every other option is a row of the settings table (ptree_addon/settings.py)

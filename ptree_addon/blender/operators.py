@@ -9,7 +9,7 @@ from bpy.props import EnumProperty, FloatProperty
 
 from .. import failures, pipeline, settings as table
 from ..core.errors import PTreeError
-from . import data_volume, figures, output, props, scatter, sources
+from . import data_volume, figures, fluid_domain, output, props, scatter, sources
 
 
 class BuildJob(threading.Thread):
@@ -43,9 +43,9 @@ def _poll_source(cls, context) -> bool:
     p = scene.ptree
     if p.source == "VOLUME":
         obj = sources.source_object(context)
-        if obj is None or obj.type != 'VOLUME':
-            cls.poll_message_set("Select a volume object, or choose an image or slice stack "
-                                 "as the source")
+        if obj is None or (obj.type != 'VOLUME' and not fluid_domain.is_domain(obj)):
+            cls.poll_message_set("Select a volume object or a baked smoke domain, or choose "
+                                 "an image, slice stack or file as the source")
             return False
     elif p.source == "IMAGE" and p.image is None:
         cls.poll_message_set("Choose an image in the Scatter glyphs panel")

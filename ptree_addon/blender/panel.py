@@ -6,7 +6,7 @@ import bpy
 from .. import memory
 from ..core.errors import PTreeError
 from ..io import vdb as vdb_io
-from . import figures, sources
+from . import figures, fluid_domain, sources
 
 _grid_cache = {}
 
@@ -15,7 +15,10 @@ def grid_list(obj):
     """The grids of a volume object's file, from its header (pure Python, cached per file and
     modification time): the panel must not load grids or touch openvdb while drawing."""
     vol = obj.data
-    path = bpy.path.abspath(vol.filepath, library=vol.library)
+    return _grids_of(bpy.path.abspath(vol.filepath, library=vol.library))
+
+
+def _grids_of(path: str):
     try:
         st = os.stat(path)
     except OSError:
@@ -29,6 +32,17 @@ def grid_list(obj):
         if len(_grid_cache) > 64:
             _grid_cache.pop(next(iter(_grid_cache)))
     return _grid_cache[key]
+
+
+def _domain_grids(obj, frame: int):
+    """The grids of a smoke domain's cache file for ``frame`` (header only, cached), or None
+    where the frame is not baked (the scatter says why)."""
+    from ..io.errors import ReadError
+    try:
+        path = fluid_domain.frame_file(obj, frame)[0]
+    except ReadError:
+        return None
+    return _grids_of(path)
 
 
 _file_cache = {}
@@ -78,6 +92,28 @@ def draw_file_source(col, p) -> None:
 
 
 
+def draw_volume_source(col, p, context) -> None:
+    """The Volume source: the volume object or smoke domain read, its grids (from the file's
+    header), the grid and vector grid settings."""
+    obj = sources.source_object(context)
+    fluid = fluid_domain.is_domain(obj)
+    if obj is None or (obj.type != 'VOLUME' and not fluid):
+        col.label(text="Select a volume object or a baked smoke", icon='INFO')
+        return
+    col.label(text=obj.name + (" (smoke cache)" if fluid else ""),
+              icon='MOD_FLUIDSIM' if fluid else 'OUTLINER_OB_VOLUME')
+    col.prop(p, "grid")
+    grids = _domain_grids(obj, context.scene.frame_current) if fluid else \
+        grid_list(obj) if obj.data.packed_file is None else None
+    if grids:
+        if p.grid not in {n for n, _ in grids}:
+            col.label(text=f"no grid {p.grid!r} in this file", icon='ERROR')
+        for line in wrapped([f"{n} ({k.lower()})" for n, k in grids], "Grids: "):
+            col.label(text=line)
+    if p.orient == "VECTOR":
+        col.prop(p, "vector_grid")
+
+
 def lines(col, text: str, icon: str, width: int = 40) -> None:
     """``text`` as labels of about the sidebar's width (Blender cuts a long label mid-word),
     the icon on the first."""
@@ -123,21 +159,7 @@ class PTREE_PT_scatter_glyphs(_Sidebar, bpy.types.Panel):
         col = layout.column()
         col.prop(p, "source")
         if p.source == "VOLUME":
-            obj = sources.source_object(context)
-            if obj is not None and obj.type == 'VOLUME':
-                col.label(text=obj.name, icon='OUTLINER_OB_VOLUME')
-                col.prop(p, "grid")
-                grids = grid_list(obj) if obj.data.packed_file is None else None
-                if grids:
-                    names = {n for n, _ in grids}
-                    if p.grid not in names:
-                        col.label(text=f"no grid {p.grid!r} in this file", icon='ERROR')
-                    for line in wrapped([f"{n} ({k.lower()})" for n, k in grids], "Grids: "):
-                        col.label(text=line)
-                if p.orient == "VECTOR":
-                    col.prop(p, "vector_grid")
-            else:
-                col.label(text="Select a volume object", icon='INFO')
+            draw_volume_source(col, p, context)
         elif p.source == "IMAGE":
             col.template_ID(p, "image", open="image.open")
             col.prop(p, "channel")

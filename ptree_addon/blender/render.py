@@ -16,7 +16,7 @@ import numpy as np
 from mathutils import Matrix, Vector
 
 from ..core.errors import PTreeError
-from . import nodes, output
+from . import fluid_domain, nodes, output
 
 CAMERA = "PTree Camera"
 SUN = "PTree Sun"
@@ -295,8 +295,8 @@ def workbench(context, obj, path, resolution=(960, 720), engine="WORKBENCH", sam
     r.filepath = path
     # the source volumes are left out so the glyphs show; the data a File source added on
     # purpose (Add volume) stays, behind them
-    hidden = [o for o in scene.objects if o.type == 'VOLUME' and not o.hide_render
-              and not o.get(output.VOLUME_PROP)]
+    hidden = [o for o in scene.objects if (o.type == 'VOLUME' or fluid_domain.is_domain(o))
+              and not o.hide_render and not o.get(output.VOLUME_PROP)]
     for o in hidden:
         o.hide_render = True
     try:

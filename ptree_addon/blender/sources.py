@@ -15,7 +15,7 @@ import numpy as np
 from .. import frames, memory, settings as table
 from ..core.errors import PTreeError
 from ..io.grid import Grid
-from . import image_read, output, volume_read
+from . import fluid_domain, image_read, output, volume_read
 
 
 class SourceError(PTreeError):
@@ -77,18 +77,25 @@ def resolve(context, v: dict, volume_object=None, frame=None) -> Source:
 
 def _volume(context, v, settings_key, obj=None, frame=None) -> Source:
     obj = obj if obj is not None else source_object(context)
-    if obj is None or obj.type != 'VOLUME':
-        raise SourceError("select a volume object (or set the source to Image or Slice "
-                          "stack in the Scatter glyphs panel)")
-    vol = obj.data
+    fluid = fluid_domain.is_domain(obj)
+    if obj is None or (obj.type != 'VOLUME' and not fluid):
+        raise SourceError("select a volume object or a baked smoke domain (or set the source "
+                          "to Image, Slice stack or File in the Scatter glyphs panel)")
     frame = context.scene.frame_current if frame is None else int(frame)
-    packed = vol.packed_file.size if vol.packed_file else None
+    if fluid:        # a Mantaflow cache: a file per frame, placed by the domain's cells
+        name, packed, sequence = obj.name_full, None, True
+    else:
+        vol = obj.data
+        name, sequence = vol.name_full, bool(vol.is_sequence)
+        packed = vol.packed_file.size if vol.packed_file else None
     # the file the frame reads, by Blender's sequence rules but computed in Python: asking
     # Blender (grids.load) would hand an unchecked file to native code
     frame_path = None if packed else volume_read.volume_file(obj, frame)[0]
     vector = v["vector_grid"] if v["orient"] == "VECTOR" else None
-    key = ("VOLUME", vol.name_full, frame_path, _stamp(frame_path), packed,
-           frame if vol.is_sequence else None) + settings_key
+    # a domain's placement depends on its mesh bounds and resolution, not only its matrix
+    shape = (fluid_domain.placement_key(obj),) if fluid else ()
+    key = ("VOLUME", name, frame_path, _stamp(frame_path), packed,
+           frame if sequence else None) + shape + settings_key
     world = matrix(obj.matrix_world)
 
     def read():
@@ -100,7 +107,7 @@ def _volume(context, v, settings_key, obj=None, frame=None) -> Source:
         g.meta["index_to_object"] = np.linalg.inv(world) @ g.index_to_world
         return g
     return Source("VOLUME", obj.name, f"VOLUME:{obj.name}", key, read, obj,
-                  placement=lambda: matrix(obj.matrix_world), frames=bool(vol.is_sequence))
+                  placement=lambda: matrix(obj.matrix_world), frames=sequence)
 
 
 def _on_lattice(g: Grid, v: dict, budget: int) -> Grid:

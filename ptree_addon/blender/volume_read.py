@@ -19,6 +19,7 @@ from ..io.errors import BudgetError, ReadError
 from ..io.grid import Grid
 from ..io.vdb_header import inspect_vdb
 from ..io.vdb_read import read_vdb, transform_vectors
+from . import fluid_domain
 
 __all__ = ["read_volume_object", "volume_grid_names", "volume_file", "sequence_file",
            "scene_frame"]
@@ -72,6 +73,9 @@ def volume_file(obj, scene_frame: int):
     """``(path, file_frame, packed_bytes)`` for a volume object's data at ``scene_frame``: the
     file the frame reads (by Blender's sequence rules, computed here: asking Blender would hand an
     unchecked file to native code) or, for a packed volume, ``(None, None, data)``."""
+    if fluid_domain.is_domain(obj):
+        path, f = fluid_domain.frame_file(obj, scene_frame)
+        return path, f, None
     vol = obj.data
     packed = getattr(vol, "packed_file", None)
     if packed is not None:
@@ -111,13 +115,14 @@ def read_volume_object(obj, grid: str = "density", vector_grid: Optional[str] = 
     object space (an invariant vector grid is turned like a velocity). Modifiers on the object
     are not applied: this reads the file.
     """
-    if getattr(obj, "type", None) != "VOLUME":
-        raise ReadError(f"object {getattr(obj, 'name', obj)!r} is not a volume object "
-                        f"(type {getattr(obj, 'type', '?')})")
+    fluid = fluid_domain.is_domain(obj)
+    if getattr(obj, "type", None) != "VOLUME" and not fluid:
+        raise ReadError(f"object {getattr(obj, 'name', obj)!r} is neither a volume object nor "
+                        f"a fluid domain (type {getattr(obj, 'type', '?')})")
     now = scene_frame(frame)
     path, file_frame, data = volume_file(obj, now)
     kw = dict(grid=grid, vector_grid=vector_grid, budget=budget, downsample=downsample,
-              frame=now if obj.data.is_sequence or frame is not None else None)
+              frame=now if fluid or obj.data.is_sequence or frame is not None else None)
     if data is not None:
         where = f"volume {obj.data.name!r} (packed in the .blend)"
         fd, tmp = tempfile.mkstemp(suffix=".vdb", prefix="ptree_packed_")
@@ -141,6 +146,10 @@ def read_volume_object(obj, grid: str = "density", vector_grid: Optional[str] = 
     else:
         g = read_vdb(path, **kw)
     mw = np.array(obj.matrix_world, dtype=np.float64)
+    if fluid:            # the cache's files are not placed: the domain's cells are
+        base = g.meta.get("base_resolution")
+        mw = mw @ fluid_domain.file_to_object(obj, g.meta["vdb_transform"],
+                                              None if base is None else np.array(base))
     g.index_to_world = mw @ g.index_to_world
     if g.vectors is not None:
         vt = g.meta.get("vector_type", "invariant")
@@ -155,6 +164,12 @@ def volume_grid_names(obj) -> list:
     """``[(name, kind), ...]`` of a volume object's grids from Blender's own grid list (for the
     UI; no openvdb import), kind in FLOAT/VECTOR/OTHER. Loads the grid metadata if needed; a file
     that fails the safety check gives ``ReadError`` rather than reaching Blender's reader."""
+    if fluid_domain.is_domain(obj):
+        path = fluid_domain.grid_file_for_panel(obj, scene_frame(None))
+        if path is None:
+            return []
+        from ..io.vdb_read import list_grids
+        return list_grids(path)
     if getattr(obj, "type", None) != "VOLUME":
         return []
     grids = obj.data.grids

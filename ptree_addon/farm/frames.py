@@ -87,8 +87,8 @@ class FrameRunner:
 
     def _inputs(self, frames) -> dict:
         """{file: stamp} of the volume files the frames read (for the manifest)."""
-        if self.volume is None or self.volume.data.packed_file is not None:
-            return {}
+        if self.volume is None or getattr(self.volume.data, "packed_file", None) is not None:
+            return {}          # a packed volume has no file; a smoke domain's are its cache's
         from ..blender import volume_read
         out = {}
         for f in frames:

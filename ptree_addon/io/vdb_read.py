@@ -97,6 +97,7 @@ def read_vdb(path, grid: str = "density", vector_grid: Optional[str] = None, *,
         "format": "vdb", "bbox_min": tuple(int(x) for x in lo),
         "bbox_max": tuple(int(x) for x in hi), "downsample": factor,
         "vdb_transform": m_vdb, **float_meta, "openvdb": openvdb_version(vdb), **vmeta,
+        **_base_resolution(meta),
     }
     if vector_grid:
         out_meta["vector_name"] = vector_grid
@@ -230,6 +231,12 @@ def _int3(v):
     if isinstance(v, (tuple, list)) and len(v) == 3 and all(isinstance(x, int) for x in v):
         return np.array(v, dtype=np.int64)
     return None
+
+
+def _base_resolution(meta: dict) -> dict:
+    """Mantaflow's ``file_base_resolution`` (its domain's cells per axis), where a file has it."""
+    base = _int3(meta.get("file_base_resolution"))
+    return {} if base is None else {"base_resolution": tuple(int(x) for x in base)}
 
 
 def _meta(g) -> dict:

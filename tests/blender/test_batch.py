@@ -125,7 +125,7 @@ def test_batch_image_stipple(tmp_path):
     (["--volume", "x.vdb", "--slice", "Q=0.5"], 2, "AXIS=POSITION"),
     (["--volume", "x.vdb", "--pattern", "halton"], 2, "pattern"),
     (["--volume", "/nonexistent/x.vdb"], 1, "does not exist"),
-    (["--object", "Nope"], 1, "no volume object 'Nope'"),
+    (["--object", "Nope"], 1, "no volume object or smoke domain 'Nope'"),
 ])
 def test_batch_exit_codes(tmp_path, args, code, message):
     r = batch(args, tmp_path)

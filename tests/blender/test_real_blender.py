@@ -406,3 +406,33 @@ def test_motion_blur_follows_the_velocity_in_real_blender(work):
     (x0, r0), (x1, r1) = got["still"], got["blur"]
     assert abs(x1 - x0) < 2.0, got                   # centred on the frame
     assert r1 < 0.8 * r0, got        # streaked along x, the drift (measured: 0.62 against 0.89)
+
+
+def test_a_baked_smoke_domain_scatters_where_its_smoke_is(work):
+    """Select a real Mantaflow domain (turned, scaled 1.2 x 2 x 1.5, its mesh off its origin)
+    and scatter from its cache: at frame 1, the glyphs' mean lies on the emitter across the
+    direction the smoke rises in (measured: 0.024 and 0.027 cells off). Bound: the density's own centroid is within 0.03
+    cells of the emitter (measured on such bakes), and the mean of N = 20000 glyphs spread over
+    about two cells has a standard error of about 0.014 cells: 0.03 + 5 x 0.014 = 0.1 cells.
+    Both mistakes the placement could make are larger: a half-cell shift (0.5 cells) and the
+    longest side's cell size on every axis (0.12 to 0.25 cells here). Following the timeline,
+    frame 3 reads its own file (the smoke has risen)."""
+    import json
+    import numpy as np
+    d, z = work
+    out = d / "domain.json"
+    r = blender(["-b", "--factory-startup", "-P", "tests/blender/realblender_domain_check.py",
+                 "--", z, str(d / "domain_cache"), str(out)])
+    assert r.returncode == 0 and out.exists(), r.stdout[-4000:] + r.stderr[-2000:]
+    res = json.loads(out.read_text())
+    base, e = np.array(res["base"]), np.array(res["emitter"])
+    one, three = res["frame1"], res["frame3"]
+    assert one["count"] == three["count"] == 20000
+    err = (np.array(one["mean"]) - e) * base           # in cells
+    assert np.all(np.abs(err[:2]) < 0.1), err
+    assert np.all(np.array(one["min"]) >= 0) and np.all(np.array(one["max"]) <= 1)
+    # frame 3's file: its smoke has spread past the emitter's cells (about 1.9 cells wider
+    # along x than at frame 1 on such bakes; half a cell asked)
+    def width(f):
+        return (np.array(f["max"]) - np.array(f["min"])) * base
+    assert (width(three) - width(one))[0] > 0.5, (width(one), width(three))
