@@ -645,7 +645,7 @@ def test_volume_grid_names_refuses_a_bad_file_before_blender_reads_it(clean_scen
 def test_not_a_volume_object(clean_scene):
     import bpy
     obj = bpy.data.objects.new("Empty", None)
-    with pytest.raises(ReadError, match="not a volume object"):
+    with pytest.raises(ReadError, match="neither a volume object nor a fluid domain"):
         volume_read.read_volume_object(obj)
     assert volume_read.volume_grid_names(obj) == []
 
