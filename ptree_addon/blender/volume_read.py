@@ -81,7 +81,10 @@ def volume_file(obj, scene_frame: int):
     if packed is not None:
         return None, None, bytes(packed.data)
     if not vol.filepath:
-        raise ReadError(f"volume {vol.name!r} (object {obj.name!r}) has no file path")
+        made = " (its voxels are made by its modifiers, and Blender gives Python no voxel " \
+            "data: the add-on reads .vdb files, a baked smoke domain's cache, images and " \
+            "scientific volume files)" if len(obj.modifiers) else ""
+        raise ReadError(f"volume {vol.name!r} (object {obj.name!r}) has no file path{made}")
     if vol.filepath.startswith("//") and not (vol.library or bpy.data.filepath):
         # abspath would silently resolve against the working directory instead
         raise ReadError("the volume's path is relative to the .blend file, which is not saved "

@@ -674,3 +674,22 @@ def test_valid_files_pass_the_delayed_load_check(openvdb, tmp_path):
     assert g.meta["bbox_min"] == (0, 0, 0) and g.meta["bbox_max"] == (31, 31, 31)
     assert g.values.shape == v.shape
     np.testing.assert_array_equal(g.values, v)
+
+
+def test_a_volume_made_by_modifiers_says_why_it_cannot_be_read(clean_scene):
+    """Add > Volume > Empty with a Mesh to Volume modifier: no file; the refusal says that the
+    voxels come from modifiers and what the add-on reads instead."""
+    import bpy
+    bpy.ops.mesh.primitive_cube_add()
+    cube = bpy.context.active_object
+    vol = bpy.data.volumes.new("Made")
+    obj = bpy.data.objects.new("Made", vol)
+    bpy.context.scene.collection.objects.link(obj)
+    m = obj.modifiers.new("M2V", 'MESH_TO_VOLUME')
+    m.object = cube
+    with pytest.raises(ReadError, match="made by its modifiers.*reads .vdb files"):
+        volume_read.read_volume_object(obj)
+    obj.modifiers.remove(m)
+    with pytest.raises(ReadError, match="has no file path") as e:
+        volume_read.read_volume_object(obj)
+    assert "modifiers" not in str(e.value)
