@@ -57,10 +57,17 @@ def _checked(obj):
         raise ReadError("it is an adaptive domain, whose cache files do not record where the "
                         "adapted grid lies in each frame: turn Adaptive Domain off and bake "
                         "again", where)
-    if d.cache_directory.startswith("//") and not (obj.library or bpy.data.filepath):
-        raise ReadError("its cache folder is relative to the .blend file, which is not saved "
-                        "yet; save it or use an absolute folder", where)
     return d
+
+
+def cache_folder(obj, d) -> str:
+    """The domain's cache folder as Blender resolves it (BKE_modifier_path_relbase): relative to
+    the .blend (or the library the domain comes from), and while the .blend is unsaved to the
+    session's temporary folder, where Blender then writes it."""
+    path = d.cache_directory
+    if path.startswith("//") and not (obj.library or bpy.data.filepath):
+        return os.path.normpath(os.path.join(bpy.app.tempdir, path[2:]))
+    return os.path.normpath(bpy.path.abspath(path, library=obj.library))
 
 
 def frame_file(obj, scene_frame: int):
@@ -68,7 +75,7 @@ def frame_file(obj, scene_frame: int):
     is the scene's minus the domain's cache frame offset. ``ReadError`` when that frame is not
     baked, saying which are."""
     d = _checked(obj)
-    folder = os.path.normpath(bpy.path.abspath(d.cache_directory, library=obj.library))
+    folder = cache_folder(obj, d)
     f = int(scene_frame) - int(d.cache_frame_offset)
     path = os.path.join(folder, "data", FILE_PATTERN.format(f))
     if not os.path.isfile(path):

@@ -178,3 +178,22 @@ def test_follow_the_timeline_over_a_smoke_cache(addon, scene, tmp_path):
         c = in_cells(obj, glyph_world(out))
         cell = np.array(cells[frame - 1])
         assert len(c) == 200 and np.all((c >= cell - 1e-5) & (c <= cell + 1 + 1e-5)), frame
+
+
+def test_an_unsaved_blend_finds_a_relative_cache_where_blender_writes_it(addon, scene, tmp_path):
+    """Unsaved, Blender resolves a "//" cache folder against its session temp folder (and puts
+    a new domain's default cache there): the add-on reads it there too."""
+    import shutil
+    obj = domain(tmp_path, [(4, 20, 7)])
+    d = obj.modifiers["Fluid"].domain_settings
+    rel = f"ptree_test_cache_{os.getpid()}"
+    where = os.path.join(bpy.app.tempdir, rel)
+    d.cache_directory = "//" + rel          # frees (deletes) the cache: written again below
+    try:
+        shutil.copytree(tmp_path / "cache", where)
+        assert not bpy.data.filepath
+        assert fluid_domain.frame_file(obj, 1)[0] == os.path.join(where, "data",
+                                                                  "fluid_data_0001.vdb")
+        assert bpy.ops.ptree.scatter_glyphs(count=100, orient="NONE") == {'FINISHED'}
+    finally:
+        shutil.rmtree(where, ignore_errors=True)
