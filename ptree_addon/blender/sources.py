@@ -146,13 +146,19 @@ def _stack(v, settings_key) -> Source:
     key = ("STACK", os.path.normpath(folder), _stamp(folder)) + settings_key
     label = os.path.basename(os.path.normpath(folder)) or "stack"
 
+    # identity by folder name, so a .blend that stores the folder relative to itself
+    # still replaces its own output after a move
+    return Source("STACK", label, f"STACK:{label}", key, _stack_reader(folder, v), None)
+
+
+def _stack_reader(folder: str, v):
+    """Reading a folder of image slices with the stack's settings (the Slice stack and File
+    sources)."""
     def read():
         return image_read.read_stack(folder, channel=v["channel"], voxel_size=v["voxel_size"],
                                      downsample=int(v["downsample"]), top_down=v["top_down"],
                                      budget=memory.budget_bytes(v["budget"]))
-    # identity by folder name, so a .blend that stores the folder relative to itself
-    # still replaces its own output after a move
-    return Source("STACK", label, f"STACK:{label}", key, read, None)
+    return read
 
 
 def file_label(path: str) -> str:
@@ -201,13 +207,8 @@ def _file(context, v, settings_key, frame=None) -> Source:
         budget = memory.budget_bytes(v["budget"])
         g = formats.read(path, fmt=fmt, frame=index, downsample=int(v["downsample"]),
                          budget=budget)
-        g = _on_lattice(g, v, budget)
-        # the file's own placement; the unit scale is applied on top (placement below)
-        g.meta["index_to_object"] = g.index_to_world.copy()
-        g.index_to_world = np.diag([scale, scale, scale, 1.0]) @ g.index_to_world
-        return g
-    return Source("FILE", label, f"FILE:{label}", key, read, None,
-                  placement=lambda: np.diag([scale, scale, scale, 1.0]), frames=index is not None)
+        return _on_lattice(g, v, budget)
+    return _file_source(label, key, read, scale, frames=index is not None)
 
 
 def _file_stack(folder: str, v, settings_key, scale: float) -> Source:
@@ -217,17 +218,19 @@ def _file_stack(folder: str, v, settings_key, scale: float) -> Source:
     volume on top. Images carry no voxel size: the stack's Voxel size gives it."""
     key = ("FILE", folder, "stack", _stamp(folder)) + settings_key + \
         table.cache_key("STACK", v)
-    label = file_label(folder)
+    return _file_source(file_label(folder), key, _stack_reader(folder, v), scale)
 
-    def read():
-        g = image_read.read_stack(folder, channel=v["channel"], voxel_size=v["voxel_size"],
-                                  downsample=int(v["downsample"]), top_down=v["top_down"],
-                                  budget=memory.budget_bytes(v["budget"]))
+
+def _file_source(label: str, key: tuple, read, scale: float, frames: bool = False) -> Source:
+    """A File source: the grid placed by the file's own affine (kept as ``index_to_object``),
+    the unit scale on top of it as the placement, so a new scale reuses the tree."""
+    def placed():
+        g = read()
         g.meta["index_to_object"] = g.index_to_world.copy()
         g.index_to_world = np.diag([scale, scale, scale, 1.0]) @ g.index_to_world
         return g
-    return Source("FILE", label, f"FILE:{label}", key, read, None,
-                  placement=lambda: np.diag([scale, scale, scale, 1.0]))
+    return Source("FILE", label, f"FILE:{label}", key, placed, None,
+                  placement=lambda: np.diag([scale, scale, scale, 1.0]), frames=frames)
 
 
 def static_note(source: Source, v: dict) -> Optional[str]:
