@@ -323,10 +323,10 @@ def set_source(bpy, scene, args, v) -> None:
             obj = bpy.data.objects.new(name, vol)
             scene.collection.objects.link(obj)
         else:
-            from ptree_addon.blender.fluid_domain import is_domain
+            from ptree_addon.blender.fluid_domain import is_volume_source
             obj = bpy.data.objects.get(args.object)
-            if obj is None or (obj.type != 'VOLUME' and not is_domain(obj)):
-                names = [o.name for o in bpy.data.objects if o.type == 'VOLUME' or is_domain(o)]
+            if not is_volume_source(obj):
+                names = [o.name for o in bpy.data.objects if is_volume_source(o)]
                 raise SourceError(f"no volume object or smoke domain {args.object!r} in the "
                                   f"scene (there are: {names or 'none'})")
         for o in scene.objects:

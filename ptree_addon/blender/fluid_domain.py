@@ -45,6 +45,11 @@ def is_domain(obj) -> bool:
     return settings(obj) is not None
 
 
+def is_volume_source(obj) -> bool:
+    """Whether the Volume source reads ``obj``: a volume object or a smoke domain."""
+    return getattr(obj, "type", None) == 'VOLUME' or is_domain(obj)
+
+
 def _checked(obj):
     d = settings(obj)
     if d is None:
@@ -126,11 +131,3 @@ def placement_key(obj) -> tuple:
     scale and the resolution (a tree read before a change of them must not be reused)."""
     lo, size = _mesh_bounds(obj)
     return (tuple(lo), tuple(size), tuple(obj.scale), int(settings(obj).resolution_max))
-
-
-def grid_file_for_panel(obj, scene_frame: int) -> Optional[str]:
-    """The frame's cache file for listing grids in the panel, or None (not baked, not VDB)."""
-    try:
-        return frame_file(obj, scene_frame)[0]
-    except ReadError:
-        return None

@@ -43,7 +43,7 @@ def _poll_source(cls, context) -> bool:
     p = scene.ptree
     if p.source == "VOLUME":
         obj = sources.source_object(context)
-        if obj is None or (obj.type != 'VOLUME' and not fluid_domain.is_domain(obj)):
+        if not fluid_domain.is_volume_source(obj):
             cls.poll_message_set("Select a volume object or a baked smoke domain, or choose "
                                  "an image, slice stack or file as the source")
             return False

@@ -96,10 +96,10 @@ def draw_volume_source(col, p, context) -> None:
     """The Volume source: the volume object or smoke domain read, its grids (from the file's
     header), the grid and vector grid settings."""
     obj = sources.source_object(context)
-    fluid = fluid_domain.is_domain(obj)
-    if obj is None or (obj.type != 'VOLUME' and not fluid):
+    if not fluid_domain.is_volume_source(obj):
         col.label(text="Select a volume object or a baked smoke", icon='INFO')
         return
+    fluid = fluid_domain.is_domain(obj)
     col.label(text=obj.name + (" (smoke cache)" if fluid else ""),
               icon='MOD_FLUIDSIM' if fluid else 'OUTLINER_OB_VOLUME')
     col.prop(p, "grid")

@@ -295,7 +295,7 @@ def workbench(context, obj, path, resolution=(960, 720), engine="WORKBENCH", sam
     r.filepath = path
     # the source volumes are left out so the glyphs show; the data a File source added on
     # purpose (Add volume) stays, behind them
-    hidden = [o for o in scene.objects if (o.type == 'VOLUME' or fluid_domain.is_domain(o))
+    hidden = [o for o in scene.objects if fluid_domain.is_volume_source(o)
               and not o.hide_render and not o.get(output.VOLUME_PROP)]
     for o in hidden:
         o.hide_render = True

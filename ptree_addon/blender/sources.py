@@ -77,11 +77,11 @@ def resolve(context, v: dict, volume_object=None, frame=None) -> Source:
 
 def _volume(context, v, settings_key, obj=None, frame=None) -> Source:
     obj = obj if obj is not None else source_object(context)
-    fluid = fluid_domain.is_domain(obj)
-    if obj is None or (obj.type != 'VOLUME' and not fluid):
+    if not fluid_domain.is_volume_source(obj):
         raise SourceError("select a volume object or a baked smoke domain (or set the source "
                           "to Image, Slice stack or File in the Scatter glyphs panel)")
     frame = context.scene.frame_current if frame is None else int(frame)
+    fluid = fluid_domain.is_domain(obj)
     if fluid:        # a Mantaflow cache: a file per frame, placed by the domain's cells
         name, packed, sequence = obj.name_full, None, True
     else:

@@ -119,7 +119,7 @@ def read_volume_object(obj, grid: str = "density", vector_grid: Optional[str] = 
     are not applied: this reads the file.
     """
     fluid = fluid_domain.is_domain(obj)
-    if getattr(obj, "type", None) != "VOLUME" and not fluid:
+    if not fluid_domain.is_volume_source(obj):
         raise ReadError(f"object {getattr(obj, 'name', obj)!r} is neither a volume object nor "
                         f"a fluid domain (type {getattr(obj, 'type', '?')})")
     now = scene_frame(frame)
@@ -167,12 +167,6 @@ def volume_grid_names(obj) -> list:
     """``[(name, kind), ...]`` of a volume object's grids from Blender's own grid list (for the
     UI; no openvdb import), kind in FLOAT/VECTOR/OTHER. Loads the grid metadata if needed; a file
     that fails the safety check gives ``ReadError`` rather than reaching Blender's reader."""
-    if fluid_domain.is_domain(obj):
-        path = fluid_domain.grid_file_for_panel(obj, scene_frame(None))
-        if path is None:
-            return []
-        from ..io.vdb_read import list_grids
-        return list_grids(path)
     if getattr(obj, "type", None) != "VOLUME":
         return []
     grids = obj.data.grids

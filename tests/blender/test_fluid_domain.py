@@ -10,23 +10,15 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from ptree_addon import pipeline  # noqa: E402
 from ptree_addon.blender import fluid_domain  # noqa: E402
 from ptree_addon.io import vdb  # noqa: E402
-from tests.blender.test_addon import addon, outputs, positions  # noqa: E402,F401
+from tests.blender.test_addon import addon, outputs, positions, scene  # noqa: E402,F401
 
 RES = 32
 SIZE = np.array([2.0, 2.0, 2.0])           # the cube mesh, object space
 SCALE = np.array([1.0, 1.25, 1.5])
 BASE = np.array([21, 27, 32])              # Blender's cells: 32 along the longest (z: 3.0)
 DX = 3.0 / RES
-
-
-@pytest.fixture
-def scene():
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    pipeline.CACHE.clear()
-    yield bpy.context.scene
 
 
 def cell_blob(cell):
