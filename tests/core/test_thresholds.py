@@ -462,8 +462,12 @@ def _ulps(v, steps):
     return v
 
 
-def _mass_with_layer(grid, axis):
-    return np.flatnonzero(np.moveaxis(grid, axis, 0).reshape(grid.shape[axis], -1).any(1))
+def _picked_layer(grid, axis_pick, layer_pick):
+    """(axis, layer): the axis ``axis_pick`` names and, of that axis's layers holding mass, the
+    one ``layer_pick`` names (hypothesis draws both as plain integers)."""
+    axis = axis_pick % grid.ndim
+    layers = np.flatnonzero(np.moveaxis(grid, axis, 0).reshape(grid.shape[axis], -1).any(1))
+    return axis, int(layers[layer_pick % layers.size])
 
 
 @settings(max_examples=120, deadline=None)
@@ -489,9 +493,7 @@ def test_smoothed_slice_thresholds(grid, seed, order, axis_pick, layer_pick, fra
 def _smoothed_slice(grid, seed, order, axis_pick, layer_pick, frac, lay):
     tree = ProbabilityTree.from_grid(grid)
     k = grid.ndim
-    axis = axis_pick % k
-    layers = _mass_with_layer(grid, axis)
-    layer = int(layers[layer_pick % layers.size])
+    axis, layer = _picked_layer(grid, axis_pick, layer_pick)
     fixed = np.full(k, np.nan)
     fixed[axis] = (layer + frac) / grid.shape[axis]
     a0 = [a for a in range(k) if a != axis][0]            # the first free axis
@@ -567,12 +569,10 @@ def test_slab_thresholds(grid, seed, order, axis_pick, layer_pick, span, lay):
 def _slab(grid, seed, order, axis_pick, layer_pick, span, lay):
     tree = ProbabilityTree.from_grid(grid)
     k = grid.ndim
-    axis = axis_pick % k
-    n = grid.shape[axis]
     if k < 2:
         return
-    layers = _mass_with_layer(grid, axis)
-    j0 = int(layers[layer_pick % layers.size])
+    axis, j0 = _picked_layer(grid, axis_pick, layer_pick)
+    n = grid.shape[axis]
     lo, hi = j0 / n, min(n, j0 + span) / n
     free = [a for a in range(k) if a != axis]
     w = 1.0 / n
