@@ -86,7 +86,7 @@ def write_png(path, grey):
 
 def batch(argv):
     import bpy
-    from ptree_addon import batch as b
+    from ptree_addon.app import batch as b
     bpy.ops.wm.read_factory_settings(use_empty=True)
     code = b.main(argv)
     if code != 0:

@@ -1,12 +1,13 @@
-"""The Blender layer: settings, operators, the Scatter glyphs panel, and the scene output
-(points mesh + shared glyph node group). Only this package and ``batch`` import bpy at the top."""
-from . import animation, legend, operators, panel, props
-from . import follow              # slices that follow their plane objects
+"""The Blender layer: reading Blender data (``read/``), the datablocks the add-on writes
+(``draw/``), the scatter service, pictures and legends (``service/``), animation and slices that
+follow their planes (``time/``), and the panel, operators and properties (``ui/``). Only this
+package and the application layer (``app/``) import bpy."""
+from .time import animation
+from .time import follow              # slices that follow their plane objects
+from .ui import legend_operator, operators, panel, points_import, props
 
-_modules = (props, operators, legend, panel, animation)
-_modules += (follow,)
-from . import points_import       # a farm's --points files loaded as glyph objects
-_modules += (points_import,)
+# registered in this order (props first: the operators and the panel read them)
+_modules = (props, operators, legend_operator, panel, animation, follow, points_import)
 
 
 def register():
@@ -15,7 +16,7 @@ def register():
 
 
 def unregister():
-    from .. import pipeline
+    from ..sampling import pipeline
     pipeline.CACHE.clear()
     for m in reversed(_modules):
         m.unregister()

@@ -41,7 +41,3 @@ __all__ = ["FieldError", "IMPORTANCE", "NEGATIVES", "ORIENT", "importance", "con
            "clipped_negatives",
            "zucker_hummel_gradient", "orientation", "sample_at", "trilinear_at", "gradient_at",
            "whole_gradient_pays"]
-
-# Elements per slab scratch buffer: 2 MB float32, stays in cache. checks.slab_rows reads it
-# from here at every call, so a test can shrink it to reach every halo case.
-_SLAB = 1 << 19

@@ -9,6 +9,10 @@ import numpy as np
 
 from ..core.errors import PTreeError
 
+# Elements per slab scratch buffer: 2 MB float32, stays in cache. slab_rows reads it at every
+# call, so a test can shrink it (fields.checks.SLAB) to reach every halo case.
+SLAB = 1 << 19
+
 
 class FieldError(PTreeError):
     """A grid, vector field or option that cannot be turned into an importance or orientation."""
@@ -111,12 +115,11 @@ def clamp_range(clamp):
 
 
 def slab_rows(n0: int, per_row: int):
-    """Row ranges [s, e) on axis 0 whose scratch fits in about ``fields._SLAB`` elements.
+    """Row ranges [s, e) on axis 0 whose scratch fits in about ``SLAB`` elements.
 
     The budget is read from the package at every call, not copied at import, so a test that
-    shrinks ``fields._SLAB`` reaches every slab loop.
+    shrinks ``SLAB`` reaches every slab loop.
     """
-    from . import _SLAB                              # the package's tunable, see __init__.py
-    m = max(1, min(n0, _SLAB // max(per_row, 1)))
+    m = max(1, min(n0, SLAB // max(per_row, 1)))
     for s in range(0, n0, m):
         yield s, min(s + m, n0)

@@ -1,13 +1,12 @@
 """The one thing every reader returns: a dense numpy grid and where it sits in the world."""
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
 
-from ..memory import FIX, size_text
+from .memory import FIX, default_budget, size_text
 from .errors import BudgetError
 
 
@@ -44,19 +43,6 @@ class Grid:
         p[:, :x.shape[1]] = x
         p[:, 3] = 1.0
         return (p @ self.index_to_world.T)[:, :3]
-
-
-def machine_memory() -> int:
-    """Physical memory in bytes (a fallback of 8 GiB where the OS does not say)."""
-    try:
-        return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
-    except (ValueError, OSError, AttributeError):
-        return 8 << 30
-
-
-def default_budget() -> int:
-    """A quarter of the machine's memory: the tree build peaks at a few times the grid."""
-    return machine_memory() // 4
 
 
 def check_budget(shape, itemsize: int = 4, budget: Optional[int] = None, path: str = "",

@@ -1,6 +1,6 @@
 """Images and image stacks, the parts that need no Blender: file checks before Blender's loader
 sees a file, one channel's values from a pixel array, where an image lies in space, and slices
-assembled into a volume. ``ptree_addon.blender.image_read`` reads the datablocks (``Image.pixels``,
+assembled into a volume. ``ptree_addon.blender.read.image_read`` reads the datablocks (``Image.pixels``,
 ``bpy.data.images.load``, packed files) and calls these.
 
 What ``Image.pixels`` holds (checked on the bpy 4.5 and 5.0 wheels):

@@ -10,7 +10,7 @@ VDB modules, so ``from ptree_addon.io import vdb; vdb.read_vdb(...)`` reads a fi
   ``write_grid`` (a ``Grid`` on its own lattice).
 
 Blender volume objects (their files, sequences, packed data and grid lists) are read by
-``ptree_addon.blender.volume_read``, which needs bpy; nothing here does.
+``ptree_addon.blender.read.volume_read``, which needs bpy; nothing here does.
 """
 from __future__ import annotations
 

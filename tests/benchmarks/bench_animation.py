@@ -19,7 +19,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", ".."))
 
 import bpy  # noqa: E402
 
-from ptree_addon import pipeline  # noqa: E402
+from ptree_addon.sampling import pipeline  # noqa: E402
 from ptree_addon.io import vdb  # noqa: E402
 
 
@@ -96,7 +96,7 @@ def main():
     print(f"bake: {args.frames} frames of {args.bake_n}^3 at {args.count} glyphs in {t_bake:.1f} s"
           f" ({1000 * t_bake / args.frames:.0f} ms per frame); .blend {size / 2**20:.0f} MiB "
           f"({size / args.frames / args.count:.1f} bytes per glyph per frame)")
-    from ptree_addon.blender import animation
+    from ptree_addon.blender.time import animation
     obj = animation.animated_outputs(sc)[0]
     ctx = bpy.context
     swap = [timed(lambda: animation.update_frame(ctx, obj, f, False))

@@ -93,7 +93,7 @@ class Step:
 
 
 def dense(n, tmp, count):
-    from ptree_addon import pipeline
+    from ptree_addon.sampling import pipeline
     from ptree_addon.io import vdb
     print(f"\n1. dense {n}^3 float grid, two blobs with empty space")
     with Step(f"make the {n}^3 array (numpy)"):
@@ -185,7 +185,7 @@ def main():
     a = ap.parse_args()
     import bpy
     from ptree_addon.io import vdb
-    from ptree_addon.io.grid import default_budget
+    from ptree_addon.io.memory import default_budget
     ov = vdb.import_openvdb()
     print(f"bpy {bpy.app.version_string}, {vdb.openvdb_version(ov)}, numpy {np.__version__}, "
           f"Python {sys.version.split()[0]}, {os.cpu_count()} cores, default budget "

@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 
-from ptree_addon import plane_slice, regions
+from ptree_addon.sampling import plane_slice, regions
 from ptree_addon.core import ProbabilityTree
 from tests.benchmarks.volumes import blobs
 

@@ -17,7 +17,7 @@ points are read back and mapped to index space with the grid's transform. ``flat
 over all voxels (np.searchsorted on the cumulative sum) with uniform jitter inside the voxel.
 
 Metrics. Distribution error: TV distance between the sample histogram and the exact target mass
-on bins^k equal bins (8 and 32 per axis; ptree_addon.convergence). Integration error: RMS over
+on bins^k equal bins (8 and 32 per axis; ptree_addon.sampling.convergence). Integration error: RMS over
 seeds of the relative error of the MC estimate of the integral of f*g, g = 1 + 0.5 sin(2 pi x)
 cos(2 pi y) z on the unit box: mean(f g / pdf) with the returned pdf, and for the native node
 (1/E[N]) sum g(x_i) * integral(f). Collisions: fraction of glyphs whose nearest neighbour is closer
@@ -25,7 +25,7 @@ than half the expected local spacing (pdf(x) N)^(-1/k). Times are medians over t
 call; ratios to the native node are taken seed by seed (same loop iteration), then the median.
 Also: the native node's count statistics, a 256^3 timing (tree sample alone and the add-on's
 Scatter operator, tree cached), slices (exact unify against the paper's one-pass unify), a tree
-tolerance sweep, and the power-law fits recorded in ptree_addon/convergence.py.
+tolerance sweep, and the power-law fits recorded in ptree_addon/sampling/convergence.py.
 """
 import argparse
 import gc
@@ -44,9 +44,9 @@ sys.path.insert(0, ROOT)
 import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ptree_addon import convergence  # noqa: E402
+from ptree_addon.sampling import convergence  # noqa: E402
 from ptree_addon.core import ProbabilityTree  # noqa: E402
-from ptree_addon.blender import image_read  # noqa: E402
+from ptree_addon.blender.read import image_read  # noqa: E402
 from ptree_addon.io import vdb  # noqa: E402
 from tests.benchmarks.native import native_group  # noqa: E402
 from tests.benchmarks.volumes import blobs, stiff  # noqa: E402
@@ -374,7 +374,7 @@ def study_timing(cfg, tmp, raw):
     addon = rec["addon"] = {}
     for orient in ("GRADIENT", "NONE"):
         p.orient = orient
-        from ptree_addon import pipeline
+        from ptree_addon.sampling import pipeline
         pipeline.CACHE.clear()
         addon[(orient, "cold 1000")] = timed(bpy.ops.ptree.scatter_glyphs, count=1000)[1]
         for n_pts in cfg["timing_N"]:
@@ -880,7 +880,7 @@ def report(raw, table, fits, g, files):
               f"{r['tv32']:.3g} |")
     # fits
     a("")
-    a("## Convergence laws (ptree_addon/convergence.py)")
+    a("## Convergence laws (ptree_addon/sampling/convergence.py)")
     a("")
     a("Fit of E TV ~= C n^-alpha sum_i (p_i (1 - p_i))^(1 - alpha) to the tree's mean TV over the "
       "volumes of each dimension, 8 and 32 bins per axis, where n >= 4 x the occupied bins. "

@@ -28,8 +28,8 @@ sys.path.insert(0, ROOT)
 import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ptree_addon import pipeline  # noqa: E402
-from ptree_addon.blender import scatter as service  # noqa: E402
+from ptree_addon.sampling import pipeline  # noqa: E402
+from ptree_addon.blender.service import scatter as service  # noqa: E402
 from ptree_addon.io import vdb  # noqa: E402
 from tests.benchmarks.volumes import blobs  # noqa: E402
 

@@ -33,7 +33,7 @@ name = dom.name
 bpy.ops.wm.save_as_mainfile(filepath=blend)
 bpy.ops.wm.open_mainfile(filepath=blend)
 
-from ptree_addon import batch  # noqa: E402
+from ptree_addon.app import batch  # noqa: E402
 code = batch.main(["--object", name, "--count", "8000", "--orient", "VECTOR", "--engine",
                    "CYCLES", "--render", os.path.abspath(OUT)])
 sys.stdout.flush()

@@ -21,7 +21,7 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", ".."))
 sys.path.insert(0, os.path.dirname(__file__))
 
-from ptree_addon import convergence  # noqa: E402
+from ptree_addon.sampling import convergence  # noqa: E402
 from ptree_addon.core import ProbabilityTree, patterns  # noqa: E402
 from ptree_addon.core.patterns import resolve_seed, sobol_direction_numbers  # noqa: E402
 from ptree_addon.core.patterns import _stream_key  # noqa: E402  (the pattern's own seed streams)

@@ -76,7 +76,7 @@ def slice_():
 
 def _size(obj):
     # the installed extension's own nodes module (bl_ext.user_default.ptree_addon...)
-    nodes = next(m for n, m in sys.modules.items() if n.endswith("ptree_addon.blender.nodes"))
+    nodes = next(m for n, m in sys.modules.items() if n.endswith("ptree_addon.blender.draw.nodes"))
     mod = next(m for m in obj.modifiers if m.type == 'NODES')
     return nodes.modifier_inputs(mod)["Size"]
 

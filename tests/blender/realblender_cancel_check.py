@@ -83,7 +83,7 @@ def after_finish():
     if "big Glyphs" not in names() and STATE["waits"] < 120:
         return 0.5
     STATE["after_finish"] = names()
-    from ptree_addon import pipeline
+    from ptree_addon.sampling import pipeline
     import threading
     STATE["cache"] = len(pipeline.CACHE)
     STATE["threads"] = [t.name for t in threading.enumerate()]

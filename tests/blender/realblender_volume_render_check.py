@@ -26,7 +26,7 @@ def run():
     # the bundled pure-Python wheels, imported from the .whl files themselves (zipimport)
     sys.path[:0] = sorted(glob.glob(os.path.join(ROOT, "ptree_addon", "wheels", "*.whl")))
     import ptree_addon
-    from ptree_addon.blender import render
+    from ptree_addon.blender.service import render
     bpy.ops.wm.read_factory_settings(use_empty=True)
     ptree_addon.register()
     p = bpy.context.scene.ptree

@@ -10,7 +10,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from ptree_addon import pipeline  # noqa: E402
+from ptree_addon.sampling import pipeline  # noqa: E402
 from ptree_addon.io import vdb  # noqa: E402
 from tests.core.stats import binomial_expected_tv  # noqa: E402
 
@@ -147,7 +147,7 @@ def test_rerun_replaces_only_its_own_output_and_reuses_the_tree(scene, tmp_path)
 
 
 def test_modifier_tweaks_survive_a_rescatter(scene, tmp_path):
-    from ptree_addon.blender import nodes
+    from ptree_addon.blender.draw import nodes
     volume_object(tmp_path, two_blobs())
     bpy.ops.ptree.scatter_glyphs(count=100, glyph_size=0.2)
     obj = outputs()[0]
@@ -271,7 +271,7 @@ def test_wrong_grid_name_lists_the_grids(scene, tmp_path):
 
 
 def test_failure_while_writing_leaves_the_scene_as_it_was(scene, tmp_path, monkeypatch):
-    from ptree_addon.blender import scatter
+    from ptree_addon.blender.service import scatter
     volume_object(tmp_path, two_blobs(16))
     bpy.ops.ptree.scatter_glyphs(count=50)
     obj = outputs()[0]
@@ -329,7 +329,7 @@ def active_box_bin_masses(values, bins=8):
 
 
 def test_figures_include_the_expected_distribution_error(scene, tmp_path):
-    from ptree_addon import convergence
+    from ptree_addon.sampling import convergence
     values = two_blobs(16)
     p = active_box_bin_masses(values, 8)
     volume_object(tmp_path, values)
@@ -371,7 +371,7 @@ def test_relax_from_the_operator_says_the_density_is_approximate(scene, tmp_path
     assert p.relax and p.stat_relaxed and p.stat_count == 600
     assert p.stat_est_tv == -1.0                 # the convergence fit is for exact sampling
     assert len(instances_of(outputs()[0])) == 600
-    from ptree_addon.blender import scatter as service
+    from ptree_addon.blender.service import scatter as service
     line = service.summary({"count": 600, "sample_ms": 1.0, "cached": True, "leaves": 1,
                             "bytes": 0, "error": 0.0, "relaxed": True})
     assert "relaxed" in line and "approximately" in line
@@ -385,7 +385,7 @@ def test_a_live_slice_prepares_its_neighbouring_layers(scene, tmp_path, order, r
     layer a call), so a slider dragged by a layer finds them: the step restricts exactly the
     layers within reach (two for smoothing, which mixes neighbouring layers), nearest first,
     and a slice drawn there afterwards is the same as one drawn without the prefetch."""
-    from ptree_addon.blender import scatter as service
+    from ptree_addon.blender.service import scatter as service
     volume_object(tmp_path, two_blobs())
     bpy.ops.ptree.scatter_glyphs(count=100)
     bpy.ops.ptree.glyph_slice(slice_axis='Z', slice_position=0.4, count=200, order=str(order))
@@ -415,7 +415,7 @@ def test_a_live_slice_prepares_its_neighbouring_layers(scene, tmp_path, order, r
 
 
 def test_no_prefetch_for_slabs(scene, tmp_path):
-    from ptree_addon.blender import scatter as service
+    from ptree_addon.blender.service import scatter as service
     volume_object(tmp_path, two_blobs())
     bpy.ops.ptree.glyph_slice(slice_axis='Z', slice_position=0.4, count=100, slab=0.1)
     s = service.sample(bpy.context, service.scene_values(scene), "SLICE")
@@ -431,7 +431,8 @@ def test_the_output_names_its_volume_without_pointing_at_it(scene, tmp_path):
     bpy.ops.ptree.scatter_glyphs(count=100)
     (out,) = outputs()
     assert out not in bpy.data.user_map(subset=[obj])[obj]
-    from ptree_addon.blender import output, sources
+    from ptree_addon.blender.draw import output
+    from ptree_addon.blender.read import sources
     assert output.source_object(out) == obj
     bpy.context.view_layer.objects.active = out          # the glyphs selected, not the volume
     assert sources.source_object(bpy.context) == obj

@@ -7,7 +7,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from ptree_addon import pipeline  # noqa: E402
+from ptree_addon.sampling import pipeline  # noqa: E402
 from ptree_addon.io import vdb  # noqa: E402
 from tests.blender.test_addon import addon, outputs, point_attr, positions  # noqa: E402,F401
 
@@ -60,8 +60,8 @@ def _glyphs():
 def anchored_scatter(path, count, seed):
     """A frame's scatter by the pipeline itself: the file read, padded to its dyadic block
     (frames.anchored, the one lattice), built and sampled with the panel's settings."""
-    from ptree_addon.blender import scatter
-    from ptree_addon.frames import anchored
+    from ptree_addon.blender.service import scatter
+    from ptree_addon.sampling.frames import anchored
     v = scatter.checked(dict(scatter.scene_values(bpy.context.scene), count=count, seed=seed,
                              animate=True))
     g = anchored(vdb.read_vdb(path, "density"))
@@ -96,7 +96,7 @@ def test_a_scatter_that_does_not_animate_reads_the_active_box_only(scene, tmp_pa
     sequence_object(write_sequence(tmp_path))
     assert bpy.ops.ptree.scatter_glyphs(count=500, seed=3, animate=False) == {'FINISHED'}
     g = vdb.read_vdb(str(tmp_path / "seq_0001.vdb"), "density")
-    from ptree_addon.blender import scatter
+    from ptree_addon.blender.service import scatter
     v = scatter.checked(dict(scatter.scene_values(bpy.context.scene), count=500, seed=3))
     built = pipeline.build(g, scatter.build_settings(v))
     sc = pipeline.scatter(built, scatter.sample_settings(v, "SCATTER"),
@@ -133,8 +133,8 @@ def test_an_animated_tree_is_on_the_dyadic_block_and_glyphs_stay_put(scene, tmp_
     shows as >= 0.9 - 4 * 0.5 / sqrt(N) with any seed. The active box alone (the tree over
     the box as read, every split plane moving as it grows) must do worse on the same frames:
     that is what the lattice is for."""
-    from ptree_addon.blender import animation
-    from ptree_addon.frames import dyadic_block
+    from ptree_addon.blender.time import animation
+    from ptree_addon.sampling.frames import dyadic_block
     n, frames, count = 24, 8, 4000
     for f in range(1, frames + 1):
         vdb.write_vdb(str(tmp_path / f"grow_{f:04d}.vdb"), {"density": growing_blob(n, f)},
@@ -170,7 +170,7 @@ def test_an_animated_tree_is_on_the_dyadic_block_and_glyphs_stay_put(scene, tmp_
 
 
 def test_an_over_budget_padding_is_refused_naming_it():
-    from ptree_addon.frames import anchored, dyadic_block
+    from ptree_addon.sampling.frames import anchored, dyadic_block
     from ptree_addon.io.errors import BudgetError
     from ptree_addon.io.grid import Grid
     assert dyadic_block(5, 20) == (0, 32)
@@ -245,7 +245,7 @@ def test_bake_of_a_range_with_a_bad_frame_reports_it(scene, tmp_path):
     bpy.ops.ptree.scatter_glyphs(count=100, animate=True)
     os.remove(str(tmp_path / "seq_0003.vdb"))
     assert bpy.ops.ptree.bake_glyph_animation() == {'FINISHED'}
-    from ptree_addon.blender import animation
+    from ptree_addon.blender.time import animation
     out = _glyphs()
     baked = sorted(m["ptree_frame"] for m in bpy.data.meshes if m.get(animation.BAKED_OF) == out.name)
     assert baked == [1, 2, 4, 5, 6]
@@ -316,7 +316,7 @@ def test_unbaked_frames_are_cached_under_the_memory_budget(scene, tmp_path):
     """Scrubbing an unbaked animation keeps frames' trees by bytes under the budget setting:
     all six when they fit (more than the four scatter trees the cache keeps), and never more
     bytes than the budget when it is small (the newest frame always stays)."""
-    from ptree_addon import memory
+    from ptree_addon.io import memory
     sequence_object(write_sequence(tmp_path))
     assert bpy.ops.ptree.scatter_glyphs(count=200, animate=True) == {'FINISHED'}
     cache = pipeline.CACHE
@@ -373,7 +373,7 @@ def test_velocities_read_only_the_frames_asked_for(scene, tmp_path, monkeypatch)
     """A bake of frames 2-5 samples 2, 3, 4, 5 once each (one-sided differences at 2 and 5,
     never frames 1 or 6); with a step of 2 the differences span 2 frames and give the same
     speed; the frame handler under motion blur stays inside the scene's frame range."""
-    from ptree_addon.blender import animation
+    from ptree_addon.blender.time import animation
     sequence_object(write_sequence(tmp_path))
     assert bpy.ops.ptree.scatter_glyphs(count=300, seed=2, animate=True) == {'FINISHED'}
     out = _glyphs()
@@ -437,7 +437,8 @@ def test_a_bake_cancelled_after_some_frames_writes_nothing(scene, tmp_path):
     """The Bake operator's modal run: two frames baked, then Esc: no baked mesh is left, the
     output shows what it showed, the report says nothing was written."""
     from types import SimpleNamespace
-    from ptree_addon.blender import animation, operators
+    from ptree_addon.blender.time import animation
+    from ptree_addon.blender.ui import operators
     sequence_object(write_sequence(tmp_path))
     assert bpy.ops.ptree.scatter_glyphs(count=200, animate=True) == {'FINISHED'}
     out = _glyphs()
@@ -462,7 +463,7 @@ def test_corrupt_and_gridless_frames_get_no_glyphs_and_a_reason(scene, tmp_path)
     """Frame 3's file is torn, frame 4's has no density grid: each gets no glyphs and a
     reason naming the frame, the file and why; the bake reports both; frames 2 and 5 are
     exactly what they were."""
-    from ptree_addon.blender import animation
+    from ptree_addon.blender.time import animation
     obj = sequence_object(write_sequence(tmp_path))
     assert bpy.ops.ptree.scatter_glyphs(count=200, seed=4, animate=True) == {'FINISHED'}
     out = _glyphs()
@@ -495,7 +496,7 @@ def test_corrupt_and_gridless_frames_get_no_glyphs_and_a_reason(scene, tmp_path)
 
 
 def test_save_and_reopen_keeps_every_frame_and_attribute_bit_for_bit(scene, tmp_path):
-    from ptree_addon.blender import animation
+    from ptree_addon.blender.time import animation
     sequence_object(write_sequence(tmp_path))
     scene.render.use_motion_blur = True
     assert bpy.ops.ptree.scatter_glyphs(count=300, seed=7, animate=True) == {'FINISHED'}
@@ -565,7 +566,8 @@ def test_following_the_timeline_on_one_file_says_there_is_nothing_to_follow(scen
     """A volume imported from one file of a bake is no sequence (Blender's import of a single
     file): Follow the timeline then warns in the status bar, naming the volume and how to load
     its frames; a real sequence gets no such warning."""
-    from ptree_addon.blender import scatter, sources
+    from ptree_addon.blender.service import scatter
+    from ptree_addon.blender.read import sources
     path = write_sequence(tmp_path)
     obj = sequence_object(path)
     obj.data.is_sequence = False

@@ -10,7 +10,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from ptree_addon.blender import fluid_domain  # noqa: E402
+from ptree_addon.blender.read import fluid_domain  # noqa: E402
 from ptree_addon.io import vdb  # noqa: E402
 from tests.blender.test_addon import addon, outputs, positions, scene  # noqa: E402,F401
 
@@ -99,7 +99,7 @@ def test_a_smoke_domain_scatters_in_its_own_cells_frame_by_frame(addon, scene, t
 
 
 def test_the_panel_lists_the_cache_grids_and_scripts_name_the_domain(addon, scene, tmp_path):
-    from ptree_addon.blender import panel
+    from ptree_addon.blender.ui import panel
     obj = domain(tmp_path, [(4, 20, 7)])
     scene.frame_set(1)
     assert panel._domain_grids(obj, 1) == [("density", "FLOAT")]
@@ -149,7 +149,7 @@ os._exit(code)
                        env=dict(os.environ, PYTHONPATH=root), capture_output=True, text=True,
                        timeout=300)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
-    from ptree_addon.farm import points
+    from ptree_addon.io import points
     for f, cell in zip((1, 2), cells):
         p = points.read(str(tmp_path / f"g_{f:04d}.npz"))["positions"].astype(np.float64)
         local = (np.c_[p, np.ones(len(p))] @ np.linalg.inv(m).T)[:, :3]

@@ -50,7 +50,7 @@ def registered():
 
 @pytest.fixture
 def addon(registered):
-    from ptree_addon import pipeline
+    from ptree_addon.sampling import pipeline
     bpy.ops.wm.read_factory_settings(use_empty=True)
     pipeline.CACHE.clear()
     yield bpy.context
@@ -93,7 +93,7 @@ def test_file_source_scatters_a_map_and_a_new_unit_scale_keeps_the_tree(addon, p
 
 
 def test_panel_file_line_describes_the_file_or_says_why_not(addon, plume_map, tmp_path):
-    from ptree_addon.blender import panel
+    from ptree_addon.blender.ui import panel
     info, error = panel.file_info(plume_map)
     assert error == "" and formats.describe(info).startswith("MRC/CCP4 map, 16x18x24")
     junk = tmp_path / "junk.map"
@@ -168,7 +168,7 @@ def test_file_source_reads_a_folder_of_image_slices_as_the_slice_stack_does(addo
     """A folder of slices chosen as File (the panel says "image slices" for it) scatters as the
     Slice stack source does, with the stack's voxel size; its unit scale places the glyphs and
     keeps the tree; a new voxel size builds a new one. It was refused before."""
-    from ptree_addon.blender import panel
+    from ptree_addon.blender.ui import panel
     folder = _slice_folder(tmp_path)
     info, error = panel.file_info(folder)
     assert error == "" and formats.describe(info) == "image slices"
@@ -328,7 +328,7 @@ def test_real_blender_installs_the_zip_and_reads_every_format(tmp_path, plume_ma
 
 # ----------------------------------------------------------------- Add volume: see the data too
 def _volume_objects():
-    from ptree_addon.blender import data_volume
+    from ptree_addon.blender.service import data_volume
     return [o for o in bpy.data.objects if o.get(data_volume.VOLUME_PROP)]
 
 
@@ -451,12 +451,12 @@ def test_add_volume_of_a_saved_blend_is_beside_it_and_relative(addon, tmp_path):
 
 
 def test_add_volume_is_undone_when_the_glyphs_fail(addon, tmp_path, temp_folder, monkeypatch):
-    from ptree_addon.blender import output
+    from ptree_addon.blender.draw import output
     from ptree_addon.core.errors import PTreeError
     path = _sheared_nifti(tmp_path)
     p = addon.scene.ptree
     p.source, p.file_path, p.add_volume = "FILE", path, True
-    from ptree_addon.blender import glyphs
+    from ptree_addon.blender.draw import glyphs
     glyphs.ensure_glyph(p.glyph)            # the shared glyph is made before any output
     before = set(addon.scene.objects.keys())
 
@@ -471,7 +471,8 @@ def test_add_volume_is_undone_when_the_glyphs_fail(addon, tmp_path, temp_folder,
 
 
 def test_add_volume_off_by_default_and_a_cli_option(addon, tmp_path):
-    from ptree_addon import batch, settings as table
+    from ptree_addon.app import batch
+    from ptree_addon.settings import table
     assert table.BY_NAME["add_volume"].default is False
     assert not table.BY_NAME["add_volume"].build            # never rebuilds the tree
     args = batch.parser().parse_args(["--volume", "x.nii", "--add-volume"])
@@ -515,7 +516,7 @@ def test_batch_add_volume_writes_the_vdb_beside_out(tmp_path, plume_map):
 def test_add_volume_shows_in_a_cycles_render(addon, tmp_path, temp_folder, plume_map):
     """The wheels' Cycles draws the added volume: the picture differs with it hidden (Debian's
     5.2 Cycles draws no volume at all; Workbench and EEVEE are checked there, in a window)."""
-    from ptree_addon.blender import render
+    from ptree_addon.blender.service import render
     p = addon.scene.ptree
     p.source, p.file_path, p.add_volume, p.unit_scale = "FILE", plume_map, True, 0.1
     assert bpy.ops.ptree.scatter_glyphs(count=200, glyph_size=0.002) == {'FINISHED'}

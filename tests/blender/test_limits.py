@@ -10,7 +10,8 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from ptree_addon import memory, pipeline  # noqa: E402
+from ptree_addon.io import memory
+from ptree_addon.sampling import pipeline  # noqa: E402
 from tests.blender.test_batch import ROOT, batch, plume, run_py  # noqa: E402,F401
 
 
@@ -44,7 +45,7 @@ def _objects():
     (dict(iso_width=-1.0, importance="ISOSURFACE"), "iso_width must be > 0, got -1.0"),
     (dict(gamma=0.0), "gamma must be > 0"),
     (dict(budget=-1.0), "budget must be >= 0, got -1.0"),
-    # the bpy wheel has no window: the glyphs are not drawn (200 bytes each, memory.py)
+    # the bpy wheel has no window: the glyphs are not drawn (200 bytes each, io/memory.py)
     (dict(count=20000, budget=0.001), r"20,000 glyphs need about 3.81 MiB \(200 bytes each:"),
     (dict(downsample=65), "downsample must be >= 1 and <= 64, got 65"),
     (dict(glyph_size=0.0), "glyph_size must be > 0, got 0.0"),
@@ -73,7 +74,7 @@ def test_a_tiny_budget_refuses_the_grid_naming_the_setting(volume):
     msg = str(e.value)
     assert "a dense copy of the 24x24x40 grid needs 90 KiB" in msg
     assert "Downsample 2 in the panel" in msg and "raise --budget / Budget in the panel" in msg
-    from ptree_addon import pipeline
+    from ptree_addon.sampling import pipeline
     with pytest.raises(RuntimeError, match=f"{pipeline.BUILD_COPIES} dense copies of the "
                        "24x24x40 grid need"):
         bpy.ops.ptree.scatter_glyphs(count=10, budget=3e5 / memory.GIB)

@@ -5,7 +5,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from ptree_addon import pipeline  # noqa: E402
+from ptree_addon.sampling import pipeline  # noqa: E402
 from tests.blender.test_addon import (addon, outputs, positions, two_blobs,  # noqa: E402,F401
                                       volume_object)
 
@@ -18,7 +18,7 @@ def scene():
 
 
 def _size(obj):
-    from ptree_addon.blender import nodes
+    from ptree_addon.blender.draw import nodes
     return nodes.modifier_inputs(obj.modifiers[nodes.MODIFIER_NAME])["Size"]
 
 
@@ -57,7 +57,7 @@ def test_panel_size_reaches_the_modifier_without_resampling(scene, tmp_path):
     assert obj.data.name == mesh and np.array_equal(positions(obj), p0)   # not re-sampled
     p.scale_by_value = 0.0
     p.align_axis = "X"
-    from ptree_addon.blender import nodes
+    from ptree_addon.blender.draw import nodes
     inputs = nodes.modifier_inputs(obj.modifiers[nodes.MODIFIER_NAME])
     assert inputs["Scale by Value"] == pytest.approx(0.0)
     assert nodes.get_modifier_input(obj.modifiers[nodes.MODIFIER_NAME], "Align Axis") in ("X", 0)
@@ -116,7 +116,7 @@ def test_auto_size_on_restores_an_output_made_with_an_explicit_size(scene, tmp_p
 
 
 def test_panel_material_recolours_the_output_at_once(scene, tmp_path):
-    from ptree_addon.blender import material, nodes
+    from ptree_addon.blender.draw import material, nodes
     volume_object(tmp_path, two_blobs(), voxel=0.1)
     bpy.ops.ptree.scatter_glyphs(count=300)
     obj = outputs()[0]
@@ -145,7 +145,7 @@ def test_panel_material_recolours_the_output_at_once(scene, tmp_path):
 def test_the_grid_list_wraps_instead_of_being_cut():
     """Blender cuts a long label short mid-word ("velocity (vect... (float)"): the panel lists
     the grids over lines of about the sidebar's width, every grid whole, in order."""
-    from ptree_addon.blender.panel import wrapped
+    from ptree_addon.blender.ui.panel import wrapped
     items = ["density (float)", "velocity (vector)", "heat (float)", "flame (float)",
              "temperature (float)"]
     lines = wrapped(items, "Grids: ")
@@ -158,7 +158,7 @@ def test_the_grid_list_wraps_instead_of_being_cut():
 def test_file_notes_and_errors_wrap_instead_of_being_cut():
     """The File source's notes and errors (a skewed cell, "images carry no voxel size: ...")
     are labels of the sidebar's width, every word kept, the icon on the first."""
-    from ptree_addon.blender.panel import lines
+    from ptree_addon.blender.ui.panel import lines
 
     class Col:
         def __init__(self):

@@ -10,8 +10,8 @@ import pytest
 
 bpy = pytest.importorskip("bpy", reason="needs the bpy wheel")
 
-from ptree_addon.blender import glyphs, material, nodes  # noqa: E402
-from ptree_addon.blender.glyphs import GlyphError  # noqa: E402
+from ptree_addon.blender.draw import glyphs, material, nodes  # noqa: E402
+from ptree_addon.blender.draw.glyphs import GlyphError  # noqa: E402
 from ptree_addon.core.errors import PTreeError  # noqa: E402
 
 AXIS_INDEX = {"X": 0, "Y": 1, "Z": 2}
@@ -183,7 +183,7 @@ def test_a_mesh_without_norms_under_a_hand_assigned_modifier_gets_plain_size(cle
 
 
 def test_norms_are_written_with_zero_max_as_zero():
-    from ptree_addon.blender import norms
+    from ptree_addon.blender.draw import norms
     np.testing.assert_array_equal(norms.normalised([0.0, 0.0]), [0.0, 0.0])
     np.testing.assert_allclose(norms.normalised([1.0, 4.0, 2.0]), [0.25, 1.0, 0.5])
     assert norms.normalised([]).shape == (0,)
@@ -217,8 +217,8 @@ def test_zero_values_give_no_nan_and_directions_follow_the_gradient(clean_scene)
     recomputed at the glyph's own position. A direction attribute the writer names differently
     from what the node group reads leaves the glyphs unrotated and fails here."""
     from ptree_addon import fields
-    from ptree_addon.blender import output
-    from ptree_addon.pipeline import Scatter
+    from ptree_addon.blender.draw import output
+    from ptree_addon.sampling.pipeline import Scatter
     n = 12
     c = np.arange(n) + 0.5
     X, Y, Z = np.meshgrid(c, c, c, indexing="ij")

@@ -7,7 +7,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy", reason="needs the bpy wheel")
 
-from ptree_addon.blender import output  # noqa: E402
+from ptree_addon.blender.draw import output  # noqa: E402
 
 
 def _scatter(n, seed=0, meta=None):

@@ -15,7 +15,7 @@ bpy = pytest.importorskip("bpy")
 
 from mathutils import Matrix  # noqa: E402
 
-from ptree_addon import pipeline  # noqa: E402
+from ptree_addon.sampling import pipeline  # noqa: E402
 from tests.blender.test_addon import (instances_of, outputs, positions,  # noqa: E402
                                       two_blobs, volume_object)
 from tests.core.stats import assert_chi_square  # noqa: E402
@@ -116,7 +116,7 @@ def test_oblique_plane_at_30_degrees(scene, tmp_path):
 
 
 def test_slice_follows_its_plane_live_throttled_and_never_raises(scene, tmp_path):
-    from ptree_addon.blender import follow
+    from ptree_addon.blender.time import follow
     assert follow.on_depsgraph_update in bpy.app.handlers.depsgraph_update_post
     v = two_blobs()
     vol = volume_object(tmp_path, v)
@@ -149,7 +149,7 @@ def test_slice_follows_its_plane_live_throttled_and_never_raises(scene, tmp_path
 
 def test_handler_goes_with_the_addon():
     import ptree_addon
-    from ptree_addon.blender import follow
+    from ptree_addon.blender.time import follow
     ptree_addon.unregister()
     try:
         assert follow.on_depsgraph_update not in bpy.app.handlers.depsgraph_update_post

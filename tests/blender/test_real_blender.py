@@ -332,8 +332,8 @@ def test_mantaflow_bake_reads_the_same_here_and_scatters_by_its_density(work):
     import hashlib
     import json
     import numpy as np
-    from ptree_addon import pipeline
-    from ptree_addon.frames import anchored
+    from ptree_addon.sampling import pipeline
+    from ptree_addon.sampling.frames import anchored
     from ptree_addon.io import vdb
     cache = d / "manta"
     r = blender(["-b", "--factory-startup", "-P", "tests/benchmarks/mantaflow_bake.py", "--",

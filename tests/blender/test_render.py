@@ -10,8 +10,9 @@ bpy = pytest.importorskip("bpy")
 from bpy_extras.object_utils import world_to_camera_view  # noqa: E402
 from mathutils import Vector  # noqa: E402
 
-from ptree_addon import pipeline  # noqa: E402
-from ptree_addon.blender import legend, material, nodes, render  # noqa: E402
+from ptree_addon.sampling import pipeline  # noqa: E402
+from ptree_addon.blender.service import framing, legend, render
+from ptree_addon.blender.draw import material, nodes  # noqa: E402
 from ptree_addon.io import vdb  # noqa: E402
 
 from .pictures import glyph_mask, png_rgb  # noqa: E402
@@ -62,7 +63,7 @@ def fake_output(dims, n=60, seed=0, size=None, glyph="ARROW", scale_by_value=0.0
     obj["ptree_settings"] = json.dumps({"grid": "density"})
     if box is not None:
         lo, hi = np.asarray(box[0], float), np.asarray(box[1], float)
-        obj[render.BOX_PROP] = [float(c) for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+        obj[framing.BOX_PROP] = [float(c) for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
                                 for z in (lo[2], hi[2]) for c in (x, y, z)]
     bpy.context.view_layer.update()
     return obj
@@ -87,7 +88,7 @@ def instance_points(obj):
     return np.concatenate(out)
 
 
-def assert_inside(uv, margin=render.MARGIN, right=1.0):
+def assert_inside(uv, margin=framing.MARGIN, right=1.0):
     assert uv[:, 0].min() >= margin - SLACK and uv[:, 0].max() <= right - margin + SLACK, uv
     assert uv[:, 1].min() >= margin - SLACK and uv[:, 1].max() <= 1 - margin + SLACK, uv
 
@@ -105,14 +106,14 @@ def test_camera_frames_the_box_in_both_directions(scene, shape, resolution):
     (it touches the margin in one direction)."""
     obj = fake_output(BOXES[shape])
     scene.render.resolution_x, scene.render.resolution_y = resolution
-    for view in render.VIEWS:
-        cam = render.frame(bpy.context, obj, view)
-        points, normal = render.framing(obj)
+    for view in framing.VIEWS:
+        cam = framing.frame(bpy.context, obj, view)
+        points, normal = framing.framing(obj)
         assert normal is None
         uv = projected(scene, cam, points)
         assert_inside(uv)
         span = max(np.ptp(uv[:, 0]), np.ptp(uv[:, 1]))
-        assert span > 1 - 2 * render.MARGIN - 1e-3, (view, span)
+        assert span > 1 - 2 * framing.MARGIN - 1e-3, (view, span)
         # the real glyph geometry: inside too (the box is a bound of it)
         assert_inside(projected(scene, cam, instance_points(obj)))
 
@@ -124,10 +125,10 @@ def test_the_tall_smoke_is_no_longer_cropped(scene):
                       box=((-20, -20, 0), (20, 20, 104)))
     scene.render.resolution_x, scene.render.resolution_y = 160, 120
     for view in ("ISO", "FRONT", "SIDE"):
-        cam = render.frame(bpy.context, obj, view)
-        points, _ = render.framing(obj)
+        cam = framing.frame(bpy.context, obj, view)
+        points, _ = framing.framing(obj)
         assert_inside(projected(scene, cam, points))
-        box = np.array(list(obj[render.BOX_PROP])).reshape(-1, 3)
+        box = np.array(list(obj[framing.BOX_PROP])).reshape(-1, 3)
         uv = projected(scene, cam, box)
         assert_inside(uv)
         assert np.ptp(uv[:, 1]) > 0.85     # fitted by the height, as it must be
@@ -137,22 +138,22 @@ def test_glyph_reach_follows_size_glyph_and_scale_by_value(scene):
     obj = fake_output((2.0, 2.0, 2.0), size=0.5, glyph="CUBE", scale_by_value=0.0)
     cube = nodes.get_modifier_input(obj.modifiers[0], "Glyph")
     radius = max(Vector(v.co).length for v in cube.data.vertices)
-    assert render.glyph_reach(obj) == pytest.approx(0.5 * radius, rel=1e-6)
+    assert framing.glyph_reach(obj) == pytest.approx(0.5 * radius, rel=1e-6)
     nodes.set_modifier_input(obj.modifiers[0], "Scale by Value", 1.0)
-    assert render.glyph_reach(obj) == pytest.approx(0.5 * radius, rel=1e-6)   # scale/max <= 1
+    assert framing.glyph_reach(obj) == pytest.approx(0.5 * radius, rel=1e-6)   # scale/max <= 1
     nodes.set_modifier_input(obj.modifiers[0], "Size", 2.0)
-    assert render.glyph_reach(obj) == pytest.approx(2.0 * radius, rel=1e-6)
+    assert framing.glyph_reach(obj) == pytest.approx(2.0 * radius, rel=1e-6)
 
 
 def test_a_flat_output_is_seen_head_on_from_the_views_side(scene):
     scene.render.resolution_x, scene.render.resolution_y = 160, 120
     obj = fake_output((4.0, 1e-7, 2.0), size=0.05, box=((-3, -5, -2), (3, 5, 2)))
-    points, normal = render.framing(obj)
+    points, normal = framing.framing(obj)
     assert normal is not None and abs(abs(normal[1]) - 1) < 1e-6
-    cam = render.frame(bpy.context, obj, "ISO")
+    cam = framing.frame(bpy.context, obj, "ISO")
     forward = -Vector(np.array(cam.matrix_world)[:3, 2])
     assert forward.dot(Vector((0, 1, 0))) > 0.9999        # ISO is from -Y: the front
-    cam = render.frame(bpy.context, obj, "BACK")
+    cam = framing.frame(bpy.context, obj, "BACK")
     assert (-Vector(np.array(cam.matrix_world)[:3, 2])).dot(Vector((0, -1, 0))) > 0.9999
     # the volume's box enters as its shadow on the plane, so the slice is not shrunk by depth
     uv = projected(scene, cam, points)
@@ -161,8 +162,8 @@ def test_a_flat_output_is_seen_head_on_from_the_views_side(scene):
     obj2 = fake_output((4.0, 1e-7, 2.0), seed=1)
     obj2.rotation_euler = (0.0, 0.0, 0.5236)
     bpy.context.view_layer.update()
-    _, n2 = render.framing(obj2)
-    cam = render.frame(bpy.context, obj2, "ISO")
+    _, n2 = framing.framing(obj2)
+    cam = framing.frame(bpy.context, obj2, "ISO")
     assert abs((-Vector(np.array(cam.matrix_world)[:3, 2])).dot(Vector(n2))) > 0.9999
 
 
@@ -178,10 +179,10 @@ def test_the_scatter_records_its_volumes_box(scene, tmp_path):
     bpy.context.view_layer.objects.active = obj
     assert bpy.ops.ptree.scatter_glyphs(count=300) == {'FINISHED'}
     out = next(o for o in bpy.data.objects if o.get("ptree_output"))
-    box = np.array(list(out[render.BOX_PROP])).reshape(-1, 3)
+    box = np.array(list(out[framing.BOX_PROP])).reshape(-1, 3)
     assert np.allclose(box.max(axis=0) - box.min(axis=0), (20.0, 20.0, 100.0), atol=1e-6)
     scene.render.resolution_x, scene.render.resolution_y = 160, 120
-    cam = render.frame(bpy.context, out, "FRONT")
+    cam = framing.frame(bpy.context, out, "FRONT")
     assert_inside(projected(scene, cam, box))
 
 
@@ -286,7 +287,7 @@ def test_add_legend_in_the_scene_replaces_only_its_own_and_saves(scene, tmp_path
     scene.collection.objects.link(cam)
     scene.camera = cam
     scene.render.resolution_x, scene.render.resolution_y = 96, 72
-    render.ensure_camera(scene, render.framing(out)[0], "ISO")   # the add-on's camera
+    framing.ensure_camera(scene, framing.framing(out)[0], "ISO")   # the add-on's camera
     assert bpy.ops.ptree.add_legend() == {'FINISHED'}
     assert bpy.ops.ptree.add_legend() == {'FINISHED'}            # again: still one legend
     assert marked() == first
@@ -314,7 +315,7 @@ def test_in_scene_legend_renders_the_colour_map(scene, tmp_path):
     node group's value / max."""
     out = fake_output((2.0, 2.0, 4.0))
     scene.render.resolution_x, scene.render.resolution_y = 120, 90
-    render.ensure_camera(scene, render.framing(out)[0], "FRONT", reserve_right=0.3)
+    framing.ensure_camera(scene, framing.framing(out)[0], "FRONT", reserve_right=0.3)
     bpy.context.view_layer.objects.active = out
     assert bpy.ops.ptree.add_legend() == {'FINISHED'}
     scene.render.engine = 'CYCLES'

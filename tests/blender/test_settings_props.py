@@ -6,7 +6,8 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from ptree_addon import pipeline, settings as table  # noqa: E402
+from ptree_addon.sampling import pipeline
+from ptree_addon.settings import table  # noqa: E402
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -129,7 +130,8 @@ def _sources(tmp_path):
 def test_a_source_reads_only_build_settings(kind, tmp_path):
     # what a source's reader is given must be in the tree-cache key, or a change to it would
     # silently reuse a stale tree; the memory budget only refuses (it never changes the grid)
-    from ptree_addon.blender import scatter, sources
+    from ptree_addon.blender.service import scatter
+    from ptree_addon.blender.read import sources
     bpy.ops.wm.read_factory_settings(use_empty=True)
     pipeline.CACHE.clear()
     obj, given = _sources(tmp_path)

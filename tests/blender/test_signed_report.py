@@ -6,7 +6,8 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from ptree_addon import fields, pipeline  # noqa: E402
+from ptree_addon import fields
+from ptree_addon.sampling import pipeline  # noqa: E402
 from tests.blender.test_batch import batch, run_py  # noqa: E402
 
 
@@ -43,7 +44,7 @@ def _expected_text(c):
 
 def test_a_small_share_is_not_rounded_to_nothing():
     """26 clipped voxels of 33,825 (a NIfTI's rim) read 0.077%, not 0%; 0 stays 0%."""
-    from ptree_addon.blender.figures import percent
+    from ptree_addon.blender.service.figures import percent
     assert percent(26 / 33825) == "0.077%"
     assert percent(0.0) == "0%" and percent(0.56) == "56%" and percent(0.01) == "1%"
     assert percent(3e-9) == "3e-07%"

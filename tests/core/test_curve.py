@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from ptree_addon import convergence
+from ptree_addon.sampling import convergence
 from ptree_addon.core import ProbabilityTree, PTreeError, curve, patterns
 
 from .stats import assert_chi_square, histogram

@@ -1,6 +1,6 @@
 """``ProbabilityTree.slab`` at order 0: bit for bit the algorithm it replaces, and the right law.
 
-``old_pipeline_slab`` is the order-0 branch of ``ptree_addon/pipeline.py`` ``_slice()`` as it was
+``old_pipeline_slab`` is the order-0 branch of ``ptree_addon/sampling/pipeline.py`` ``_slice()`` as it was
 at commit bf356ef (the "slab:" part after ``if order:``), copied verbatim but for its arguments:
 it ran on the pipeline's trees, whose box is the grid's index space [0, n] per axis, with lo and
 hi already clipped to [0, n]. The core's version must give the same bits on such trees.

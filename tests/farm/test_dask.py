@@ -17,7 +17,8 @@ pytest.importorskip("bpy", reason="needs the bpy wheel (tests/run.sh makes .venv
 pytest.importorskip("distributed", reason="needs distributed (pip install 'ptree_addon[farm]'; "
                                           "tests/run.sh installs it in the bpy50 environment)")
 
-from ptree_addon.farm import manifest, outputs  # noqa: E402
+from ptree_addon.app.farm import manifest
+from ptree_addon.io import outputs  # noqa: E402
 from tests.blender.test_animation import blob  # noqa: E402
 from tests.farm.test_pool import ROOT, env, files, run, wait_for, worker_pids  # noqa: E402
 

@@ -9,8 +9,10 @@ import zipfile
 import numpy as np
 import pytest
 
-from ptree_addon import batch, pipeline
-from ptree_addon.farm import job as jobmod, manifest, outputs, points, run as farmrun
+from ptree_addon.app import batch
+from ptree_addon.sampling import pipeline
+from ptree_addon.app.farm import job as jobmod, manifest, run as farmrun
+from ptree_addon.io import outputs, points
 
 
 def _scatter(n=50, seed=0):
@@ -209,6 +211,6 @@ def test_dask_without_distributed_is_one_clear_line(monkeypatch):
             raise ImportError(name)
         return real(name, *a, **k)
     monkeypatch.setattr(builtins, "__import__", no_distributed)
-    from ptree_addon.farm import FarmError, dask_backend
+    from ptree_addon.app.farm import FarmError, dask_backend
     with pytest.raises(FarmError, match="pip install"):
         dask_backend.connect("tcp://127.0.0.1:1")

@@ -11,8 +11,8 @@ import sys
 
 import pytest
 
-from ptree_addon import batch
-from ptree_addon.farm import flamenco
+from ptree_addon.app import batch
+from ptree_addon.app.farm import flamenco
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 STANDIN = os.path.join(ROOT, "tests", "farm", "flamenco_standin.js")
@@ -146,7 +146,7 @@ def _reference(first, out, frames="1-6"):
 
 def _same_points(a_dir, b_dir, frames):
     import numpy as np
-    from ptree_addon.farm import points
+    from ptree_addon.io import points
     for f in frames:
         a = points.read(str(a_dir / f"g_{f:04d}.npz"))
         b = points.read(str(b_dir / f"g_{f:04d}.npz"))

@@ -17,7 +17,8 @@ import pytest
 bpy = pytest.importorskip("bpy", reason="needs the bpy wheel (tests/run.sh makes "
                                         ".venv-test-bpy45/50)")
 
-from ptree_addon.farm import manifest, outputs, points  # noqa: E402
+from ptree_addon.app.farm import manifest
+from ptree_addon.io import outputs, points  # noqa: E402
 from tests.blender.test_animation import write_sequence  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -79,7 +80,7 @@ def worker_pids(coordinator: int) -> list:
                 cmd = open(f"/proc/{d}/cmdline", "rb").read().split(b"\0")
             except OSError:
                 continue
-            if b"ptree_addon.farm.worker" in cmd and str(coordinator).encode() in cmd:
+            if b"ptree_addon.app.farm.worker" in cmd and str(coordinator).encode() in cmd:
                 out.append(int(d))
     return out
 
@@ -207,7 +208,7 @@ def test_bad_farm_inputs_are_one_line(seq, tmp_path):
 
 def test_a_points_file_loads_as_a_glyph_object(reference):
     import ptree_addon
-    from ptree_addon.blender import points_import
+    from ptree_addon.blender.ui import points_import
     bpy.ops.wm.read_factory_settings(use_empty=True)
     if not hasattr(bpy.types.Scene, "ptree"):
         ptree_addon.register()
@@ -234,7 +235,7 @@ def test_a_points_file_loads_as_a_glyph_object(reference):
 
 def test_workers_as_the_real_blender(seq, reference, tmp_path):
     """``--blender``: the workers are the real Blender 5.2 (Python 3.14, numpy 2), each
-    `blender -b -P ptree_addon/farm/worker.py`; the points match the wheel's."""
+    `blender -b -P ptree_addon/app/farm/worker.py`; the points match the wheel's."""
     from tests.blender import test_real_blender as real
     if real.REASON:
         pytest.skip(real.REASON)

@@ -153,10 +153,10 @@ def test_slabs_do_not_change_the_result(monkeypatch):
     f = np.random.default_rng(11).random((9, 6, 5)).astype(np.float32)
     whole = zucker_hummel_gradient(f)
     imp = importance(f, "GRADIENT")
-    monkeypatch.setattr(fields, "_SLAB", 1)          # one row per slab: every halo case
+    monkeypatch.setattr(fields.checks, "SLAB", 1)          # one row per slab: every halo case
     np.testing.assert_array_equal(zucker_hummel_gradient(f), whole)
     np.testing.assert_array_equal(importance(f, "GRADIENT"), imp)
-    monkeypatch.setattr(fields, "_SLAB", 2 * 8 * 7)  # two rows per slab, a short last slab
+    monkeypatch.setattr(fields.checks, "SLAB", 2 * 8 * 7)  # two rows per slab, a short last slab
     np.testing.assert_array_equal(zucker_hummel_gradient(f), whole)
 
 

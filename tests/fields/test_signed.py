@@ -11,7 +11,9 @@ import math
 import numpy as np
 import pytest
 
-from ptree_addon import fields, pipeline, settings as table
+from ptree_addon import fields
+from ptree_addon.sampling import pipeline
+from ptree_addon.settings import table
 from ptree_addon.core import PTreeError
 from ptree_addon.io.grid import Grid
 from tests.core.stats import ALPHA_Z, assert_chi_square, histogram
@@ -39,7 +41,7 @@ def test_contour_importance_is_the_density_above_mean_plus_k_sigma(k, monkeypatc
     assert got.dtype == np.float32 and got.shape == v.shape
     np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6)
     # the mean and sigma are the whole map's even when it is read in many slabs
-    monkeypatch.setattr(fields, "_SLAB", 37)
+    monkeypatch.setattr(fields.checks, "SLAB", 37)
     np.testing.assert_allclose(fields.importance(v, "CONTOUR", contour_sigma=k), want,
                                rtol=1e-6, atol=1e-6)
     level, mean, sigma = fields.contour_level(v, k)
@@ -132,7 +134,7 @@ def test_the_table_offers_the_contour_importance():
 
 
 def test_cli_contour_sigma(tmp_path, capsys):
-    from ptree_addon import batch
+    from ptree_addon.app import batch
     args = batch.parser().parse_args(["--volume", "x.vdb", "--importance", "CONTOUR",
                                       "--contour-sigma", "2.5"])
     v = batch.cli_values(args)

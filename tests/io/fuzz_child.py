@@ -951,7 +951,7 @@ def _format_steps(path):
 
 def _blender_names(path):
     import bpy
-    from ptree_addon.blender import volume_read
+    from ptree_addon.blender.read import volume_read
     vol = bpy.data.volumes.new("fuzz")
     obj = bpy.data.objects.new("fuzz", vol)
     try:
@@ -973,7 +973,7 @@ def run_case(case: dict) -> dict:
     elif case["kind"] == "format":
         steps = _format_steps(path)
     else:
-        from ptree_addon.blender import image_read
+        from ptree_addon.blender.read import image_read
         steps = [("read_image_file", lambda: image_read.read_image_file(path))]
     results = []
     for name, fn in steps:

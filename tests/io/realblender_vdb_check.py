@@ -18,7 +18,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspa
 import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ptree_addon.blender import volume_read  # noqa: E402
+from ptree_addon.blender.read import volume_read  # noqa: E402
 from ptree_addon.io import vdb  # noqa: E402
 from ptree_addon.io.errors import BudgetError, ReadError  # noqa: E402
 

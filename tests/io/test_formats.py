@@ -21,7 +21,7 @@ import zlib
 import numpy as np
 import pytest
 
-from ptree_addon import convergence, pipeline
+from ptree_addon.sampling import convergence, pipeline
 from ptree_addon.io import common, dicom, formats, mrc, nifti, tiff, vti
 from ptree_addon.io.errors import BudgetError, ReadError
 from tests.core.stats import binomial_expected_tv

@@ -1,4 +1,4 @@
-"""Image and image-stack readers (``ptree_addon.blender.image_read`` on the pure parts in
+"""Image and image-stack readers (``ptree_addon.blender.read.image_read`` on the pure parts in
 ``ptree_addon.io.image``): pixel values, orientation, channels, alpha, placement, stacks, and that
 every datablock a reader loads leaves the scene again."""
 import importlib.util
@@ -14,8 +14,8 @@ from ptree_addon.io import BudgetError, ReadError
 from ptree_addon.io.image import CHANNELS
 
 if importlib.util.find_spec("bpy") is not None:   # the datablock tests skip without it
-    from ptree_addon.blender.image_read import (image_values, read_image, read_image_file,
-                                                read_stack)
+    from ptree_addon.blender.read.image_read import (image_values, read_image, read_image_file,
+                                                     read_stack)
 
 CTHEAD = os.environ.get("PTREE_CTHEAD", "/work/shared/data/cthead-8bit")   # override: other mounts
 REC709 = np.array([0.2126, 0.7152, 0.0722])
@@ -516,7 +516,7 @@ def test_stack_budget(bpy, clean_scene, tmp_path):
 
 
 def test_stack_top_down_reverses_the_slices(clean_scene, tmp_path):
-    from ptree_addon.blender import image_read
+    from ptree_addon.blender.read import image_read
     bpy = pytest.importorskip("bpy")
     paths = []
     for i in range(3):

@@ -1,5 +1,5 @@
 """VDB reader/writer (``ptree_addon.io.vdb``) and Blender volume objects
-(``ptree_addon.blender.volume_read``).
+(``ptree_addon.blender.read.volume_read``).
 
 The bad-file tests that the pure-Python file check must catch run anywhere (openvdb is stubbed
 out to prove native code never sees those files); the rest need Blender's bundled openvdb and
@@ -21,7 +21,7 @@ from ptree_addon.io.errors import BudgetError, ReadError
 from ptree_addon.io.grid import downsample as block_average
 
 if importlib.util.find_spec("bpy") is not None:   # the volume-object tests skip without it
-    from ptree_addon.blender import volume_read
+    from ptree_addon.blender.read import volume_read
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -1,4 +1,4 @@
-"""ptree_addon.convergence: the estimated and the measured distribution error (TV at bins^k).
+"""ptree_addon.sampling.convergence: the estimated and the measured distribution error (TV at bins^k).
 
 The laws are checked against their closed forms, against samples drawn from real trees (means
 over fixed seeds, so the tests are deterministic), and every bad input raises PTreeError.
@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from ptree_addon import convergence
+from ptree_addon.sampling import convergence
 from ptree_addon.core import ProbabilityTree, PTreeError
 from tests.core.stats import binomial_expected_tv as exact_random_tv
 

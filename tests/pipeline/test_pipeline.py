@@ -7,7 +7,7 @@ chi-square law) and the bound of tests/core/stats.py at significance 1e-6.
 import numpy as np
 import pytest
 
-from ptree_addon import pipeline
+from ptree_addon.sampling import pipeline
 from ptree_addon.core import PTreeError
 from ptree_addon.io.grid import Grid
 from tests.core.stats import assert_chi_square, histogram
@@ -214,17 +214,17 @@ def test_cache_reuses_the_tree_for_sampling_changes():
         return _grid(_blob())
     s = pipeline.BuildSettings(orient="NONE")
     key = cache.key(("test", 1), s)
-    b1 = cache.get_or_build(key, read, s)
+    b1 = pipeline.cached_build(cache, key, read, s)
     for seed in range(3):
-        pipeline.scatter(cache.get_or_build(key, read, s),
+        pipeline.scatter(pipeline.cached_build(cache, key, read, s),
                          pipeline.SampleSettings(count=10, seed=seed))
-    assert len(reads) == 1 and cache.get_or_build(key, read, s) is b1
+    assert len(reads) == 1 and pipeline.cached_build(cache, key, read, s) is b1
     s2 = pipeline.BuildSettings(orient="NONE", tolerance=0.1)
-    cache.get_or_build(cache.key(("test", 1), s2), read, s2)
+    pipeline.cached_build(cache, cache.key(("test", 1), s2), read, s2)
     assert len(reads) == 2 and len(cache) == 2
     for t in (0.2, 0.3):
         s3 = pipeline.BuildSettings(orient="NONE", tolerance=t)
-        cache.get_or_build(cache.key(("test", 1), s3), read, s3)
+        pipeline.cached_build(cache, cache.key(("test", 1), s3), read, s3)
     assert len(cache) == 2      # capacity holds
 
 
@@ -322,7 +322,7 @@ def test_relax_judges_spacing_in_the_dimension_of_its_pdf(monkeypatch, where, di
 
 @pytest.mark.parametrize("other", [{"animate": True}, {"frames": "1-4"}])
 def test_relax_is_refused_for_animations(other):
-    from ptree_addon import settings
+    from ptree_addon.settings import table as settings
     with pytest.raises(pipeline.SettingsError, match="flicker"):
         settings.check({"relax": True, **other})
 
@@ -335,7 +335,7 @@ class _Built:
 def test_cache_bounds_animated_frames_by_their_memory_budget():
     """Animated frames' trees (keys with ("animate", True)) are kept by bytes under the frame's
     memory budget, not four at a time; other trees keep the count bound; the newest stays."""
-    from ptree_addon.cache import CacheError
+    from ptree_addon.sampling.cache import CacheError
     cache = pipeline.TreeCache(capacity=4, max_bytes=1 << 40, frame_capacity=64)
     frame = lambda f: ("VOLUME", "Smoke", f, ("animate", True))   # noqa: E731
     for f in range(10):                      # 10 frames of 100 bytes under a 1000-byte budget

@@ -13,7 +13,7 @@ values looked up by index.
 import numpy as np
 import pytest
 
-from ptree_addon import pipeline, plane_slice, regions
+from ptree_addon.sampling import pipeline, plane_slice, regions
 from ptree_addon.core import PTreeError
 from ptree_addon.io.grid import Grid
 from tests.core.stats import assert_chi_square

@@ -5,7 +5,8 @@ interpolated whole field bit for bit."""
 import numpy as np
 import pytest
 
-from ptree_addon import fields, pipeline
+from ptree_addon import fields
+from ptree_addon.sampling import pipeline
 from ptree_addon.fields import gradient, lookup
 from ptree_addon.io.grid import Grid
 

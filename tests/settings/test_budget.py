@@ -6,9 +6,13 @@ import errno
 import numpy as np
 import pytest
 
-from ptree_addon import batch, failures, memory, pipeline, settings as table
+from ptree_addon.app import batch
+from ptree_addon.io import failures, memory
+from ptree_addon.sampling import pipeline
+from ptree_addon.settings import table
 from ptree_addon.io.errors import BudgetError
-from ptree_addon.io.grid import Grid, check_budget, default_budget
+from ptree_addon.io.grid import Grid, check_budget
+from ptree_addon.io.memory import default_budget
 
 GIB = 1 << 30
 
@@ -62,7 +66,7 @@ def test_a_count_over_the_budget_is_refused_with_the_figure_and_what_fits():
 
 
 def test_drawn_glyphs_cost_what_was_measured_for_a_render():
-    # memory.py: 159 bytes a glyph measured for the batch with --out, 994 for --render (10^6)
+    # io/memory.py: 159 bytes a glyph measured for the batch with --out, 994 for --render (10^6)
     assert 159 * 1.2 <= memory.BYTES_PER_GLYPH <= 159 * 1.5
     assert 994 * 1.2 <= memory.DRAWN_BYTES_PER_GLYPH <= 994 * 1.5
     fits = (2 * GIB) // memory.DRAWN_BYTES_PER_GLYPH
@@ -173,7 +177,7 @@ def test_cli_refuses_values_it_would_ignore_or_that_show_nothing(vdb_file, capsy
 
 
 def test_cli_still_takes_a_region_without_a_slice_and_a_png(vdb_file, capsys):
-    from ptree_addon import cli
+    from ptree_addon.settings import cli
     args = cli.parser().parse_args(["--volume", vdb_file, "--region", "CAMERA", "--render",
                                     "pic.PNG", "--size", "1e-4"])
     v = cli.cli_values(args)

@@ -1,11 +1,12 @@
-"""The settings table (``ptree_addon.settings``): every row reaches the panel, the operators and
+"""The settings table (``ptree_addon.settings.table``): every row reaches the panel, the operators and
 the CLI, and every build-relevant row reaches the tree-cache key. Pure Python parts here; the
 bpy parts skip without Blender."""
 import argparse
 
 import pytest
 
-from ptree_addon import pipeline, settings as table
+from ptree_addon.sampling import pipeline
+from ptree_addon.settings import table
 
 
 def _other_value(s, values):
@@ -105,7 +106,7 @@ def test_rows_are_well_formed():
 
 
 def test_every_cli_row_is_an_option_of_the_batch_parser():
-    from ptree_addon import batch
+    from ptree_addon.app import batch
     p = batch.parser()
     dests = {a.dest for a in p._actions}
     strings = {o for a in p._actions for o in a.option_strings}
@@ -122,7 +123,7 @@ def test_every_cli_row_is_an_option_of_the_batch_parser():
 @pytest.mark.parametrize("text, want", [("100000", 100000), ("1e5", 100000),
                                         ("100_000", 100000), ("100k", 100000), ("2M", 2000000)])
 def test_cli_counts_as_people_write_them(text, want):
-    from ptree_addon import batch
+    from ptree_addon.app import batch
     args = batch.parser().parse_args(["--volume", "x.vdb", "--count", text])
     assert batch.cli_values(args)["count"] == want
 
@@ -133,7 +134,7 @@ def test_cli_counts_as_people_write_them(text, want):
     (["--order", "3"], "order must be one of (0, 1, 2)"), (["--scale-by-value", "2"], "<= 1"),
 ])
 def test_cli_refuses_out_of_range_values(argv, match, capsys):
-    from ptree_addon import batch
+    from ptree_addon.app import batch
     with pytest.raises(SystemExit) as e:
         batch.cli_values(batch.parser().parse_args(["--volume", "x.vdb"] + argv)) \
             if argv[0] != "--voxel-size" else batch.main(["--stack", "/nonexistent"] + argv)
@@ -163,7 +164,7 @@ def test_the_tables_choices_are_the_fields_modes():
 def test_refusals_name_settings_as_the_cli_spells_them():
     """A refusal written for scripts (name='A' or 'B') reads as the batch's flags there, for
     any setting of the table; other name=value text is left as it is."""
-    from ptree_addon.cli import cli_text
+    from ptree_addon.settings.cli import cli_text
     assert cli_text("use negatives='ABS' or 'CLIP', or shift the data") == \
         "use --negatives ABS or CLIP, or shift the data"
     assert cli_text("orient='VECTOR' needs a vec3 grid") == "--orient VECTOR needs a vec3 grid"
