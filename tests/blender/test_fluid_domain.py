@@ -139,7 +139,7 @@ def test_batch_object_names_a_smoke_domain(tmp_path):
     code = f"""
 import bpy, os, sys
 bpy.ops.wm.open_mainfile(filepath={blend!r})
-from ptree_addon import batch
+from ptree_addon.app import batch
 code = batch.main(["--object", {obj.name!r}, "--frames", "1-2", "--count", "200", "--orient",
                    "NONE", "--points", {str(tmp_path / "g_####.npz")!r}])
 sys.stdout.flush()

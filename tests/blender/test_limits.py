@@ -96,7 +96,9 @@ def test_batch_tiny_budget_refuses_the_grid_exit_1(tmp_path, plume):
 
 _PATCHED = """
 import os, sys
-from ptree_addon import batch, failures, pipeline
+from ptree_addon.app import batch
+from ptree_addon.io import failures
+from ptree_addon.sampling import pipeline
 {patch}
 code = batch.main({argv!r})
 sys.stdout.flush(); sys.stderr.flush()

@@ -240,7 +240,7 @@ def test_batch_plane_object_and_region_object(scene, tmp_path):
     code = f"""
 import bpy, numpy as np, os, sys
 bpy.ops.wm.open_mainfile(filepath={blend!r})
-from ptree_addon import batch
+from ptree_addon.app import batch
 args = sys.argv[1:]
 code = batch.main(["--object", "Blobs", "--count", "300"] + args)
 out = [o for o in bpy.data.objects if o.get("ptree_output")][0]

@@ -10,7 +10,8 @@ STAMP_PROP = "ptree_plane_stamp"    # the plane's and the volume's matrices it w
 ERROR_PROP = "ptree_plane_error"    # why the last redraw failed
 
 
-def stamp(plane, volume) -> list:
+def placement_stamp(plane, volume) -> list:
+    """The plane's and the volume's world matrices, flat: what a redraw compares."""
     out = [float(x) for row in plane.matrix_world for x in row]
     if volume is not None:
         out += [float(x) for row in volume.matrix_world for x in row]
@@ -22,7 +23,7 @@ def remember(obj, pl) -> None:
     plane = pl.values.get("plane_object") if pl.role == "SLICE" else None
     if plane is not None:
         obj[PLANE_PROP] = plane
-        obj[STAMP_PROP] = stamp(plane, pl.source.obj)
+        obj[STAMP_PROP] = placement_stamp(plane, pl.source.obj)
         if ERROR_PROP in obj:
             del obj[ERROR_PROP]
     elif pl.role == "SLICE":
@@ -46,5 +47,5 @@ def following(scene=None) -> list:
 def due(obj) -> bool:
     """Has the plane (or the volume) moved since this slice was drawn?"""
     stamp = obj.get(STAMP_PROP)
-    now = stamp(obj[PLANE_PROP], output.source_object(obj))
+    now = placement_stamp(obj[PLANE_PROP], output.source_object(obj))
     return stamp is None or list(stamp) != now

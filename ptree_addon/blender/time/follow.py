@@ -16,7 +16,8 @@ from bpy.app.handlers import persistent
 
 from ...core.errors import PTreeError
 from ..draw import output
-from ..service.plane_stamp import ERROR_PROP, PLANE_PROP, STAMP_PROP, due, following, stamp
+from ..service.plane_stamp import (ERROR_PROP, PLANE_PROP, STAMP_PROP, due, following,
+                                   placement_stamp)
 
 THROTTLE = 0.1                      # seconds between redraws while a plane moves
 _state = {"last": 0.0, "pending": False, "busy": False}
@@ -39,7 +40,7 @@ def redraw(obj, scene) -> bool:
         return True
     except PTreeError as e:
         obj[ERROR_PROP] = str(e)
-        obj[STAMP_PROP] = stamp(plane, volume)       # retried when the plane moves again
+        obj[STAMP_PROP] = placement_stamp(plane, volume)       # retried when the plane moves again
         print(f"ptree: slice on {plane.name!r} not updated: {e}")
         return False
 
