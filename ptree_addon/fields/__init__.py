@@ -22,8 +22,10 @@ Conventions (the same as ``ptree_addon.io.grid.Grid``):
 Large grids are processed in slabs along axis 0, so besides the result only a few megabytes of
 scratch are used (a 256^3 gradient needs its 192 MB output and little else).
 
-Modules, one purpose each: ``checks`` (``FieldError`` and the shared validation), ``importance``,
-``gradient`` (the Zucker-Hummel field, ``gradient_at``, ``whole_gradient_pays``), ``lookup``
+Modules, one purpose each: ``checks`` (``FieldError`` and the shared validation), ``modes``
+(the importance modes' registry: each mode's raw importance, its settings, its zero-importance
+hint), ``importance`` (a mode, then the clamp / gamma remap), ``gradient`` (the Zucker-Hummel
+field, ``gradient_at``, ``whole_gradient_pays``), ``lookup``
 (``sample_at``, ``trilinear_at`` and their corner weights) and ``orientation``. Use them through
 this package: ``from ptree_addon import fields; fields.importance(...)``.
 """
@@ -33,11 +35,12 @@ from __future__ import annotations
 # fields.importance is the function, as it was before the package)
 from .checks import FieldError
 from .gradient import gradient_at, whole_gradient_pays, zucker_hummel_gradient
-from .importance import IMPORTANCE, NEGATIVES, clipped_negatives, contour_level, importance
+from . import modes
+from .importance import NEGATIVES, clipped_negatives, contour_level, importance
 from .lookup import sample_at, trilinear_at
 from .orientation import ORIENT, orientation
 
-__all__ = ["FieldError", "IMPORTANCE", "NEGATIVES", "ORIENT", "importance", "contour_level",
+__all__ = ["FieldError", "modes", "NEGATIVES", "ORIENT", "importance", "contour_level",
            "clipped_negatives",
            "zucker_hummel_gradient", "orientation", "sample_at", "trilinear_at", "gradient_at",
            "whole_gradient_pays"]

@@ -5,17 +5,16 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import modes
 from .checks import (FieldError, as_grid, choice, clamp_range, positive, real, slab_rows,
                      spacing_per_axis, where)
-from .gradient import gradient_slabs
 
-IMPORTANCE = ("VALUE", "ISOSURFACE", "GRADIENT", "CONTOUR")
 NEGATIVES = ("ABS", "CLIP", "ERROR")
 
 
 def importance(values, mode: str = "VALUE", *, iso_value=0.5, iso_width=0.1, clamp=None,
                gamma=1.0, negatives: str = "CLIP", spacing=None,
-               contour_sigma=1.0) -> np.ndarray:
+               contour_sigma=1.0, **params) -> np.ndarray:
     """The importance to sample: float32, non-negative, finite, of the same shape as ``values``.
 
     ``mode``:
@@ -39,26 +38,28 @@ def importance(values, mode: str = "VALUE", *, iso_value=0.5, iso_width=0.1, cla
     importance, so its overall scale does not matter.
 
     An all-zero result is returned as is (float32 zeros); the tree refuses it with its own error.
+    ``mode`` is any registered ``modes.ImportanceMode``; ``params`` are the settings a mode
+    registered later reads.
     """
     grid = as_grid(values)
-    mode = choice(mode, IMPORTANCE, "importance mode")
+    m = modes.get(mode)
     negatives = choice(negatives, NEGATIVES, "negatives policy")
-    iso_value = real(iso_value, "iso_value")
-    iso_width = positive(iso_width, "iso_width")
+    p = dict(params, negatives=negatives, iso_value=real(iso_value, "iso_value"),
+             iso_width=positive(iso_width, "iso_width"),
+             contour_sigma=real(contour_sigma, "contour_sigma"))
     lohi = clamp_range(clamp)
     gamma = positive(gamma, "gamma")
-    k_sigma = real(contour_sigma, "contour_sigma")
     h = spacing_per_axis(spacing, grid.ndim)
-    level = _contour_level(grid, k_sigma)[0] if mode == "CONTOUR" else 0.0
+    p = m.prepare(grid, p)
 
-    if mode == "VALUE" and negatives == "ERROR":
+    if m.signed and negatives == "ERROR":
         _refuse_negatives(grid)
     out = np.empty(grid.shape, dtype=np.float32)
+    what = m.what.format(h=h)
     with np.errstate(over="ignore", under="ignore", invalid="ignore"):
-        if mode == "GRADIENT":
-            _gradient_magnitude_into(out, grid, h, lohi, gamma)
-        else:
-            _pointwise_into(out, grid, mode, negatives, iso_value, iso_width, lohi, gamma, level)
+        for s, e, x in m.raw(grid, h, p):
+            out[s:e] = _remap(x, lohi, gamma)
+            _check_slab(out, s, e, what)
         if lohi is None and gamma != 1.0:
             _gamma_of_relative(out, gamma)
     return out
@@ -67,19 +68,7 @@ def importance(values, mode: str = "VALUE", *, iso_value=0.5, iso_width=0.1, cla
 def contour_level(values, k_sigma: float = 1.0):
     """(level, mean, sigma): the contour level ``mean + k_sigma * sigma`` of a grid, with its mean
     and population standard deviation over every voxel (float64, two passes, slab by slab)."""
-    return _contour_level(as_grid(values), k_sigma)
-
-
-def _contour_level(grid: np.ndarray, k_sigma: float):
-    n = grid.size
-    rows = list(slab_rows(grid.shape[0], int(np.prod(grid.shape[1:]))))
-    mean = sum(float(grid[s:e].sum(dtype=np.float64)) for s, e in rows) / n
-    sq = 0.0
-    for s, e in rows:
-        d = grid[s:e].astype(np.float64) - mean
-        sq += float(np.vdot(d, d))
-    sigma = (sq / n) ** 0.5
-    return mean + float(k_sigma) * sigma, mean, sigma
+    return modes.contour_level(as_grid(values), k_sigma)
 
 
 def clipped_negatives(values) -> dict:
@@ -117,37 +106,6 @@ def _remap(x: np.ndarray, lohi, gamma: float) -> np.ndarray:
         if gamma != 1.0:
             x = x ** gamma
     return x
-
-
-def _gradient_magnitude_into(out: np.ndarray, grid: np.ndarray, h: tuple, lohi,
-                             gamma: float) -> None:
-    for s, e, g in gradient_slabs(grid, h, dst_dtype=np.float64):
-        out[s:e] = _remap(np.sqrt(np.einsum("...i,...i->...", g, g)), lohi, gamma)
-        _check_slab(out, s, e, f"the gradient magnitude (spacing {h})")
-
-
-def _pointwise_into(out: np.ndarray, grid: np.ndarray, mode: str, negatives: str,
-                    iso_value: float, iso_width: float, lohi, gamma: float,
-                    level: float = 0.0) -> None:
-    """VALUE (after the negatives policy), the ISOSURFACE band or the density above the CONTOUR
-    level, remapped, slab by slab."""
-    for s, e in slab_rows(grid.shape[0], int(np.prod(grid.shape[1:]))):
-        x = grid[s:e].astype(np.float64)
-        if mode == "ISOSURFACE":
-            x -= iso_value
-            x /= iso_width                    # not * (1/w): a tiny w would make 0 * inf
-            np.square(x, out=x)
-            x *= -0.5
-            np.exp(x, out=x)
-        elif mode == "CONTOUR":
-            x -= level
-            np.maximum(x, 0.0, out=x)
-        elif negatives == "ABS":
-            np.abs(x, out=x)
-        else:                                 # CLIP; ERROR has passed the check
-            np.maximum(x, 0.0, out=x)
-        out[s:e] = _remap(x, lohi, gamma)
-        _check_slab(out, s, e, "the importance")
 
 
 def _gamma_of_relative(out: np.ndarray, gamma: float) -> None:

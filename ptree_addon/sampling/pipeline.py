@@ -113,7 +113,7 @@ class GridTree:
         their ``fraction`` of all and ``mass`` (share of the total |value|), as
         ``fields.clipped_negatives``; None when nothing was dropped."""
         s = self.settings
-        if s.importance != "VALUE" or s.negatives != "CLIP":
+        if not fields.modes.get(s.importance).signed or s.negatives != "CLIP":
             return None
         c = fields.clipped_negatives(self.grid.values)
         return c if c["voxels"] else None
@@ -165,10 +165,9 @@ def build(grid: Grid, settings: BuildSettings, progress: Optional[Callable] = No
                  grid=grid.name)
     t0 = time.perf_counter()
     spacing = _spacing(grid.index_to_world, values.ndim)
-    imp = fields.importance(values, settings.importance, iso_value=settings.iso_value,
-                            iso_width=settings.iso_width, clamp=settings.clamp,
+    imp = fields.importance(values, settings.importance, clamp=settings.clamp,
                             gamma=settings.gamma, negatives=settings.negatives, spacing=spacing,
-                            contour_sigma=settings.contour_sigma)
+                            **mode_params(settings))
     if progress:
         progress(0.3)
     if not np.any(imp > 0):
@@ -185,28 +184,24 @@ def build(grid: Grid, settings: BuildSettings, progress: Optional[Callable] = No
     return built
 
 
+def mode_params(s: BuildSettings) -> dict:
+    """The settings the importance mode of ``s`` reads (``fields.modes``: its ``params``)."""
+    return {name: getattr(s, name) for name in fields.modes.get(s.importance).params}
+
 
 def cached_build(cache: TreeCache, key, read: Callable, settings: BuildSettings,
                  progress: Optional[Callable] = None, budget: Optional[int] = None) -> GridTree:
     """The tree of ``key`` from ``cache``; on a miss ``read()`` the grid and ``build`` it."""
     return cache.get_or_build(key, lambda: build(read(), settings, progress, budget), budget)
 
+
 def _empty_message(grid: Grid, s: BuildSettings, values: np.ndarray) -> str:
     what = f"grid {grid.name!r}" if grid.name else "the grid"
     finite = values[np.isfinite(values)]
     rng = (f"values span {float(finite.min()):.4g} .. {float(finite.max()):.4g}"
            if finite.size else "no finite values")
-    if s.importance == "ISOSURFACE":
-        hint = (f"the isosurface band {s.iso_value:g} +- {s.iso_width:g} misses them; move the "
-                "iso value into that range or widen the band")
-    elif s.importance == "CONTOUR":
-        level, mean, sigma = fields.contour_level(values, s.contour_sigma)
-        hint = (f"the contour level mean + {s.contour_sigma:g} sigma = {level:.4g} (mean "
-                f"{mean:.4g}, sigma {sigma:.4g}) leaves no value above it; lower the level (sigma)")
-    elif s.importance == "VALUE" and s.negatives == "CLIP":
-        hint = "no value is positive; choose negatives = ABS to scatter on magnitude"
-    else:
-        hint = "nothing to scatter"
+    hint = fields.modes.get(s.importance).zero_hint(values, dict(mode_params(s),
+                                                                 negatives=s.negatives))
     return f"the importance of {what} is zero everywhere ({rng}): {hint}"
 
 

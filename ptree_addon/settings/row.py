@@ -9,10 +9,6 @@ from typing import Any, Callable, Optional
 
 from ..core.errors import PTreeError
 
-SOURCES = ("VOLUME", "IMAGE", "STACK", "FILE")
-ALL_SOURCES = SOURCES
-
-
 class SettingsError(PTreeError):
     """A scatter setting is out of range or of the wrong kind."""
 
@@ -25,7 +21,7 @@ class Setting:
     default: Any
     label: str
     description: str = ""
-    items: tuple = ()
+    items: Any = ()                        # or a registry's items(), read at each use
     cast: Optional[Callable] = None        # enum identifiers -> pipeline values (e.g. int)
     min: Optional[float] = None            # hard limits: refused beyond (and bpy's min/max)
     max: Optional[float] = None
@@ -37,16 +33,29 @@ class Setting:
     precision: Optional[int] = None
     datablock: str = ""                    # IMAGE / OBJECT for kind "datablock"
     build: bool = False                    # the tree depends on it: part of the cache key
-    sources: tuple = ALL_SOURCES           # the source kinds it applies to
+    sources: Any = None                    # the source kinds it applies to: names, a test of
+                                           # the name, or None (every kind)
     applies: Optional[Callable[[Any], bool]] = None   # only matters when this holds (for the key)
     cli: Optional[tuple] = ()              # option strings; () = derived, None = not in the CLI
     panel: bool = True                     # a property of the scene's PropertyGroup
     operator: bool = True                  # a property of the operators (scripts, redo panel)
     nullable: bool = False                 # the pipeline record accepts None ("not set")
 
+    def for_source(self, kind: str) -> bool:
+        """The row is one a source of ``kind`` uses."""
+        if callable(self.sources):
+            return bool(self.sources(kind))
+        return self.sources is None or kind in self.sources
+
+    @property
+    def enum_items(self) -> tuple:
+        """(identifier, label, description) of an enum: a registry's as it is now, where the
+        row takes them from one (importance modes, source kinds)."""
+        return tuple(self.items() if callable(self.items) else self.items)
+
     @property
     def identifiers(self) -> tuple:
-        return tuple(i[0] for i in self.items)
+        return tuple(i[0] for i in self.enum_items)
 
     @property
     def choices(self) -> tuple:

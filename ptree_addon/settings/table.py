@@ -17,9 +17,11 @@ from __future__ import annotations
 from dataclasses import field, fields as dc_fields, make_dataclass
 from typing import Any, Optional
 
-from ..io import memory
 from ..core.patterns import PATTERNS
-from .row import ALL_SOURCES, SOURCES, Setting, SettingsError  # noqa: F401 (re-exported)
+from ..fields import modes
+from ..io import memory
+from . import kinds
+from .row import Setting, SettingsError  # noqa: F401 (re-exported)
 
 GROUPS = ("source", "importance", "sampling", "glyph", "slice", "animation", "output", "farm")
 MAX_COUNT = 2**31 - 1       # Blender indexes a mesh's vertices with 32-bit ints; memory: budget
@@ -28,6 +30,10 @@ MAX_COUNT = 2**31 - 1       # Blender indexes a mesh's vertices with 32-bit ints
 # ------------------------------------------------------------------------------------ the table
 def _items(*rows):
     return tuple(rows)
+
+
+def _animated(kind: str) -> bool:
+    return kinds.get(kind).animated         # a sequence or a 4D file: frames to follow
 
 
 AXIS_ITEMS = (("X", "X", "The volume's own X axis"), ("Y", "Y", "The volume's own Y axis"),
@@ -39,13 +45,7 @@ CHANNELS = ("LUMINANCE", "R", "G", "B", "A")
 SETTINGS: tuple = (
     # -- source: what is read (the tree depends on all of it)
     Setting("source", "source", "enum", "VOLUME", "Source", "Where the glyphs are scattered",
-            items=_items(("VOLUME", "Volume", "The active volume object (an OpenVDB grid)"),
-                         ("IMAGE", "Image", "An image as a 2D importance on a plane"),
-                         ("STACK", "Slice stack", "A folder of image slices as a 3D volume "
-                          "(CT, microscopy)"),
-                         ("FILE", "File", "A scientific volume file, read by its content: an "
-                          "MRC/CCP4 map, NIfTI, a TIFF stack, a DICOM series (a file of it, or "
-                          "its folder), VTK .vti, or a .vdb")),
+            items=kinds.items,                    # the registry (settings.kinds)
             build=True, cli=None),      # the CLI chooses by --volume / --object / --image / --stack
     Setting("grid", "source", "str", "density", "Grid", "The float grid to scatter from",
             build=True, sources=("VOLUME",)),
@@ -91,25 +91,18 @@ SETTINGS: tuple = (
     # -- importance: the density the tree is built over
     Setting("importance", "importance", "enum", "VALUE", "Importance",
             "What the glyph density follows",
-            items=_items(("VALUE", "Value", "Glyph density follows the grid value"),
-                         ("ISOSURFACE", "Isosurface", "A Gaussian band about an iso value "
-                          "(paper's Figure 10)"),
-                         ("GRADIENT", "Gradient magnitude", "Glyph density follows |grad f| "
-                          "(edges and surfaces)"),
-                         ("CONTOUR", "Contour level (sigma)", "Signed maps (cryo-EM): the density "
-                          "above the contour level mean + k sigma, max(value - level, 0)")),
-            build=True),
+            items=modes.items, build=True),               # the registry (fields.modes)
     Setting("iso_value", "importance", "float", 0.5, "Iso value",
             "The value whose isosurface the glyphs show", precision=4, build=True,
-            applies=lambda v: v["importance"] == "ISOSURFACE"),
+            applies=modes.uses("iso_value")),
     Setting("iso_width", "importance", "float", 0.1, "Band width",
             "Standard deviation of the Gaussian band about the iso value", min=0.0,
             min_exclusive=True, soft_min=1e-4, precision=4, build=True,
-            applies=lambda v: v["importance"] == "ISOSURFACE"),
+            applies=modes.uses("iso_width")),
     Setting("contour_sigma", "importance", "float", 1.0, "Level (sigma)", "The contour level in "
             "standard deviations of the map above its mean: glyphs fill what lies above "
             "mean + k sigma", soft_min=-3.0, soft_max=10.0, precision=2, build=True,
-            applies=lambda v: v["importance"] == "CONTOUR"),
+            applies=modes.uses("contour_sigma")),
     Setting("use_clamp", "importance", "bool", False, "Clamp",
             "Map [low, high] to [0, 1] before the gamma", build=True, cli=None),  # CLI: --clamp
     Setting("clamp_low", "importance", "float", 0.0, "Low", "Values at or below get importance 0",
@@ -230,7 +223,7 @@ SETTINGS: tuple = (
     Setting("animate", "animation", "bool", False, "Follow the timeline",
             "The output follows the scene frame through the volume's sequence (each glyph "
             "keeps its own uniform point: it moves little between frames)", cli=None,
-            build=True, sources=("VOLUME", "FILE")),   # frames read on one lattice (sampling/frames.py)
+            build=True, sources=_animated),   # frames read on one lattice (sampling/frames.py)
     Setting("frames", "animation", "str", "", "Frames", "Frames A-B[:STEP] to scatter (and "
             "render or bake), e.g. 1-48 or 1-48:2", panel=False, operator=False),
     Setting("sequence", "animation", "bool", False, "Sequence", "--volume is one file of a "
@@ -324,9 +317,34 @@ def check(values: dict, rows=None, drawn=None) -> dict:
     return out
 
 
+# what the operators' redo panels show, in this order (``redo_rows``)
+REDO = {"SCATTER": ("count", "seed", "pattern", "order", "importance", "tolerance", "orient",
+                    "scale_by", "glyph", "glyph_size", "scale_by_value", "align_axis"),
+        "SLICE": ("plane_object", "slice_axis", "slice_position", "slab", "count", "seed",
+                  "pattern", "order")}
+
+
 def build_rows(kind: str) -> tuple:
     """The settings a tree of this source kind depends on."""
-    return tuple(s for s in SETTINGS if s.build and kind in s.sources)
+    return tuple(s for s in SETTINGS if s.build and s.for_source(kind))
+
+
+def applies(row: Setting, values, kind: Optional[str] = None) -> bool:
+    """Whether ``row`` matters for these settings: the source kind (``kind``, else theirs)
+    uses it, and its ``applies`` holds (the panel draws it, the cache key holds its value)."""
+    return row.for_source(kind or values["source"]) and (row.applies is None or
+                                                         row.applies(values))
+
+
+def redo_rows(role: str, values) -> tuple:
+    """The rows the redo panel of a scatter (``SCATTER``) or a slice (``SLICE``) shows: its
+    ``REDO`` list with, after the importance, the rows its mode reads, where they apply."""
+    out = []
+    for name in REDO[role]:
+        out.append(name)
+        if name == "importance":
+            out.extend(modes.get(values["importance"]).params)
+    return tuple(n for n in out if applies(BY_NAME[n], values))
 
 
 def cache_key(kind: str, values: dict) -> tuple:
@@ -334,13 +352,12 @@ def cache_key(kind: str, values: dict) -> tuple:
     applies to the kind, by construction, as (name, value) pairs. A setting whose ``applies``
     does not hold enters as None, so e.g. changing the iso value of a VALUE tree reuses it.
     Datablock values enter by their identity (``name_full`` where they have one)."""
-    if kind not in SOURCES:
-        raise SettingsError(f"source must be one of {SOURCES}, got {kind!r}")
+    kinds.get(kind)                          # refused unless registered
     full = dict(defaults(), **values)
     key = []
     for s in build_rows(kind):
         v = full[s.name]
-        if s.applies is not None and not s.applies(full):
+        if not applies(s, full, kind):
             v = None
         elif s.kind == "datablock" and v is not None:
             v = getattr(v, "name_full", v)

@@ -45,6 +45,11 @@ def addon():
     return importlib.import_module(name)
 
 
+def part(module: str):
+    """A module of the installed add-on (imported if the add-on's register did not)."""
+    return importlib.import_module(addon().__name__ + "." + module)
+
+
 def scatter_map():
     p = bpy.context.scene.ptree
     p.source = "FILE"
@@ -84,7 +89,7 @@ def add_volume():
         p.file_path = path
         assert bpy.ops.ptree.scatter_glyphs(count=300) == {'FINISHED'}
         o = next(o for o in bpy.data.objects if o.get("ptree_volume_of") ==
-                 "FILE:" + mod.blender.sources.file_label(path))
+                 "FILE:" + part("blender.read.sources").file_label(path))
         gn = mod.io.formats.read(path)
         got = np.array(o.matrix_world) @ np.array(o.data.grids["density"].matrix_object)
         want = np.diag([0.1, 0.1, 0.1, 1]) @ mod.io.vdb_write.vdb_affine(gn.index_to_world)
@@ -94,12 +99,12 @@ def add_volume():
     # Cycles draws no volume at all (a plain .vdb neither: its build has no NanoVDB), and
     # Workbench and EEVEE need a window (EGL): realblender_volume_render_check.py renders them
     glyphs = next(o for o in bpy.data.objects if o.get("ptree_source") == "FILE:" +
-                  mod.blender.sources.file_label(MAP) and o.get("ptree_output"))
+                  part("blender.read.sources").file_label(MAP) and o.get("ptree_output"))
     out = tempfile.mkdtemp(prefix="ptree_vol_")
     pix = []
     for hide in (False, True):
         vol.hide_render = hide
-        path = mod.blender.render.workbench(bpy.context, glyphs, os.path.join(
+        path = part("blender.service.render").workbench(bpy.context, glyphs, os.path.join(
             out, f"hide{int(hide)}.png"), resolution=(64, 48), engine="CYCLES", samples=4)
         img = bpy.data.images.load(path)
         pix.append(np.array(img.pixels[:]).reshape(48, 64, 4)[..., :3])

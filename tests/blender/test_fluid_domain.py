@@ -12,7 +12,9 @@ bpy = pytest.importorskip("bpy")
 
 from ptree_addon.blender.read import fluid_domain  # noqa: E402
 from ptree_addon.io import vdb  # noqa: E402
-from tests.blender.test_addon import addon, outputs, positions, scene  # noqa: E402,F401
+from tests.blender.test_addon import outputs, positions  # noqa: E402
+
+pytestmark = pytest.mark.usefixtures("addon")      # registered for the module (conftest.py)
 
 RES = 32
 SIZE = np.array([2.0, 2.0, 2.0])           # the cube mesh, object space
@@ -99,11 +101,11 @@ def test_a_smoke_domain_scatters_in_its_own_cells_frame_by_frame(addon, scene, t
 
 
 def test_the_panel_lists_the_cache_grids_and_scripts_name_the_domain(addon, scene, tmp_path):
-    from ptree_addon.blender.ui import panel
+    from ptree_addon.blender.ui import source_panels
     obj = domain(tmp_path, [(4, 20, 7)])
     scene.frame_set(1)
-    assert panel._domain_grids(obj, 1) == [("density", "FLOAT")]
-    assert panel._domain_grids(obj, 5) is None          # not baked: the scatter says why
+    assert source_panels._domain_grids(obj, 1) == [("density", "FLOAT")]
+    assert source_panels._domain_grids(obj, 5) is None          # not baked: the scatter says why
     assert bpy.ops.ptree.scatter_glyphs.poll()
 
 

@@ -38,21 +38,10 @@ def plume_map(tmp_path_factory):
     return str(path)
 
 
-@pytest.fixture(scope="module")
-def registered():
-    import ptree_addon
-    if not hasattr(bpy.types.Scene, "ptree"):
-        ptree_addon.register()
-    yield
-    if hasattr(bpy.types.Scene, "ptree"):
-        ptree_addon.unregister()
-
-
 @pytest.fixture
-def addon(registered):
-    from ptree_addon.sampling import pipeline
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    pipeline.CACHE.clear()
+def context(addon, scene):
+    """Blender's context: the add-on registered (from the first test that asks until the module
+    ends) and an empty scene and cache (the fixtures in conftest.py)."""
     yield bpy.context
 
 
@@ -74,8 +63,8 @@ def _in_data(g, world):
     return g.values[j[:, 0], j[:, 1], j[:, 2]] > 0
 
 
-def test_file_source_scatters_a_map_and_a_new_unit_scale_keeps_the_tree(addon, plume_map):
-    p = addon.scene.ptree
+def test_file_source_scatters_a_map_and_a_new_unit_scale_keeps_the_tree(context, plume_map):
+    p = context.scene.ptree
     p.source = "FILE"
     p.file_path = plume_map
     assert bpy.ops.ptree.scatter_glyphs(count=800, orient="GRADIENT") == {'FINISHED'}
@@ -92,22 +81,22 @@ def test_file_source_scatters_a_map_and_a_new_unit_scale_keeps_the_tree(addon, p
     np.testing.assert_allclose(_glyph_positions(obj), 0.1 * world, rtol=1e-5, atol=1e-6)
 
 
-def test_panel_file_line_describes_the_file_or_says_why_not(addon, plume_map, tmp_path):
-    from ptree_addon.blender.ui import panel
-    info, error = panel.file_info(plume_map)
+def test_panel_file_line_describes_the_file_or_says_why_not(context, plume_map, tmp_path):
+    from ptree_addon.blender.ui import source_panels
+    info, error = source_panels.file_info(plume_map)
     assert error == "" and formats.describe(info).startswith("MRC/CCP4 map, 16x18x24")
     junk = tmp_path / "junk.map"
     junk.write_bytes(b"x" * 3000)
-    info, error = panel.file_info(str(junk))
+    info, error = source_panels.file_info(str(junk))
     assert info is None and "not a readable MRC/CCP4 map" in error
-    assert panel.file_info(str(tmp_path / "gone.map"))[0] is None
+    assert source_panels.file_info(str(tmp_path / "gone.map"))[0] is None
 
 
-def test_dicom_file_source_is_named_after_its_series_folder(addon, tmp_path):
+def test_dicom_file_source_is_named_after_its_series_folder(context, tmp_path):
     px = (tf.blob((6, 7, 5)).transpose(2, 1, 0) * 1000).astype(np.uint16)
     tf.write_series(str(tmp_path / "CT_head"), px, [1, 0, 0], [0, 1, 0], [0, 0, 2], [0, 0, 0],
                     1, 1)
-    p = addon.scene.ptree
+    p = context.scene.ptree
     p.source = "FILE"
     p.file_path = str(tmp_path / "CT_head" / "IM0002")        # one file of the series
     assert bpy.ops.ptree.scatter_glyphs(count=300, orient="NONE") == {'FINISHED'}
@@ -116,10 +105,10 @@ def test_dicom_file_source_is_named_after_its_series_folder(addon, tmp_path):
     assert np.all(_in_data(formats.read(str(tmp_path / "CT_head")), _glyph_positions(obj)))
 
 
-def test_file_source_bad_file_leaves_the_scene_as_it_was(addon, tmp_path):
+def test_file_source_bad_file_leaves_the_scene_as_it_was(context, tmp_path):
     bad = tmp_path / "broken.map"
     bad.write_bytes(b"not a map at all" * 100)
-    p = addon.scene.ptree
+    p = context.scene.ptree
     p.source = "FILE"
     p.file_path = str(bad)
     before = set(bpy.data.objects.keys())
@@ -129,18 +118,18 @@ def test_file_source_bad_file_leaves_the_scene_as_it_was(addon, tmp_path):
     assert set(bpy.data.objects.keys()) == before
 
 
-def test_file_source_4d_nifti_reads_the_scene_frame(addon, tmp_path):
+def test_file_source_4d_nifti_reads_the_scene_frame(context, tmp_path):
     nib = pytest.importorskip("nibabel")
     v = np.zeros((8, 8, 8, 3), np.float32)
     for t in range(3):              # a blob in a different corner per time point
         v[t * 2:t * 2 + 2, 1:3, 1:3, t] = 1.0
     path = str(tmp_path / "four.nii")
     nib.save(nib.Nifti1Image(v, np.eye(4)), path)
-    p = addon.scene.ptree
+    p = context.scene.ptree
     p.source = "FILE"
     p.file_path = path
     for frame, t in ((1, 0), (3, 2), (9, 2)):        # frame 1 is the first volume; past the end
-        addon.scene.frame_set(frame)
+        context.scene.frame_set(frame)
         assert bpy.ops.ptree.scatter_glyphs(count=200, orient="NONE") == {'FINISHED'}
         (obj,) = _outputs()
         world = _glyph_positions(obj)
@@ -164,15 +153,15 @@ def _slice_folder(tmp_path, shape=(12, 10, 6)):
     return str(folder)
 
 
-def test_file_source_reads_a_folder_of_image_slices_as_the_slice_stack_does(addon, tmp_path):
+def test_file_source_reads_a_folder_of_image_slices_as_the_slice_stack_does(context, tmp_path):
     """A folder of slices chosen as File (the panel says "image slices" for it) scatters as the
     Slice stack source does, with the stack's voxel size; its unit scale places the glyphs and
     keeps the tree; a new voxel size builds a new one. It was refused before."""
-    from ptree_addon.blender.ui import panel
+    from ptree_addon.blender.ui import source_panels
     folder = _slice_folder(tmp_path)
-    info, error = panel.file_info(folder)
+    info, error = source_panels.file_info(folder)
     assert error == "" and formats.describe(info) == "image slices"
-    p = addon.scene.ptree
+    p = context.scene.ptree
     p.source = "STACK"
     p.stack_folder = folder
     p.voxel_size = (1.0, 1.0, 2.0)
@@ -369,10 +358,10 @@ def _sheared_nifti(tmp_path, shape=(8, 16, 24)):
 
 
 def test_add_volume_places_the_data_where_the_glyphs_are_and_rerun_replaces_it(
-        addon, tmp_path, temp_folder):
+        context, tmp_path, temp_folder):
     from ptree_addon.io import vdb_read, vdb_write
     path = _sheared_nifti(tmp_path)
-    p = addon.scene.ptree
+    p = context.scene.ptree
     p.source, p.file_path, p.unit_scale, p.add_volume = "FILE", path, 0.01, True
     assert bpy.ops.ptree.scatter_glyphs(count=400) == {'FINISHED'}
     (vol,) = _volume_objects()
@@ -417,18 +406,18 @@ def test_add_volume_places_the_data_where_the_glyphs_are_and_rerun_replaces_it(
     assert _volume_objects() == [] and len(bpy.data.volumes) == 0
 
 
-def test_add_volume_of_a_4d_nifti_follows_the_timeline(addon, tmp_path, temp_folder):
+def test_add_volume_of_a_4d_nifti_follows_the_timeline(context, tmp_path, temp_folder):
     nib = pytest.importorskip("nibabel")
     v = (tf.blob((8, 8, 8)) + 0.05).astype(np.float32)
     path = str(tmp_path / "seq.nii")
     nib.save(nib.Nifti1Image(np.stack([v, 2 * v, 3 * v], axis=3), np.eye(4)), path)
-    p = addon.scene.ptree
+    p = context.scene.ptree
     p.source, p.file_path, p.add_volume = "FILE", path, True
-    addon.scene.frame_set(1)
+    context.scene.frame_set(1)
     assert bpy.ops.ptree.scatter_glyphs(count=200, animate=True) == {'FINISHED'}
     (vol,) = _volume_objects()
     first = bpy.path.abspath(vol.data.filepath)
-    addon.scene.frame_set(3)                  # the frame handler re-scatters: volume 2 shown
+    context.scene.frame_set(3)                # the frame handler re-scatters: volume 2 shown
     (again,) = _volume_objects()
     assert again == vol and bpy.path.abspath(vol.data.filepath) != first
     from ptree_addon.io import vdb_read
@@ -437,12 +426,12 @@ def test_add_volume_of_a_4d_nifti_follows_the_timeline(addon, tmp_path, temp_fol
     assert len(bpy.data.volumes) == 1
 
 
-def test_add_volume_of_a_saved_blend_is_beside_it_and_relative(addon, tmp_path):
+def test_add_volume_of_a_saved_blend_is_beside_it_and_relative(context, tmp_path):
     path = _sheared_nifti(tmp_path)
     blend = tmp_path / "scene" / "scene.blend"
     blend.parent.mkdir()
     bpy.ops.wm.save_as_mainfile(filepath=str(blend))
-    p = addon.scene.ptree
+    p = context.scene.ptree
     p.source, p.file_path, p.add_volume = "FILE", path, True
     assert bpy.ops.ptree.scatter_glyphs(count=200) == {'FINISHED'}
     (vol,) = _volume_objects()
@@ -450,27 +439,27 @@ def test_add_volume_of_a_saved_blend_is_beside_it_and_relative(addon, tmp_path):
     assert os.path.dirname(bpy.path.abspath(vol.data.filepath)) == str(blend.parent)
 
 
-def test_add_volume_is_undone_when_the_glyphs_fail(addon, tmp_path, temp_folder, monkeypatch):
+def test_add_volume_is_undone_when_the_glyphs_fail(context, tmp_path, temp_folder, monkeypatch):
     from ptree_addon.blender.draw import output
     from ptree_addon.core.errors import PTreeError
     path = _sheared_nifti(tmp_path)
-    p = addon.scene.ptree
+    p = context.scene.ptree
     p.source, p.file_path, p.add_volume = "FILE", path, True
     from ptree_addon.blender.draw import glyphs
     glyphs.ensure_glyph(p.glyph)            # the shared glyph is made before any output
-    before = set(addon.scene.objects.keys())
+    before = set(context.scene.objects.keys())
 
     def broken(*a, **k):         # the glyphs' write fails after the volume was linked
         raise PTreeError("no glyph node group")
     monkeypatch.setattr(output, "write", broken)
     with pytest.raises(RuntimeError, match="no glyph node group"):
         bpy.ops.ptree.scatter_glyphs(count=200)
-    assert set(addon.scene.objects.keys()) == before and len(bpy.data.volumes) == 0
+    assert set(context.scene.objects.keys()) == before and len(bpy.data.volumes) == 0
     assert not _volume_objects()
     assert not temp_folder.exists() or not any(temp_folder.iterdir())   # its file removed too
 
 
-def test_add_volume_off_by_default_and_a_cli_option(addon, tmp_path):
+def test_add_volume_off_by_default_and_a_cli_option(context, tmp_path):
     from ptree_addon.app import batch
     from ptree_addon.settings import table
     assert table.BY_NAME["add_volume"].default is False
@@ -513,11 +502,11 @@ def test_batch_add_volume_writes_the_vdb_beside_out(tmp_path, plume_map):
     assert "PATH //plume." in r.stdout and "True" in r.stdout, r.stdout + r.stderr[-2000:]
 
 
-def test_add_volume_shows_in_a_cycles_render(addon, tmp_path, temp_folder, plume_map):
+def test_add_volume_shows_in_a_cycles_render(context, tmp_path, temp_folder, plume_map):
     """The wheels' Cycles draws the added volume: the picture differs with it hidden (Debian's
     5.2 Cycles draws no volume at all; Workbench and EEVEE are checked there, in a window)."""
     from ptree_addon.blender.service import render
-    p = addon.scene.ptree
+    p = context.scene.ptree
     p.source, p.file_path, p.add_volume, p.unit_scale = "FILE", plume_map, True, 0.1
     assert bpy.ops.ptree.scatter_glyphs(count=200, glyph_size=0.002) == {'FINISHED'}
     (vol,) = _volume_objects()
@@ -525,7 +514,7 @@ def test_add_volume_shows_in_a_cycles_render(addon, tmp_path, temp_folder, plume
     pix = []
     for hide in (False, True):
         vol.hide_render = hide
-        path = render.workbench(addon, glyphs, str(tmp_path / f"h{int(hide)}.png"),
+        path = render.workbench(context, glyphs, str(tmp_path / f"h{int(hide)}.png"),
                                 resolution=(48, 36), engine="CYCLES", samples=2)
         img = bpy.data.images.load(path)
         pix.append(np.array(img.pixels[:]).reshape(36, 48, 4)[..., :3])

@@ -10,14 +10,7 @@ from ptree_addon.sampling import pipeline
 from ptree_addon.settings import table  # noqa: E402
 
 
-@pytest.fixture(scope="module", autouse=True)
-def addon():
-    import ptree_addon
-    if not hasattr(bpy.types.Scene, "ptree"):
-        ptree_addon.register()
-    yield
-    if hasattr(bpy.types.Scene, "ptree"):
-        ptree_addon.unregister()
+pytestmark = pytest.mark.usefixtures("addon")      # registered for the module (conftest.py)
 
 
 def _rna_names(struct) -> set:
@@ -126,7 +119,7 @@ def _sources(tmp_path):
                  "FILE": {"file_path": obj.data.filepath}}
 
 
-@pytest.mark.parametrize("kind", table.SOURCES)
+@pytest.mark.parametrize("kind", table.kinds.names())
 def test_a_source_reads_only_build_settings(kind, tmp_path):
     # what a source's reader is given must be in the tree-cache key, or a change to it would
     # silently reuse a stale tree; the memory budget only refuses (it never changes the grid)

@@ -277,7 +277,7 @@ def test_outputs_are_float32_finite_and_shaped():
     rng = np.random.default_rng(4)
     for v in (rng.normal(size=(5, 6, 7)), rng.normal(size=(8, 3)).astype(np.float32),
               rng.integers(-5, 5, size=(4, 4)).astype(np.int32), rng.random(9) > 0.5):
-        for mode in fields.IMPORTANCE:
+        for mode in fields.modes.names():
             out = importance(v, mode, negatives="ABS")
             assert out.dtype == np.float32 and out.shape == v.shape
             assert np.isfinite(out).all() and (out >= 0).all()
@@ -292,7 +292,7 @@ def test_float64_values_beyond_float32_are_reported():
 
 @pytest.mark.parametrize("bad, counts", [(np.nan, "2 NaN and 0"), (np.inf, "1 NaN and 1"),
                                          (-np.inf, "1 NaN and 1")])
-@pytest.mark.parametrize("mode", fields.IMPORTANCE)
+@pytest.mark.parametrize("mode", fields.modes.names())
 def test_non_finite_input_raises(bad, counts, mode):
     v = np.ones((3, 4, 2), np.float32)
     v[1, 2, 1] = bad

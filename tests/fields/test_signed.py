@@ -121,11 +121,11 @@ def test_a_level_above_the_map_is_refused_naming_the_level():
 
 
 def test_the_table_offers_the_contour_importance():
-    assert table.BY_NAME["importance"].choices == fields.IMPORTANCE
+    assert table.BY_NAME["importance"].choices == fields.modes.names()
     s = table.BY_NAME["contour_sigma"]
     assert s.build and s.default == 1.0 and s.options == ("--contour-sigma",)
     assert "max(value - level, 0)" in dict((i[0], i[2]) for i in table.BY_NAME["importance"]
-                                           .items)["CONTOUR"]
+                                           .enum_items)["CONTOUR"]
     base = dict(table.defaults(), importance="CONTOUR")
     assert table.cache_key("VOLUME", base) != table.cache_key("VOLUME",
                                                               dict(base, contour_sigma=2.0))

@@ -40,7 +40,7 @@ def test_budget_row_is_a_setting_everywhere_but_the_cache_key():
     assert s.panel and s.operator and not s.build
     assert "budget" in pipeline.SampleSettings.__dataclass_fields__
     base = table.defaults()
-    for kind in table.SOURCES:                     # a new budget never rebuilds a tree
+    for kind in table.kinds.names():                     # a new budget never rebuilds a tree
         assert table.cache_key(kind, base) == table.cache_key(kind, dict(base, budget=2.0))
 
 

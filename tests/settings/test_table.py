@@ -46,7 +46,7 @@ def _satisfy(s, values):
     raise AssertionError(f"cannot make {s.name} apply")
 
 
-@pytest.mark.parametrize("kind", table.SOURCES)
+@pytest.mark.parametrize("kind", table.kinds.names())
 def test_every_build_setting_changes_the_cache_key(kind):
     rows = table.build_rows(kind)
     assert rows, kind
@@ -73,7 +73,7 @@ def test_sampling_settings_do_not_change_the_key():
         if s.build:
             continue
         changed = dict(base, **{s.name: _other_value(s, base)})
-        for kind in table.SOURCES:
+        for kind in table.kinds.names():
             assert table.cache_key(kind, base) == table.cache_key(kind, changed), s.name
 
 
@@ -101,7 +101,7 @@ def test_rows_are_well_formed():
         assert s.label and s.group in table.GROUPS, s.name
         assert s.check(s.default) == s.default or s.nullable or s.kind == "datablock", s.name
         if s.kind == "enum":
-            assert s.items and len(set(s.identifiers)) == len(s.items), s.name
+            assert s.enum_items and len(set(s.identifiers)) == len(s.enum_items), s.name
             assert s.default in s.choices, s.name
 
 
@@ -158,7 +158,7 @@ def test_the_tables_choices_are_the_fields_modes():
     from ptree_addon import fields
     assert set(table.BY_NAME["negatives"].choices) == set(fields.NEGATIVES)
     assert table.BY_NAME["orient"].choices == fields.ORIENT
-    assert table.BY_NAME["importance"].choices == fields.IMPORTANCE
+    assert table.BY_NAME["importance"].choices == fields.modes.names()
 
 
 def test_refusals_name_settings_as_the_cli_spells_them():

@@ -1,4 +1,9 @@
-"""Which data a scatter reads: the active volume object, an image, or a slice stack.
+"""Which data a scatter reads: the active volume object, an image, a slice stack or a file.
+
+Each source kind (``settings.kinds``) has one registered ``Reader`` here (``register_reader``):
+``resolve`` makes the ``Source`` of the settings, ``missing`` says what the panel's settings
+lack before there is anything to read (the operators' poll message). ``resolve`` and
+``missing`` below dispatch by the registry, never by the kind's name.
 
 A ``Source`` names the data, keys the tree cache and reads it on demand. The key is the data's
 identity (datablock, file, its modification stamp, frame) plus ``settings.cache_key``: every
@@ -27,7 +32,7 @@ class SourceError(PTreeError):
 
 @dataclass(frozen=True)
 class Source:
-    kind: str                      # VOLUME, IMAGE, STACK
+    kind: str                      # a registered kind: VOLUME, IMAGE, STACK, FILE
     label: str                     # what the output object is named after
     ident: str                     # stable identity, stored on the output ("VOLUME:Smoke")
     key: tuple                     # cache key: identity + build settings
@@ -67,15 +72,42 @@ def resolve(context, v: dict, volume_object=None, frame=None) -> Source:
     at ``frame`` (default: the scene's current frame)."""
     kind = v["source"]
     settings_key = table.cache_key(kind, v)
-    if kind == "VOLUME":
-        return _volume(context, v, settings_key, volume_object, frame)
-    if kind == "IMAGE":
-        return _image(v, settings_key)
-    if kind == "STACK":
-        return _stack(v, settings_key)
-    if kind == "FILE":
-        return _file(context, v, settings_key, frame)
-    raise SourceError(f"unknown source kind {kind!r}")
+    return reader(kind).resolve(context, v, settings_key, volume_object, frame)
+
+
+@dataclass(frozen=True)
+class Reader:
+    """The Blender side of one source kind."""
+    # (context, v, settings_key, volume_object, frame) -> Source
+    resolve: Callable[..., Source]
+    # (context, the scene's settings) -> why there is nothing to read yet, or None
+    missing: Callable[..., Optional[str]] = lambda context, p: None
+
+
+READERS: dict = {}
+
+
+def register_reader(kind: str, r: Reader) -> Reader:
+    table.kinds.get(kind)                    # a kind the settings know
+    READERS[kind] = r
+    return r
+
+
+def unregister_reader(kind: str) -> None:
+    READERS.pop(kind, None)
+
+
+def reader(kind: str) -> Reader:
+    try:
+        return READERS[kind]
+    except KeyError:
+        raise SourceError(f"no reader for source kind {kind!r} (registered: "
+                          f"{', '.join(READERS)})") from None
+
+
+def missing(context, p) -> Optional[str]:
+    """Why the scene's settings ``p`` name nothing to read yet (None: ready)."""
+    return reader(p.source).missing(context, p)
 
 
 def _volume(context, v, settings_key, obj=None, frame=None) -> Source:
@@ -121,7 +153,7 @@ def _on_lattice(g: Grid, v: dict, budget: int) -> Grid:
     return frames.anchored(g, budget) if v.get("animate") else g
 
 
-def _image(v, settings_key) -> Source:
+def _image(context, v, settings_key, obj=None, frame=None) -> Source:
     img = v["image"]
     if img is None:
         raise SourceError("choose an image in the Scatter glyphs panel")
@@ -142,7 +174,7 @@ def _image(v, settings_key) -> Source:
     return Source("IMAGE", img.name, f"IMAGE:{img.name}", key, read, target)
 
 
-def _stack(v, settings_key) -> Source:
+def _stack(context, v, settings_key, obj=None, frame=None) -> Source:
     if not v["stack_folder"]:
         raise SourceError("choose the folder of image slices in the Scatter glyphs panel")
     folder = bpy.path.abspath(v["stack_folder"])
@@ -185,7 +217,7 @@ def file_frame(path: str, fmt: str, frame: int) -> Optional[int]:
     return min(max(int(frame) - 1, 0), n - 1)
 
 
-def _file(context, v, settings_key, frame=None) -> Source:
+def _file(context, v, settings_key, obj=None, frame=None) -> Source:
     """A volume file read by its content (io.formats): MRC/CCP4, NIfTI, TIFF, DICOM, .vti, .vdb.
     Placed by the file's own affine, times the unit scale (the placement, so a new scale
     reuses the tree)."""
@@ -238,8 +270,22 @@ def _file_source(label: str, key: tuple, read, scale: float, frames: bool = Fals
 
 def static_note(source: Source, v: dict) -> Optional[str]:
     """What to tell a user who asked to follow the timeline on data that has one frame."""
-    if not v.get("animate") or source.frames or source.kind not in ("VOLUME", "FILE"):
+    kind = table.kinds.get(source.kind)
+    if not v.get("animate") or source.frames or not kind.animated:
         return None
-    how = ("File > Import > OpenVDB all its frame files, or tick Sequence in its volume "
-           "data") if source.kind == "VOLUME" else "choose a 4D file"
-    return f"Follow the timeline: {source.label} is one frame, not a sequence ({how})"
+    return f"Follow the timeline: {source.label} is one frame, not a sequence ({kind.frames_hint})"
+
+
+def _volume_missing(context, p) -> Optional[str]:
+    if not fluid_domain.is_volume_source(source_object(context)):
+        return ("Select a volume object or a baked smoke domain, or choose an image, slice "
+                "stack or file as the source")
+    return None
+
+
+register_reader("VOLUME", Reader(_volume, _volume_missing))
+register_reader("IMAGE", Reader(_image, lambda context, p: None if p.image is not None else
+                                "Choose an image in the Scatter glyphs panel"))
+register_reader("STACK", Reader(_stack, lambda context, p: None if p.stack_folder else
+                                "Choose a folder of slices in the Scatter glyphs panel"))
+register_reader("FILE", Reader(_file))

@@ -12,9 +12,9 @@ from ...sampling import pipeline
 from ...settings import table
 from ...core.errors import PTreeError
 from ..service import data_volume, figures, scatter
-from ..read import fluid_domain, sources
+from ..read import sources
 from ..draw import output
-from . import props
+from . import props, rows
 
 
 class BuildJob(threading.Thread):
@@ -45,18 +45,9 @@ def _poll_source(cls, context) -> bool:
     scene = context.scene
     if scene is None or not hasattr(scene, "ptree"):
         return False
-    p = scene.ptree
-    if p.source == "VOLUME":
-        obj = sources.source_object(context)
-        if not fluid_domain.is_volume_source(obj):
-            cls.poll_message_set("Select a volume object or a baked smoke domain, or choose "
-                                 "an image, slice stack or file as the source")
-            return False
-    elif p.source == "IMAGE" and p.image is None:
-        cls.poll_message_set("Choose an image in the Scatter glyphs panel")
-        return False
-    elif p.source == "STACK" and not p.stack_folder:
-        cls.poll_message_set("Choose a folder of slices in the Scatter glyphs panel")
+    why = sources.missing(context, scene.ptree)
+    if why:
+        cls.poll_message_set(why)
         return False
     return True
 
@@ -166,10 +157,6 @@ class _ScatterBase:
         return self.execute(context)
 
 
-_REDO = ("count", "seed", "pattern", "order", "importance", "tolerance", "orient", "scale_by",
-         "glyph", "glyph_size", "scale_by_value", "align_axis")
-
-
 class PTREE_OT_scatter_glyphs(_ScatterBase, bpy.types.Operator):
     """Scatter glyphs through the source by importance sampling a probability tree"""
     bl_idname = "ptree.scatter_glyphs"
@@ -184,13 +171,8 @@ class PTREE_OT_scatter_glyphs(_ScatterBase, bpy.types.Operator):
     def draw(self, context):
         layout = self.layout
         layout.use_property_split = True
-        for name in _REDO:
-            layout.prop(self, name)
-        if self.importance == "ISOSURFACE":
-            layout.prop(self, "iso_value")
-            layout.prop(self, "iso_width")
-        elif self.importance == "CONTOUR":
-            layout.prop(self, "contour_sigma")
+        v = rows.Values(self, context.scene.ptree)
+        rows.draw(layout, self, table.redo_rows("SCATTER", v), context.scene.ptree)
 
 
 class PTREE_OT_glyph_slice(_ScatterBase, bpy.types.Operator):
@@ -213,7 +195,7 @@ class PTREE_OT_glyph_slice(_ScatterBase, bpy.types.Operator):
     def poll(cls, context):
         if not _poll_source(cls, context):
             return False
-        if context.scene.ptree.source == "IMAGE":
+        if table.kinds.get(context.scene.ptree.source).dims < 3:
             cls.poll_message_set("Slices are for volumes and slice stacks")
             return False
         return True
@@ -240,9 +222,8 @@ class PTREE_OT_glyph_slice(_ScatterBase, bpy.types.Operator):
     def draw(self, context):
         layout = self.layout
         layout.use_property_split = True
-        for name in ("plane_object", "slice_axis", "slice_position", "slab", "count", "seed",
-                     "pattern", "order"):
-            layout.prop(self, name)
+        v = rows.Values(self, context.scene.ptree)
+        rows.draw(layout, self, table.redo_rows("SLICE", v), context.scene.ptree)
 
 
 class PTREE_OT_clear_glyphs(bpy.types.Operator):

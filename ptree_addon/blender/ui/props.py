@@ -82,7 +82,7 @@ def bpy_property(s, *, hard: bool, update=None):
             lim.setdefault("soft_min", 1e-6)
         return FloatVectorProperty(default=s.default, size=s.size, **kw, **lim)
     if s.kind == "enum":
-        return EnumProperty(items=list(s.items), default=s.to_stored(s.default), **kw)
+        return EnumProperty(items=list(s.enum_items), default=s.to_stored(s.default), **kw)
     if s.kind == "datablock":
         if not hard:
             kw["description"] = f"Name of the {s.datablock.lower()}: {s.description}"
