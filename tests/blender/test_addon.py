@@ -15,21 +15,7 @@ from ptree_addon.io import vdb  # noqa: E402
 from tests.core.stats import binomial_expected_tv  # noqa: E402
 
 
-@pytest.fixture(scope="module", autouse=True)
-def addon():
-    import ptree_addon
-    if not hasattr(bpy.types.Scene, "ptree"):
-        ptree_addon.register()
-    yield
-    if hasattr(bpy.types.Scene, "ptree"):
-        ptree_addon.unregister()
-
-
-@pytest.fixture
-def scene():
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    pipeline.CACHE.clear()
-    yield bpy.context.scene
+pytestmark = pytest.mark.usefixtures("addon")      # registered for the module (conftest.py)
 
 
 def two_blobs(n=24):

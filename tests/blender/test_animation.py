@@ -9,7 +9,9 @@ bpy = pytest.importorskip("bpy")
 
 from ptree_addon.sampling import pipeline  # noqa: E402
 from ptree_addon.io import vdb  # noqa: E402
-from tests.blender.test_addon import addon, outputs, point_attr, positions  # noqa: E402,F401
+from tests.blender.test_addon import outputs, point_attr, positions  # noqa: E402
+
+pytestmark = pytest.mark.usefixtures("addon")      # registered for the module (conftest.py)
 
 FRAMES = 6
 
@@ -44,10 +46,10 @@ def sequence_object(path, frames=FRAMES):
 
 
 @pytest.fixture
-def scene(tmp_path):
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    pipeline.CACHE.clear()
-    sc = bpy.context.scene
+def scene(scene, tmp_path):
+    """This module's own ``scene``: the shared one (an empty scene and cache, conftest.py)
+    with the sequence's frame range, 1 .. FRAMES, at frame 1."""
+    sc = scene
     sc.frame_start, sc.frame_end = 1, FRAMES
     sc.frame_set(1)
     yield sc

@@ -5,16 +5,9 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from ptree_addon.sampling import pipeline  # noqa: E402
-from tests.blender.test_addon import (addon, outputs, positions, two_blobs,  # noqa: E402,F401
-                                      volume_object)
+from tests.blender.test_addon import outputs, positions, two_blobs, volume_object  # noqa: E402
 
-
-@pytest.fixture
-def scene():
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    pipeline.CACHE.clear()
-    yield bpy.context.scene
+pytestmark = pytest.mark.usefixtures("addon")      # registered for the module (conftest.py)
 
 
 def _size(obj):

@@ -15,7 +15,6 @@ bpy = pytest.importorskip("bpy")
 
 from mathutils import Matrix  # noqa: E402
 
-from ptree_addon.sampling import pipeline  # noqa: E402
 from tests.blender.test_addon import (instances_of, outputs, positions,  # noqa: E402
                                       two_blobs, volume_object)
 from tests.core.stats import assert_chi_square  # noqa: E402
@@ -23,21 +22,7 @@ from tests.core.stats import assert_chi_square  # noqa: E402
 VOXEL = 0.1
 
 
-@pytest.fixture(scope="module", autouse=True)
-def addon():
-    import ptree_addon
-    if not hasattr(bpy.types.Scene, "ptree"):
-        ptree_addon.register()
-    yield
-    if hasattr(bpy.types.Scene, "ptree"):
-        ptree_addon.unregister()
-
-
-@pytest.fixture
-def scene():
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    pipeline.CACHE.clear()
-    yield bpy.context.scene
+pytestmark = pytest.mark.usefixtures("addon")      # registered for the module (conftest.py)
 
 
 def _index(obj, p):

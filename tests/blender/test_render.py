@@ -10,7 +10,6 @@ bpy = pytest.importorskip("bpy")
 from bpy_extras.object_utils import world_to_camera_view  # noqa: E402
 from mathutils import Vector  # noqa: E402
 
-from ptree_addon.sampling import pipeline  # noqa: E402
 from ptree_addon.blender.service import framing, legend, render
 from ptree_addon.blender.draw import material, nodes  # noqa: E402
 from ptree_addon.io import vdb  # noqa: E402
@@ -21,21 +20,7 @@ from .test_batch import batch, plume  # noqa: E402,F401  (the plume fixture)
 SLACK = 1e-4          # float32 points, the projection's own rounding
 
 
-@pytest.fixture(scope="module", autouse=True)
-def addon():
-    import ptree_addon
-    if not hasattr(bpy.types.Scene, "ptree"):
-        ptree_addon.register()
-    yield
-    if hasattr(bpy.types.Scene, "ptree"):
-        ptree_addon.unregister()
-
-
-@pytest.fixture
-def scene():
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    pipeline.CACHE.clear()
-    yield bpy.context.scene
+pytestmark = pytest.mark.usefixtures("addon")      # registered for the module (conftest.py)
 
 
 def fake_output(dims, n=60, seed=0, size=None, glyph="ARROW", scale_by_value=0.0, box=None,

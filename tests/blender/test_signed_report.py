@@ -11,14 +11,7 @@ from ptree_addon.sampling import pipeline  # noqa: E402
 from tests.blender.test_batch import batch, run_py  # noqa: E402
 
 
-@pytest.fixture(scope="module", autouse=True)
-def addon():
-    import ptree_addon
-    if not hasattr(bpy.types.Scene, "ptree"):
-        ptree_addon.register()
-    yield
-    if hasattr(bpy.types.Scene, "ptree"):
-        ptree_addon.unregister()
+pytestmark = pytest.mark.usefixtures("addon")      # registered for the module (conftest.py)
 
 
 @pytest.fixture(scope="module")
