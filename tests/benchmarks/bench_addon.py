@@ -40,7 +40,7 @@ from ptree_addon.sampling import pipeline  # noqa: E402
 from ptree_addon.blender.service import scatter as service  # noqa: E402
 from ptree_addon.io import vdb  # noqa: E402
 from tests.benchmarks.native import native_group  # noqa: E402
-from tests.benchmarks.volumes import blobs  # noqa: E402
+from tests.volumes import blobs  # noqa: E402
 
 STEPS = ("sample", "values", "directions", "world", "mesh", "modifier")
 

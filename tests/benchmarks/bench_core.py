@@ -3,7 +3,7 @@
     .venv/bin/python tests/benchmarks/bench_core.py            # 64^3, 128^3, 256^3
     .venv/bin/python tests/benchmarks/bench_core.py --quick    # 64^3 and 128^3 only
 
-Volumes are two smooth blobs with empty space (tests/benchmarks/volumes.py), float32 like a VDB
+Volumes are two smooth blobs with empty space (tests/volumes.py), float32 like a VDB
 grid. Each timing is the median of several runs in this one process. Peak memory is what
 tracemalloc sees allocated during the build, as a multiple of the grid's own bytes. Targets from
 the core issue: 256^3 build < 1 s with peak < 3x grid bytes; 10^6 samples from the 256^3 tree
@@ -22,7 +22,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(__file__))
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", ".."))
 
-from volumes import blobs  # noqa: E402
+from tests.volumes import blobs  # noqa: E402
 
 from ptree_addon.core import ProbabilityTree  # noqa: E402
 

@@ -5,7 +5,7 @@
     .venv-test-bpy50/bin/python tests/benchmarks/bench_large.py --skip-dense   # the sparse part only
 
 1. Dense: an n^3 (default 512^3) float grid of two smooth blobs with empty space
-   (tests/benchmarks/volumes.py) written with ``write_vdb``, then ``read_vdb``, ``pipeline.build``
+   (tests/volumes.py) written with ``write_vdb``, then ``read_vdb``, ``pipeline.build``
    and ``pipeline.scatter`` of 10^5 glyphs, each step timed, with its peak resident memory
    (VmHWM, reset before each step through /proc/self/clear_refs; the process's high-water mark
    ru_maxrss where that is not available) and the peak of numpy's allocations (tracemalloc).
@@ -33,7 +33,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import numpy as np  # noqa: E402
 
-from volumes import blobs  # noqa: E402
+from tests.volumes import blobs, centres, gaussians  # noqa: E402
 
 MiB = 2 ** 20
 
@@ -128,8 +128,7 @@ def sparse(tmp, size=1024, blob=64):
     from ptree_addon.io.errors import BudgetError
     ov = vdb.import_openvdb()
     print(f"\n2. sparse: a {size}^3 index space, active voxels a {blob}^3 blob far from the origin")
-    c = (np.arange(blob, dtype=np.float32) + 0.5) / blob - 0.5
-    b = np.exp(-(c[:, None, None] ** 2 + c[None, :, None] ** 2 + c[None, None, :] ** 2) / 0.05)
+    b = gaussians(centres(blob, unit=True, dtype=np.float32), ((0.5, 0.5, 0.5), 0.05))
     b = b.astype(np.float32)
     at = size - blob - 40                          # e.g. voxels 920 .. 983 on every axis
     g = ov.FloatGrid()

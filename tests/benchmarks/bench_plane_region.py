@@ -10,7 +10,7 @@ import numpy as np
 
 from ptree_addon.sampling import plane_slice, regions
 from ptree_addon.core import ProbabilityTree
-from tests.benchmarks.volumes import blobs
+from tests.volumes import blobs
 
 
 def _tree(v):

@@ -37,7 +37,7 @@ sys.path.insert(0, HERE)
 import numpy as np  # noqa: E402
 
 from old_descent import OldTree  # noqa: E402
-from volumes import blobs  # noqa: E402
+from tests.volumes import blobs, centres, gaussians  # noqa: E402
 
 from ptree_addon.core import ProbabilityTree, patterns  # noqa: E402
 
@@ -209,9 +209,7 @@ def building(large: bool) -> None:
 # ----------------------------------------------------------------------------- tolerance
 def gaussian(n: int) -> np.ndarray:
     """The 64^3 blob of tests/core/test_adaptive.py."""
-    c = (np.arange(n) + 0.5) / n
-    x, y, z = np.meshgrid(c, c, c, indexing="ij")
-    g = np.exp(-((x - 0.4) ** 2 + (y - 0.5) ** 2 + (z - 0.55) ** 2) / 0.03)
+    g = gaussians(centres(n, unit=True), ((0.4, 0.5, 0.55), 0.03))
     g[g < 1e-3] = 0
     return g
 

@@ -49,7 +49,7 @@ from ptree_addon.core import ProbabilityTree  # noqa: E402
 from ptree_addon.blender.read import image_read  # noqa: E402
 from ptree_addon.io import vdb  # noqa: E402
 from tests.benchmarks.native import native_group  # noqa: E402
-from tests.benchmarks.volumes import blobs, stiff  # noqa: E402
+from tests.volumes import blobs, stiff  # noqa: E402
 
 PATTERNS = ("sobol", "curve", "jitter", "random")
 GOAL_PATTERNS = ("sobol", "curve")

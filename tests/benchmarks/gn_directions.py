@@ -31,7 +31,7 @@ import numpy as np  # noqa: E402
 from ptree_addon.sampling import pipeline  # noqa: E402
 from ptree_addon.blender.service import scatter as service  # noqa: E402
 from ptree_addon.io import vdb  # noqa: E402
-from tests.benchmarks.volumes import blobs  # noqa: E402
+from tests.volumes import blobs  # noqa: E402
 
 
 def chain(volume_obj, gradient: bool):

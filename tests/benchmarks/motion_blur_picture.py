@@ -22,11 +22,12 @@ def write(folder):
     sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", ".."))
     import bpy  # noqa: F401  (the wheel's openvdb)
     from ptree_addon.io import vdb
+    from tests.volumes import centres, gaussians
     os.makedirs(folder, exist_ok=True)
-    i, j, k = np.meshgrid(*(np.arange(N) + 0.5,) * 3, indexing="ij")
+    ijk = centres(N)
     for f in range(1, FRAMES + 1):
         cx = 0.2 * N + DRIFT * (f - 1)
-        v = np.exp(-((i - cx) ** 2 + (j - N / 2) ** 2 + (k - N / 2) ** 2) / (0.012 * N * N))
+        v = gaussians(ijk, ((cx, N / 2, N / 2), 0.012 * N * N))
         v[v < 0.05] = 0.0
         vdb.write_vdb(os.path.join(folder, f"blob_{f:04d}.vdb"),
                       {"density": v.astype(np.float32)}, voxel_size=0.1)

@@ -17,6 +17,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", ".."))
 from ptree_addon.core import ProbabilityTree  # noqa: E402
+from tests.volumes import centres, gaussians  # noqa: E402
 
 here = os.path.dirname(os.path.abspath(__file__))
 ct = os.path.join(here, "..", "..", "..", "shared", "data", "cthead-8bit", "050.bmp")
@@ -24,8 +25,7 @@ if os.path.exists(ct):
     from PIL import Image
     img = np.asarray(Image.open(ct).convert("L"), dtype=np.float64)[::-1].T   # axis 0 = x
 else:
-    c = (np.arange(256) + 0.5) / 256
-    img = np.exp(-((c[:, None] - 0.5) ** 2 + (c[None, :] - 0.5) ** 2) / 0.05) * 255
+    img = gaussians(centres((256, 256), unit=True), ((0.5, 0.5), 0.05)) * 255
 importance = np.clip(img - 40, 0, None)          # air and noise below 40 are empty space
 tree = ProbabilityTree.from_grid(importance, bounds=[[0, 1], [0, 1]])
 n = 6000

@@ -25,7 +25,7 @@ from ptree_addon.sampling import convergence  # noqa: E402
 from ptree_addon.core import ProbabilityTree, patterns  # noqa: E402
 from ptree_addon.core.patterns import resolve_seed, sobol_direction_numbers  # noqa: E402
 from ptree_addon.core.patterns import _stream_key  # noqa: E402  (the pattern's own seed streams)
-from volumes import blobs  # noqa: E402
+from tests.volumes import blobs  # noqa: E402
 
 U32 = np.uint32
 def rev32(x):

@@ -13,16 +13,15 @@ bpy = pytest.importorskip("bpy")
 from ptree_addon.sampling import pipeline  # noqa: E402
 from ptree_addon.io import vdb  # noqa: E402
 from tests.core.stats import binomial_expected_tv  # noqa: E402
+from tests.volumes import centres, gaussians  # noqa: E402
 
 
 pytestmark = pytest.mark.usefixtures("addon")      # registered for the module (conftest.py)
 
 
 def two_blobs(n=24):
-    i, j, k = np.meshgrid(*(np.arange(n) + 0.5,) * 3, indexing="ij")
     c1, c2 = 0.3 * n, 0.7 * n
-    v = (np.exp(-((i - c1) ** 2 + (j - c1) ** 2 + (k - c1) ** 2) / (0.02 * n * n))
-         + 0.6 * np.exp(-((i - c2) ** 2 + (j - c2) ** 2 + (k - c2) ** 2) / (0.01 * n * n)))
+    v = gaussians(centres(n), ((c1, c1, c1), 0.02 * n * n), ((c2, c2, c2), 0.01 * n * n, 0.6))
     v[v < 0.05] = 0.0
     return v.astype(np.float32)
 

@@ -10,6 +10,7 @@ bpy = pytest.importorskip("bpy")
 from ptree_addon.sampling import pipeline  # noqa: E402
 from ptree_addon.io import vdb  # noqa: E402
 from tests.blender.test_addon import outputs, point_attr, positions  # noqa: E402
+from tests.volumes import centres, gaussians  # noqa: E402
 
 pytestmark = pytest.mark.usefixtures("addon")      # registered for the module (conftest.py)
 
@@ -17,8 +18,7 @@ FRAMES = 6
 
 
 def blob(n, cx):
-    i, j, k = np.meshgrid(*(np.arange(n) + 0.5,) * 3, indexing="ij")
-    v = np.exp(-((i - cx) ** 2 + (j - n / 2) ** 2 + (k - n / 2) ** 2) / (0.02 * n * n))
+    v = gaussians(centres(n), ((cx, n / 2, n / 2), 0.02 * n * n))
     v[v < 0.05] = 0.0
     return v.astype(np.float32)
 
@@ -109,10 +109,8 @@ def test_a_scatter_that_does_not_animate_reads_the_active_box_only(scene, tmp_pa
 def growing_blob(n, f):
     """A blob about a fixed centre whose radius grows 4% a frame (its active box grows by a
     voxel every frame or two, so every midpoint of the box moves)."""
-    i, j, k = np.meshgrid(*(np.arange(n) + 0.5,) * 3, indexing="ij")
-    r2 = (i - 0.45 * n) ** 2 + (j - 0.55 * n) ** 2 + (k - 0.5 * n) ** 2
     s = 0.12 * n * 1.04 ** f
-    v = np.exp(-r2 / (2 * s * s))
+    v = gaussians(centres(n), ((0.45 * n, 0.55 * n, 0.5 * n), 2 * s * s))
     v[v < 0.05] = 0.0
     return v.astype(np.float32)
 

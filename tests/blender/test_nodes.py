@@ -219,10 +219,9 @@ def test_zero_values_give_no_nan_and_directions_follow_the_gradient(clean_scene)
     from ptree_addon import fields
     from ptree_addon.blender.draw import output
     from ptree_addon.sampling.pipeline import Scatter
+    from tests.volumes import centres, gaussians
     n = 12
-    c = np.arange(n) + 0.5
-    X, Y, Z = np.meshgrid(c, c, c, indexing="ij")
-    values = np.exp(-((X - 4.0) ** 2 + (Y - 6.5) ** 2 + (Z - 5.0) ** 2) / 12.0)
+    values = gaussians(centres(n), ((4.0, 6.5, 5.0), 12.0))
     rng = np.random.default_rng(11)
     pos = rng.uniform(1.0, n - 1.0, (40, 3))
     pos = pos[np.linalg.norm(pos - [4.0, 6.5, 5.0], axis=1) > 2.0][:12]   # clear of the top

@@ -272,10 +272,9 @@ def test_escape_cancels_a_build_and_leaves_nothing(work):
     from ptree_addon.io import vdb
     big = d / "big.vdb"
     if not big.exists():
+        from tests.volumes import centres, gaussians
         n = 192            # dense: a build of a few seconds, long enough to press Esc
-        i = (np.arange(n) + 0.5) / n
-        x, y, z = np.meshgrid(i, i, i, indexing="ij")
-        v = np.exp(-((x - 0.5) ** 2 + (y - 0.5) ** 2 + (z - 0.5) ** 2) / 0.05)
+        v = gaussians(centres(n, unit=True), ((0.5, 0.5, 0.5), 0.05))
         vdb.write_vdb(str(big), {"density": v.astype(np.float32)}, voxel_size=1.0 / n)
     r = gui_run("realblender_cancel_check.py", [big], d / "cancel.json",
                 flags=("--enable-event-simulate",))

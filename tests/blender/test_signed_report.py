@@ -18,11 +18,8 @@ pytestmark = pytest.mark.usefixtures("addon")      # registered for the module (
 def em_map(tmp_path_factory):
     """A cryo-EM-like map: a blob on zero-mean noise, so about half the voxels are negative."""
     from ptree_addon.io import vdb
-    rng = np.random.default_rng(5)
-    shape = (20, 18, 16)
-    idx = np.indices(shape).astype(np.float64)
-    r2 = ((idx - np.array(shape, float)[:, None, None, None] / 2) ** 2).sum(axis=0) / 16.0
-    d = (3.0 * np.exp(-r2) + rng.normal(0.0, 0.4, shape)).astype(np.float32)
+    from tests.volumes import em_map
+    d = em_map((20, 18, 16), seed=5)
     path = str(tmp_path_factory.mktemp("em") / "em.vdb")
     vdb.write_vdb(path, {"density": d}, voxel_size=0.1)
     read = vdb.read_vdb(path).values            # what the readers see

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from ptree_addon.core import ProbabilityTree
+from tests.volumes import centres, gaussians
 
 
 def exact_l1_error(tree, grid):
@@ -14,9 +15,7 @@ def exact_l1_error(tree, grid):
 
 
 def smooth(n):
-    c = (np.arange(n) + 0.5) / n
-    x, y, z = np.meshgrid(c, c, c, indexing="ij")
-    g = np.exp(-((x - 0.4) ** 2 + (y - 0.5) ** 2 + (z - 0.55) ** 2) / 0.03)
+    g = gaussians(centres(n, unit=True), ((0.4, 0.5, 0.55), 0.03))
     g[g < 1e-3] = 0
     return g
 

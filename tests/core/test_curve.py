@@ -8,6 +8,7 @@ import pytest
 
 from ptree_addon.sampling import convergence
 from ptree_addon.core import ProbabilityTree, PTreeError, curve, patterns
+from tests.volumes import centres, gaussians
 
 from .stats import assert_chi_square, histogram
 
@@ -93,9 +94,7 @@ def test_bin_counts_stay_within_the_sequences_discrepancy():
     for the curve; 0.47, 0.94, 1.27 (max 7.1) for the descent with Sobol' points; 0.76, 2.5,
     4.4 (max 51) for random ones. The TV margin against Sobol' (< 0.8x) is 0.71x, 0.62x, 0.42x."""
     shape = (54, 47, 38)
-    c = [(np.arange(n) + 0.5) / n for n in shape]
-    g = np.exp(-((c[0][:, None, None] - 0.4) ** 2 + (c[1][None, :, None] - 0.55) ** 2
-                 + (c[2][None, None, :] - 0.5) ** 2) / 0.05)
+    g = gaussians(centres(shape, unit=True), ((0.4, 0.55, 0.5), 0.05))
     g[g < 1e-3] = 0
     tree = _tree(g)
     masses = convergence.bin_masses(g, 8).ravel()

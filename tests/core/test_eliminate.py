@@ -9,6 +9,7 @@ import pytest
 from ptree_addon.core import ProbabilityTree, PTreeError
 from ptree_addon.core import eliminate as E
 from tests.core.stats import total_variation
+from tests.volumes import centres, gaussians
 
 
 def brute_pairs(x, r):
@@ -58,9 +59,7 @@ def test_kept_points_follow_the_density():
     survives more often): what is promised is less error than independent points, bound 0.08
     (measured 0.062 here, 0.03-0.035 on the benchmark blobs; the Sobol' points it starts from
     0.008)."""
-    c = (np.arange(32) + 0.5) / 32
-    X, Y, Z = np.meshgrid(c, c, c, indexing="ij")
-    g = np.exp(-((X - 0.4) ** 2 + (Y - 0.55) ** 2 + (Z - 0.5) ** 2) / 0.03) + 0.02
+    g = gaussians(centres(32, unit=True), ((0.4, 0.55, 0.5), 0.03)) + 0.02
     tree = ProbabilityTree.from_grid(g)
     n = 8000
     x, pdf = tree.sample(3 * n, seed=2, return_pdf=True)

@@ -4,15 +4,13 @@ import pytest
 
 from ptree_addon.core import ProbabilityTree, PTreeError
 
+from tests.volumes import centres, gaussians
+
 from .stats import assert_chi_square, chi2_quantile, chi_square, total_variation
 
 
 def two_blobs(n=8):
-    c = (np.arange(n) + 0.5) / n
-    x, y, z = np.meshgrid(c, c, c, indexing="ij")
-    a = np.exp(-((x - 0.25) ** 2 + (y - 0.25) ** 2 + (z - 0.25) ** 2) / 0.02)
-    b = np.exp(-((x - 0.75) ** 2 + (y - 0.75) ** 2 + (z - 0.75) ** 2) / 0.02)
-    return a + b
+    return gaussians(centres(n, unit=True), ((0.25, 0.25, 0.25), 0.02), ((0.75, 0.75, 0.75), 0.02))
 
 
 def separable(n=8):

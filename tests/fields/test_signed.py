@@ -17,15 +17,7 @@ from ptree_addon.settings import table
 from ptree_addon.core import PTreeError
 from ptree_addon.io.grid import Grid
 from tests.core.stats import ALPHA_Z, assert_chi_square, histogram
-
-
-def _em_map(shape=(20, 18, 16), seed=7):
-    """A blob on zero-mean noise: negative densities almost everywhere off the blob."""
-    rng = np.random.default_rng(seed)
-    idx = np.indices(shape).astype(np.float64)
-    c = np.array(shape, float)[:, None, None, None] / 2
-    r2 = ((idx - c) ** 2).sum(axis=0) / 16.0
-    return (3.0 * np.exp(-r2) + rng.normal(0.0, 0.4, shape)).astype(np.float32)
+from tests.volumes import em_map as _em_map
 
 
 def _reference(v, k):

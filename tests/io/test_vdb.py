@@ -663,7 +663,7 @@ def test_valid_files_pass_the_delayed_load_check(openvdb, tmp_path):
     # stored its per-leaf mask at 2 bytes per leaf (the stiff fog of the benchmarks)
     import sys
     sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-    from tests.benchmarks.volumes import stiff
+    from tests.volumes import stiff
     v = stiff(32)
     path = tmp_path / "stiff32.vdb"
     vdb.write_vdb(str(path), {"density": v})

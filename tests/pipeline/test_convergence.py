@@ -11,13 +11,11 @@ import pytest
 from ptree_addon.sampling import convergence
 from ptree_addon.core import ProbabilityTree, PTreeError
 from tests.core.stats import binomial_expected_tv as exact_random_tv
+from tests.volumes import centres, gaussians
 
 
 def _blob(n=24, k=3):
-    c = (np.arange(n) + 0.5) / n
-    grids = np.meshgrid(*([c] * k), indexing="ij")
-    r2 = sum((g - 0.45) ** 2 for g in grids)
-    v = np.exp(-r2 / (2 * 0.15 ** 2))
+    v = gaussians(centres((n,) * k, unit=True), ((0.45,) * k, 2 * 0.15 ** 2))
     v[v < 1e-2] = 0.0
     return v
 

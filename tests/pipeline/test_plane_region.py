@@ -17,6 +17,7 @@ from ptree_addon.sampling import pipeline, plane_slice, regions
 from ptree_addon.core import PTreeError
 from ptree_addon.io.grid import Grid
 from tests.core.stats import assert_chi_square
+from tests.volumes import centres, gaussians
 
 
 def _placement(scale=(0.5, 0.25, 2.0), angle=0.6, offset=(1.0, -2.0, 3.0)):
@@ -29,8 +30,7 @@ def _placement(scale=(0.5, 0.25, 2.0), angle=0.6, offset=(1.0, -2.0, 3.0)):
 
 def _blob(shape=(14, 12, 10), seed=3):
     rng = np.random.default_rng(seed)
-    i, j, k = np.meshgrid(*(np.arange(n) + 0.5 for n in shape), indexing="ij")
-    v = np.exp(-((i - 7) ** 2 / 30 + (j - 6) ** 2 / 20 + (k - 5) ** 2 / 15))
+    v = gaussians(centres(shape), ((7, 6, 5), (30, 20, 15)))
     v = (v * (0.5 + rng.random(shape))).astype(np.float32)
     v[rng.random(shape) < 0.2] = 0.0            # empty voxels the sampler must avoid
     return v

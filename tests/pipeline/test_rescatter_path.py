@@ -9,6 +9,7 @@ from ptree_addon import fields
 from ptree_addon.sampling import pipeline
 from ptree_addon.fields import gradient, lookup
 from ptree_addon.io.grid import Grid
+from tests.volumes import centres, gaussians
 
 ULP = np.finfo(np.float32).eps
 
@@ -130,8 +131,7 @@ def _reference_directions(g_index, M, k):
 @pytest.mark.parametrize("shape", [(10, 9, 8), (12, 7)])
 def test_directions_within_float32_rounding_of_the_float64_formula(shape):
     rng = np.random.default_rng(6)
-    c = np.stack(np.meshgrid(*[np.arange(n) + 0.5 for n in shape], indexing="ij"), -1)
-    values = (np.exp(-((c - np.array(shape) / 2) ** 2).sum(-1) / 8)).astype(np.float32)
+    values = gaussians(centres(shape), (np.array(shape) / 2, 8)).astype(np.float32)
     M = _affine() if len(shape) == 3 else np.array([[0.5, 0.1, 0, 1], [0, 0.25, 0, 2],
                                                     [0.2, 0, 0, 3], [0, 0, 0, 1.0]])
     built = _built(values, M)
