@@ -153,7 +153,7 @@ def _render_and_save(bpy, scene, obj, values) -> int:
     if values["out"]:
         out = os.path.abspath(values["out"])
         p = scene.ptree
-        if p.source == "STACK":      # keep the scene portable, like Blender's own paths
+        if table.BY_NAME["stack_folder"].for_source(p.source):   # portable, like Blender's paths
             try:
                 p.stack_folder = bpy.path.relpath(p.stack_folder, start=os.path.dirname(out))
             except ValueError:       # another drive: stays absolute

@@ -7,6 +7,7 @@ from typing import Optional
 import numpy as np
 
 from .memory import FIX, default_budget, size_text
+from .placement import Placement, to_world64
 from .errors import BudgetError
 
 
@@ -31,18 +32,27 @@ class Grid:
     frame: Optional[int] = None
     vectors: Optional[np.ndarray] = None
     meta: dict = field(default_factory=dict)
+    # index -> object -> world, where the data sits in an object (a volume object, a File's
+    # unit scale); None: the grid's own map, the object being the world (``placed``)
+    placement: Optional[Placement] = None
 
     @property
     def shape(self):
         return self.values.shape
 
+    def placed(self) -> Placement:
+        """Index -> object -> world (``io.placement``)."""
+        return self.placement if self.placement is not None else Placement(self.index_to_world)
+
+    def put_in(self, object_to_world) -> None:
+        """Set the grid, as read (in its object's space), in an object at ``object_to_world``:
+        the object's matrix applied once, kept apart so a moved object reuses the tree."""
+        self.placement = self.placed().moved(object_to_world)
+        self.index_to_world = self.placement.index_to_world
+
     def index_to_world_points(self, x: np.ndarray) -> np.ndarray:
-        """(N, k) index-space points to (N, 3) world points."""
-        x = np.asarray(x, dtype=np.float64)
-        p = np.zeros((x.shape[0], 4))
-        p[:, :x.shape[1]] = x
-        p[:, 3] = 1.0
-        return (p @ self.index_to_world.T)[:, :3]
+        """(N, k) index-space points to (N, 3) float64 world points."""
+        return to_world64(self.index_to_world, x)
 
 
 def check_budget(shape, itemsize: int = 4, budget: Optional[int] = None, path: str = "",

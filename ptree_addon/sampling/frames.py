@@ -85,7 +85,6 @@ def anchored(grid: Grid, budget: Optional[int] = None) -> Grid:
     shift = np.eye(4)
     shift[:3, 3] = -np.array(before, dtype=np.float64)     # new corner p -> old p - before
     meta = dict(grid.meta, anchored_box=(tuple(starts), tuple(sizes)))
-    if "index_to_object" in meta:
-        meta["index_to_object"] = meta["index_to_object"] @ shift
-    return replace(grid, values=values, vectors=vectors,
+    placement = grid.placement.shifted(shift) if grid.placement is not None else None
+    return replace(grid, values=values, vectors=vectors, placement=placement,
                    index_to_world=np.asarray(grid.index_to_world) @ shift, meta=meta)

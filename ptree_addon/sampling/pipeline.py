@@ -17,11 +17,12 @@ from typing import Callable, Optional
 import numpy as np
 
 from .. import fields
-from . import plane_slice, regions
+from . import domains, regions
 from ..settings import table
 from .cache import CACHE, TreeCache  # noqa: F401  (re-exported: pipeline.CACHE)
 from ..core import ProbabilityTree, PTreeError
 from ..core.eliminate import eliminate
+from ..io import placement
 from ..io.grid import Grid, check_budget
 from ..settings.table import SettingsError  # noqa: F401  (re-exported)
 
@@ -143,12 +144,6 @@ class Scatter:
     meta: dict = field(default_factory=dict)
 
 
-def _spacing(index_to_world: np.ndarray, k: int) -> np.ndarray:
-    """World length of one voxel step along each index axis."""
-    return np.linalg.norm(np.asarray(index_to_world, dtype=np.float64)[:3, :k], axis=0)
-
-
-# ---------------------------------------------------------------------------------- build
 def build(grid: Grid, settings: BuildSettings, progress: Optional[Callable] = None,
           budget: Optional[int] = None) -> GridTree:
     """Importance field, then the tree over it (in index space). ``progress(fraction)`` is
@@ -164,7 +159,7 @@ def build(grid: Grid, settings: BuildSettings, progress: Optional[Callable] = No
     check_budget(values.shape, itemsize=4, copies=BUILD_COPIES, budget=budget, path=grid.source,
                  grid=grid.name)
     t0 = time.perf_counter()
-    spacing = _spacing(grid.index_to_world, values.ndim)
+    spacing = placement.spacing(grid.index_to_world, values.ndim)
     imp = fields.importance(values, settings.importance, clamp=settings.clamp,
                             gamma=settings.gamma, negatives=settings.negatives, spacing=spacing,
                             **mode_params(settings))
@@ -224,25 +219,12 @@ def scatter(built: GridTree, s: SampleSettings,
     n = int(s.count)
     if s.relax:                      # candidates for the elimination, drawn the same way
         n = table.RELAX_CANDIDATES * n
-    extra = {}
     if plane is not None and s.slab > 0:
         region = regions.slab(plane, M, tree.shape, float(s.slab))
+    where = domains.Where(M, plane, region)
+    drawn = domains.choose(s, where).sample(built, s, n, where)
     # dim: what pdf_world is a density over (k: per volume, in a region or slab; k - 1 on a plane)
-    dim = tree.k
-    if region is not None:
-        x, pdf_world, extra = regions.sample(tree, built.importance, region, M, n, s.pattern,
-                                             s.seed, int(s.order))
-    elif plane is not None:
-        x, pdf_world, extra = plane_slice.sample(tree, plane, M, n, s.pattern, s.seed,
-                                                 int(s.order))
-        dim = tree.k - 1
-    elif s.slice_axis is None:
-        x, pdf = tree.sample(n, seed=s.seed, pattern=s.pattern, return_pdf=True,
-                             order=int(s.order))
-        pdf_world = pdf / _measure(M, range(tree.k))
-    else:
-        x, pdf_world = _slice(built, s, n, M)
-        dim = tree.k - 1 if s.slab <= 0.0 else tree.k
+    x, pdf_world, dim, extra = drawn.x, drawn.pdf, drawn.dim, drawn.meta
     if s.relax:
         x, pdf_world = _relax(x, pdf_world, int(s.count), M, dim)
         extra = dict(extra, relaxed=True, candidates=n)
@@ -257,7 +239,7 @@ def scatter(built: GridTree, s: SampleSettings,
         scale = value
     elif s.scale_by != "IMPORTANCE":
         scale = magnitude
-    positions = _world_positions(M, x)
+    positions = placement.to_world(M, x)
     pdf32 = np.asarray(pdf_world, dtype=np.float32)
     t4 = time.perf_counter()
     # per step, for the benchmarks and the panel: tree sampling, look-ups, orientation, world
@@ -277,18 +259,11 @@ def glyph_spacing(built: GridTree, s: SampleSettings,
     (the voxels with importance, or on a slice that layer's) over the count, to the 1/d.
     ``support``: (measure, d) of a plane or region scatter (its ``meta["support"]``)."""
     M = built.grid.index_to_world if index_to_world is None else index_to_world
-    tree, n = built.tree, int(s.count)
+    n = int(s.count)
     if support is not None:
         measure, d = float(support[0]), int(support[1])
-    elif s.slice_axis is None:
-        d = tree.k
-        measure = built.support_voxels * _measure(M, range(d))
     else:
-        a = AXES.index(s.slice_axis)
-        d = tree.k - 1
-        layer = min(int(float(s.slice_position) * tree.shape[a]), tree.shape[a] - 1)
-        cut = np.take(built.importance, layer, axis=a)
-        measure = int(np.count_nonzero(cut)) * _measure(M, [b for b in range(tree.k) if b != a])
+        measure, d = domains.choose(s, domains.Where(M)).support(built, s, domains.Where(M))
     return float((max(measure, 1e-300) / max(n, 1)) ** (1.0 / max(d, 1)))
 
 
@@ -298,80 +273,17 @@ def auto_glyph_size(built: GridTree, s: SampleSettings,
     ``AUTO_RANGE`` of the volume's largest world extent (a few glyphs in a big box would
     otherwise each be as big as the box)."""
     M = built.grid.index_to_world if index_to_world is None else index_to_world
-    extent = float((_spacing(M, built.k) * np.array(built.tree.shape)).max())
+    extent = float((placement.spacing(M, built.k) * np.array(built.tree.shape)).max())
     lo, hi = AUTO_RANGE[0] * extent, AUTO_RANGE[1] * extent
     return float(np.clip(AUTO_SIZE * glyph_spacing(built, s, M, support), lo, hi))
-
-
-def _to_world(M: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """(N, k) index points -> (N, 3) float64 world points."""
-    M = np.asarray(M, dtype=np.float64)
-    p = x @ M[:3, :x.shape[1]].T
-    p += M[:3, 3]
-    return p
-
-
 
 
 def _relax(x, pdf_world, n: int, M, k: int):
     """The ``n`` of the candidates ``x`` that sample elimination keeps, judged in world space
     (an anisotropic voxel spaces glyphs as the user sees them); ``k`` the density's dimension
     (2 on a plane). Their pdf stays the density they were drawn from: only approximately theirs."""
-    keep = eliminate(_world_positions(M, x), pdf_world, n, k=k)
+    keep = eliminate(placement.to_world(M, x), pdf_world, n, k=k)
     return x[keep], pdf_world[keep]
-
-
-def _world_positions(M: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """(N, k) index points -> (N, 3) float32 world points: float64 arithmetic, rounded once,
-    no (N, 4) homogeneous copy and no float64 result kept."""
-    M = np.asarray(M, dtype=np.float64)
-    p = x @ np.ascontiguousarray(M[:3, :x.shape[1]].T)       # (a contiguous 3x3: 2x faster)
-    out = np.empty((x.shape[0], 3), dtype=np.float32)
-    for j in range(3):                  # the translation added column by column, cast on the way
-        np.add(p[:, j], M[j, 3], out=out[:, j])
-    return out
-
-
-def _measure(M: np.ndarray, axes) -> float:
-    """World measure (length, area or volume) of one index-space unit cell over ``axes``."""
-    A = np.asarray(M, dtype=np.float64)[:3, list(axes)]
-    if A.shape[1] == 1:
-        return float(np.linalg.norm(A[:, 0]))
-    if A.shape[1] == 2:
-        return float(np.linalg.norm(np.cross(A[:, 0], A[:, 1])))
-    return float(abs(np.linalg.det(A)))
-
-
-def _slice(built: GridTree, s: SampleSettings, n: int, M: np.ndarray):
-    """A plane (slab 0) or a slab through the tree, exact either way."""
-    tree = built.tree
-    a = AXES.index(s.slice_axis)
-    na = tree.shape[a]
-    free = [b for b in range(tree.k) if b != a]
-    area = _measure(M, free)
-    pos = float(s.slice_position) * na
-    pos = min(pos, np.nextafter(float(na), 0.0))   # the far face belongs to the last layer
-    order = int(s.order)
-    if s.slab <= 0.0:
-        fixed = np.full(tree.k, np.nan)
-        fixed[a] = pos
-        x, joint = tree.unify(_uniforms(s, n, len(free)), fixed, order=order)
-        marg = tree.marginal(fixed, order=order)
-        return x, joint / marg / area
-    half = 0.5 * float(s.slab) * na
-    lo, hi = max(0.0, pos - half), min(float(na), pos + half)
-    d = 1 + len(free)
-    try:
-        x, joint, total = tree.slab(_uniforms(s, n, d), a, lo, hi, order=order)
-    except PTreeError as e:
-        raise PTreeError(f"the slab {s.slice_axis} = {s.slice_position:g} +- {s.slab / 2:g}: "
-                         f"{e}") from None
-    return x, joint / total / (area * _measure(M, [a]))
-
-
-def _uniforms(s: SampleSettings, n: int, d: int) -> np.ndarray:
-    from ..core import patterns
-    return patterns.points(s.pattern, n, max(d, 1), patterns.resolve_seed(s.seed))[:, :d]
 
 
 def directions_at(built: GridTree, x: np.ndarray, M: np.ndarray):

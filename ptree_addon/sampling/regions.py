@@ -29,6 +29,7 @@ import numpy as np
 
 from ..core import ProbabilityTree, PTreeError
 from ..core import patterns
+from ..core.bspline import kernel_cdf
 
 MIN_TRIALS = 1 << 16            # pattern points behind an estimated normaliser
 MIN_ACCEPTANCE = 1e-4           # below: refused (the region holds almost none of its crop)
@@ -195,20 +196,6 @@ def slab(plane_world, index_to_world, shape, fraction: float) -> Region:
 
 
 # --------------------------------------------------------------------------------- sampling
-def kernel_cdf(t, order: int):
-    """CDF of the centred unit B-spline of ``order`` (box, tent, quadratic) at ``t``."""
-    t = np.asarray(t, dtype=np.float64)
-    if order == 0:
-        return np.clip(t + 0.5, 0.0, 1.0)
-    if order == 1:
-        return np.where(t < -1, 0.0, np.where(t < 0, 0.5 * (t + 1) ** 2,
-                        np.where(t < 1, 1 - 0.5 * (1 - t) ** 2, 1.0)))
-    return np.where(t < -1.5, 0.0, np.where(
-        t < -0.5, (t + 1.5) ** 3 / 6, np.where(
-            t < 0.5, 1 / 6 + 0.75 * (t + 0.5) - (t ** 3 + 0.125) / 3, np.where(
-                t < 1.5, 1 - (1.5 - t) ** 3 / 6, 1.0))))
-
-
 def axis_weights(j0: int, j1: int, n: int, lo: float, hi: float, order: int) -> np.ndarray:
     """Per voxel j in [j0, j1) of an axis of n: the integral over [lo, hi] of its kernel, with
     its images mirrored at the volume's faces (the reconstruction's boundary rule)."""

@@ -8,7 +8,7 @@ import os
 import re
 import sys
 
-from . import table
+from . import rules, table
 
 EXIT_OK, EXIT_DATA, EXIT_ARGS = 0, 1, 2
 DESCRIPTION = "Headless scatter: the same pipeline as the panel, from the command line."
@@ -142,49 +142,52 @@ def cli_values(args) -> dict:
     return check_values(given_values(args))
 
 
-def given_values(args) -> dict:
-    """The table settings the command line gave, each checked alone."""
-    v = table.defaults()
+class Given(dict):
+    """The settings a command line gave (name -> value, the table's defaults for the rest),
+    with what the rules need to word a refusal for it: the names given explicitly, the role
+    (a slice or the volume scatter) and the flag that asked for the slice."""
+    given: frozenset = frozenset()
+    role: str = "SCATTER"
+    cut: str = "--slice"
+
+    def flag(self, setting: str) -> str:
+        """How this command line writes ``setting`` (a rule's refusal names it so)."""
+        if setting == "slice":
+            return self.cut
+        row = table.BY_NAME.get(setting)
+        return row.options[0] if row is not None and row.options else setting
+
+
+def given_values(args) -> Given:
+    """The table settings the command line gave, each checked alone, and what they imply
+    (``rules.implied``: --size turns Auto size off, --region-object alone means its box)."""
+    v, given = table.defaults(), set()
     for row in table.SETTINGS:
-        given = getattr(args, row.name, None) if row.options else None
-        if given is not None:
-            v[row.name] = tuple(row.check(given)) if row.kind == "vector" else given
+        value = getattr(args, row.name, None) if row.options else None
+        if value is not None:
+            given.add(row.name)
+            v[row.name] = tuple(row.check(value)) if row.kind == "vector" else value
     if args.clamp is not None:
         v.update(use_clamp=True, clamp_low=args.clamp[0], clamp_high=args.clamp[1])
-    if v["region_object"] and args.region is None:
-        v["region"] = "OBJECT"                # --region-object NAME: inside its box
     if args.slice:
         v["slice_axis"], v["slice_position"] = args.slice
-    if (args.slice or v.get("plane_object")) and (args.region is not None or v["region_object"]):
-        given = "--region" if args.region is not None else "--region-object"
-        cut = "--slice" if args.slice else "--plane-object"
-        raise table.SettingsError(
-            f"{given} restricts the volume scatter, not a slice: a slice ({cut}) already lies "
-            f"where its plane cuts the volume; drop {given}, or drop {cut} to scatter inside "
-            "the region")
-    if v["render"] and not v["render"].lower().endswith(".png"):
-        raise table.SettingsError(f"--render writes a PNG picture: give a file name ending in "
-                                  f".png, got {v['render']!r}")
-    if (args.slice or v.get("plane_object")) and args.scale_by_value is None:
-        v["scale_by_value"] = 0.0             # a slice's glyphs all one size: readable
-    if v["legend"] and not v["render"]:
-        raise table.SettingsError("--legend is drawn beside the picture: give --render FILE.png")
-    if v["legend"] and v["engine"] != "CYCLES":
-        raise table.SettingsError("--legend needs --engine CYCLES: Workbench draws every "
-                                  "glyph in one colour, so a colour legend would not match "
-                                  "the picture")
-    if args.glyph_size is not None:
-        v["glyph_size_auto"] = False          # --size is kept as given; otherwise auto
-    if v["frames"]:
-        parse_frames(v["frames"])             # refused here (exit 2), before any work
-        v["animate"] = True
-    return v
+    out = Given(rules.implied(v, given))
+    out.given = frozenset(given)
+    if args.slice or v.get("plane_object"):
+        out.role, out.cut = "SLICE", "--slice" if args.slice else "--plane-object"
+        if args.scale_by_value is None:
+            out["scale_by_value"] = 0.0       # the batch's slice: its glyphs all one size
+    if out["frames"]:
+        parse_frames(out["frames"])           # refused here (exit 2), before any work
+        out["animate"] = True
+    return out
 
 
-def check_values(v: dict) -> dict:
-    """The checks that need two settings (a count over the memory budget): exit 2, before any
-    work."""
-    table.check({k: x for k, x in v.items() if table.BY_NAME[k].kind != "datablock"})
+def check_values(v: Given) -> Given:
+    """The rules that combine settings (a region on a slice, a count over the memory budget),
+    refused in the command line's own words: exit 2, before any work."""
+    table.check({k: x for k, x in v.items() if table.BY_NAME[k].kind != "datablock"},
+                role=v.role, given=v.given, name=v.flag)
     return v
 
 

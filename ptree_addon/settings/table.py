@@ -19,8 +19,7 @@ from typing import Any, Optional
 
 from ..core.patterns import PATTERNS
 from ..fields import modes
-from ..io import memory
-from . import kinds
+from . import kinds, rules
 from .row import Setting, SettingsError  # noqa: F401 (re-exported)
 
 GROUPS = ("source", "importance", "sampling", "glyph", "slice", "animation", "output", "farm")
@@ -286,34 +285,24 @@ def group(*names: str) -> tuple:
     return tuple(s for s in SETTINGS if s.group in names)
 
 
-RELAX_CANDIDATES = 3     # candidates drawn per kept glyph by the relax (pipeline, memory)
+RELAX_CANDIDATES = rules.RELAX_CANDIDATES
 
 
 def defaults(rows=SETTINGS) -> dict:
     return {s.name: s.default for s in rows}
 
 
-def check(values: dict, rows=None, drawn=None) -> dict:
-    """``values`` (name -> pipeline value) validated row by row, plus the checks that need two
-    settings; returns the canonical values. Unknown names are refused. ``drawn``: the glyphs
-    will be shown in a viewport or rendered (their memory per glyph is far more); None = when
-    a ``render`` is asked."""
+def check(values: dict, rows=None, drawn=None, role=None, given=(), name=None) -> dict:
+    """``values`` (name -> pipeline value) validated row by row, then by the rules that
+    combine settings (``rules.RULES``: ``role``, ``given`` and ``name`` as they take them);
+    returns the canonical values. Unknown names are refused. ``drawn``: the glyphs will be
+    shown in a viewport or rendered (their memory per glyph is far more); None = when a
+    ``render`` is asked."""
     unknown = set(values) - set(BY_NAME)
     if unknown:
         raise SettingsError(f"unknown setting(s) {sorted(unknown)}; known: {sorted(BY_NAME)}")
-    out = {name: BY_NAME[name].check(v) for name, v in values.items()}
-    if out.get("use_clamp") and not out.get("clamp_low", 0.0) < out.get("clamp_high", 1.0):
-        raise SettingsError(f"clamp must have low < high, got low {out['clamp_low']!r}, "
-                            f"high {out['clamp_high']!r}")
-    if out.get("relax") and (out.get("animate") or out.get("frames")):
-        raise SettingsError("relax picks glyphs by their neighbours anew in every frame, so "
-                            "they would flicker: turn relax off for an animation or --frames")
-    if "count" in out and "budget" in out:       # refused before any work, with what fits
-        refusal = memory.count_refusal(out["count"], out["budget"],
-                                       RELAX_CANDIDATES if out.get("relax") else 1,
-                                       bool(out.get("render")) if drawn is None else drawn)
-        if refusal:
-            raise SettingsError(refusal)
+    out = {name_: BY_NAME[name_].check(v) for name_, v in values.items()}
+    rules.check(out, role, given, name, drawn)
     return out
 
 

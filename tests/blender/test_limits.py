@@ -139,7 +139,7 @@ def test_operator_reports_out_of_memory_in_the_status_bar(volume, monkeypatch):
 @pytest.mark.parametrize("kw", [dict(region="CAMERA"), dict(region_object="plume")])
 def test_a_slice_refuses_a_region_it_would_ignore(volume, kw):
     before = _objects()
-    with pytest.raises(RuntimeError, match="region restricts the volume scatter, not a slice"):
+    with pytest.raises(RuntimeError, match="region(_object)? restricts the volume scatter, not a slice"):
         bpy.ops.ptree.glyph_slice(slice_axis="Z", slice_position=0.5, **kw)
     assert _objects() == before
     assert bpy.ops.ptree.glyph_slice(slice_axis="Z", slice_position=0.5,

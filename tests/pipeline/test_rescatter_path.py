@@ -5,6 +5,7 @@ interpolated whole field bit for bit."""
 import numpy as np
 import pytest
 
+from ptree_addon.io import placement
 from ptree_addon import fields
 from ptree_addon.sampling import pipeline
 from ptree_addon.fields import gradient, lookup
@@ -178,16 +179,16 @@ def test_world_positions_are_the_float64_map_rounded_once():
     M = _affine()
     x = rng.uniform(0, 50, size=(5000, 3))
     p = np.c_[x, np.ones(len(x))] @ M.T
-    got = pipeline._world_positions(M, x)
+    got = placement.to_world(M, x)
     assert got.dtype == np.float32
     # float64 sums in another order: at most one float32 step from the rounded reference
     np.testing.assert_array_less(np.abs(got - p[:, :3].astype(np.float32)),
                                  np.spacing(np.abs(p[:, :3]).astype(np.float32)) * 1.01)
-    np.testing.assert_allclose(pipeline._to_world(M, x), p[:, :3], rtol=1e-14, atol=1e-12)
+    np.testing.assert_allclose(placement.to_world64(M, x), p[:, :3], rtol=1e-14, atol=1e-12)
     x2 = rng.uniform(0, 9, size=(100, 2))
     M2 = np.array([[0.5, 0.1, 0, 1], [0, 0.25, 0, 2], [0.2, 0, 0, 3], [0, 0, 0, 1.0]])
     want2 = np.c_[x2, np.zeros(len(x2)), np.ones(len(x2))] @ M2.T
-    np.testing.assert_allclose(pipeline._world_positions(M2, x2), want2[:, :3], rtol=1e-6)
+    np.testing.assert_allclose(placement.to_world(M2, x2), want2[:, :3], rtol=1e-6)
 
 
 def test_scatter_reports_its_steps():

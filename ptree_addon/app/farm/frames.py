@@ -65,7 +65,8 @@ class FrameRunner:
         from ...settings.cli import parse_frames
         vf = v.get("velocity_frames")
         self.velocity_frames = tuple(parse_frames(vf)) if vf else job.frames
-        self.volume = bpy.context.view_layer.objects.active if v["source"] == "VOLUME" else None
+        self.volume = bpy.context.view_layer.objects.active \
+            if table.kinds.get(v["source"]).active_object else None
         self.fps = self.scene.render.fps / self.scene.render.fps_base
         self.dims = 2 if job.role == "SLICE" else 3
         self._samples = OrderedDict()

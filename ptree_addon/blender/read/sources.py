@@ -131,16 +131,12 @@ def _volume(context, v, settings_key, obj=None, frame=None) -> Source:
     shape = (fluid_domain.placement_key(obj),) if fluid else ()
     key = ("VOLUME", name, frame_path, _stamp(frame_path), packed,
            frame if sequence else None) + shape + settings_key
-    world = matrix(obj.matrix_world)
-
     def read():
         budget = memory.budget_bytes(v["budget"])
         g = volume_read.read_volume_object(obj, v["grid"], vector, frame=frame,
                                            downsample=int(v["downsample"]), budget=budget)
-        g = _on_lattice(g, v, budget)
-        # keep the object-space map so a moved object reuses the cached tree
-        g.meta["index_to_object"] = np.linalg.inv(world) @ g.index_to_world
-        return g
+        # the grid keeps its object-space map (Grid.placement): a moved object reuses the tree
+        return _on_lattice(g, v, budget)
     return Source("VOLUME", obj.name, f"VOLUME:{obj.name}", key, read, obj,
                   placement=lambda: matrix(obj.matrix_world), frames=sequence)
 
@@ -257,12 +253,11 @@ def _file_stack(folder: str, v, settings_key, scale: float) -> Source:
 
 
 def _file_source(label: str, key: tuple, read, scale: float, frames: bool = False) -> Source:
-    """A File source: the grid placed by the file's own affine (kept as ``index_to_object``),
-    the unit scale on top of it as the placement, so a new scale reuses the tree."""
+    """A File source: the grid placed by the file's own affine (its ``index_to_object``), the
+    unit scale on top of it as the object's matrix, so a new scale reuses the tree."""
     def placed():
         g = read()
-        g.meta["index_to_object"] = g.index_to_world.copy()
-        g.index_to_world = np.diag([scale, scale, scale, 1.0]) @ g.index_to_world
+        g.put_in(np.diag([scale, scale, scale, 1.0]))
         return g
     return Source("FILE", label, f"FILE:{label}", key, placed, None,
                   placement=lambda: np.diag([scale, scale, scale, 1.0]), frames=frames)

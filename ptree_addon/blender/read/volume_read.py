@@ -148,12 +148,14 @@ def read_volume_object(obj, grid: str = "density", vector_grid: Optional[str] = 
         g.source = where
     else:
         g = read_vdb(path, **kw)
-    mw = np.array(obj.matrix_world, dtype=np.float64)
+    mw = ob = np.array(obj.matrix_world, dtype=np.float64)
     if fluid:            # the cache's files are not placed: the domain's cells are
         base = g.meta.get("base_resolution")
-        mw = mw @ fluid_domain.file_to_object(obj, g.meta["vdb_transform"],
-                                              None if base is None else np.array(base))
-    g.index_to_world = mw @ g.index_to_world
+        to_object = fluid_domain.file_to_object(obj, g.meta["vdb_transform"],
+                                                None if base is None else np.array(base))
+        g.index_to_world = to_object @ g.index_to_world
+        mw = ob @ to_object
+    g.put_in(ob)         # the object's matrix, applied once (Grid.placement)
     if g.vectors is not None:
         vt = g.meta.get("vector_type", "invariant")
         if vt.lower().startswith("invariant"):

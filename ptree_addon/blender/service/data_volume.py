@@ -34,6 +34,7 @@ import numpy as np
 
 from ...core.errors import PTreeError
 from ...io import vdb_write
+from ...settings import table
 from ..draw import output
 from . import framing
 
@@ -88,13 +89,11 @@ def _safe(label: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", label).strip("._") or "volume"
 
 
-def write(source, grid, placement: np.ndarray, out: str = "") -> Written:
-    """The grid as a .vdb in ``folder(out)`` (nothing in the scene changes). ``grid.meta
-    ["index_to_object"]`` (the file's own affine) is the VDB transform where the source has
-    one, ``placement`` (the unit scale) the object's matrix; else the grid's index_to_world."""
-    m = grid.meta.get("index_to_object")
-    if m is None:
-        m, placement = grid.index_to_world, np.eye(4)
+def write(source, grid, placed, out: str = "") -> Written:
+    """The grid as a .vdb in ``folder(out)`` (nothing in the scene changes). ``placed`` (an
+    ``io.placement.Placement``): its ``index_to_object`` (the file's own affine) is the VDB
+    transform, its ``object_to_world`` (the unit scale) the volume object's matrix."""
+    m, placement = placed.index_to_object, placed.object_to_world
     where = folder(out)
     # the cached grid keeps its digest: a re-scatter from the same tree (a new count, a live
     # slice tick) hashes nothing
@@ -243,12 +242,13 @@ def add(context, source, values: dict, grid, placement: np.ndarray):
     """(volume object, the datablock it replaced, undo) for a File source with Add volume on;
     (None, None, a no-op) otherwise. Nothing is written to the scene before the .vdb is.
     ``placement`` is the grid's index-to-world in the scene (the glyphs' own)."""
-    if not values.get("add_volume") or source.kind != "FILE":
+    if not values.get("add_volume") or not table.BY_NAME["add_volume"].for_source(source.kind):
         return None, None, lambda: None
     if grid.values.ndim != 3:
         raise VolumeError(f"Add volume: {source.label} is a 2D image, not a volume; turn Add "
                           "volume off")
-    w = write(source, grid, source.placement() if source.placement else np.eye(4),
+    placed = grid.placed()
+    w = write(source, grid, placed.moved(source.placement()) if source.placement else placed,
               values.get("out") or "")
 
     def looks():

@@ -1,13 +1,13 @@
-"""The add-on's camera framed on a glyph output, for a picture (``render``) and for the
-legend beside it (``legend``): the camera looks along the requested view (flat outputs, an image or a slice, are seen
-head-on from the view's side) and stands exactly as far back as the whole output needs in the
-horizontal *and* the vertical field of view of the frame, for any aspect: the box fitted is the
-glyph points' box grown by the largest glyph (Size x the glyph mesh's radius x the largest
-Scale-by-Value factor), with the source volume's box (``BOX_PROP``, written by the scatter; on a
-slice, its shadow on the slice plane). The frame's tangents come from ``Camera.view_frame`` after
-the resolution is set, so the sensor fit and pixel aspect are Blender's own.
+"""The add-on's camera framed on a glyph output, for a picture (``render``) and for the legend
+beside it (``legend``): the camera looks along the requested view (flat outputs, an image or a
+slice, are seen head-on from the view's side) and stands exactly as far back as the whole output
+needs in the horizontal *and* the vertical field of view of the frame, for any aspect: the box
+fitted is the glyph points' box grown by the largest glyph (Size x the glyph mesh's radius x the
+largest Scale-by-Value factor), with the source volume's box (``BOX_PROP``, written by the
+scatter; on a slice, its shadow on the slice plane). The frame's tangents come from
+``Camera.view_frame`` after the resolution is set, so the sensor fit and pixel aspect are
+Blender's own.
 """
-
 import bpy
 import numpy as np
 from mathutils import Matrix, Vector

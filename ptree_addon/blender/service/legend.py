@@ -28,6 +28,7 @@ import bpy
 import numpy as np
 
 from ...core.errors import PTreeError
+from ...settings import table
 from ..draw import glyphs, material, nodes, norms
 from . import framing
 
@@ -118,7 +119,7 @@ def source_name(obj) -> str:
     """The grid's name (a volume), else the source's own (an image, a slice stack)."""
     ident = str(obj.get("ptree_source", ""))
     kind, _, label = ident.partition(":")
-    if kind == "VOLUME":
+    if kind in table.kinds.KINDS and table.BY_NAME["grid"].for_source(kind):
         try:
             grid = json.loads(obj.get("ptree_settings", "{}")).get("grid")
         except (TypeError, ValueError):

@@ -1,19 +1,10 @@
-"""A picture of a glyph output (batch ``--render``): a camera framed on it, Workbench or Cycles,
-and optionally a colour legend drawn beside it (``blender/service/legend.py``).
-
-Framing (``framing``): the camera looks along the requested view (flat outputs, an image or a slice, are seen
-head-on from the view's side) and stands exactly as far back as the whole output needs in the
-horizontal *and* the vertical field of view of the frame, for any aspect: the box fitted is the
-glyph points' box grown by the largest glyph (Size x the glyph mesh's radius x the largest
-Scale-by-Value factor), with the source volume's box (``BOX_PROP``, written by the scatter; on a
-slice, its shadow on the slice plane). The frame's tangents come from ``Camera.view_frame`` after
-the resolution is set, so the sensor fit and pixel aspect are Blender's own.
-"""
+"""A picture of a glyph output (batch ``--render``): the add-on's camera framed on it
+(``framing``), Workbench or Cycles, and optionally a colour legend drawn beside it
+(``legend``, ``legend_picture``)."""
 import bpy
 
-from ..read import fluid_domain
 from ..draw import output
-
+from ..read import fluid_domain
 from .framing import SUN, RenderError, frame
 
 

@@ -17,7 +17,7 @@ import bpy
 from ...core.errors import PTreeError
 from ...io import memory
 from ...sampling import pipeline
-from ...settings import table
+from ...settings import rules, table
 from ..draw import glyphs, material, nodes, output
 from ..read import sources
 from . import data_volume, framing, geometry, plane_stamp   # plane objects and regions
@@ -49,16 +49,17 @@ def operator_values(op, context) -> dict:
     """The operator's properties that were given (script keywords, the redo panel), over the
     panel's settings for the rest; datablock names resolved."""
     v = scene_values(context.scene)
-    for name in op.__annotations__:
-        s = table.BY_NAME.get(name)
-        if s is None or not op.properties.is_property_set(name):
-            continue
+    for name in given_names(op):
+        s = table.BY_NAME[name]
         raw = getattr(op, name)
         v[name] = datablock(s, raw) if s.kind == "datablock" else s.to_value(raw)
-    if op.properties.is_property_set("glyph_size") \
-            and not op.properties.is_property_set("glyph_size_auto"):
-        v["glyph_size_auto"] = False            # an explicit size is kept as given
-    return v
+    return rules.implied(v, given_names(op))       # a typed size turns Auto size off ...
+
+
+def given_names(op) -> set:
+    """The settings an operator was given (script keywords, the redo panel)."""
+    return {n for n in op.__annotations__
+            if n in table.BY_NAME and op.properties.is_property_set(n)}
 
 
 STORING = []      # non-empty while the service writes the panel: update callbacks stand still
@@ -134,12 +135,7 @@ def sample_settings(v: dict, role: str) -> "pipeline.SampleSettings":
     for f in fields:          # datablocks by name: the record is plain data (kept as JSON)
         if table.BY_NAME[f].kind == "datablock" and hasattr(s[f], "name"):
             s[f] = s[f].name
-    if role == "SCATTER":
-        s["slice_axis"] = None
-        s["plane_object"] = None
-    else:
-        s["region"] = "VOLUME"        # a region restricts the volume scatter
-    return pipeline.SampleSettings(**s)
+    return pipeline.SampleSettings(**rules.for_role(s, role))
 
 
 # ------------------------------------------------------------------------------- the plan
@@ -202,8 +198,9 @@ def grid_tree(context, pl: Plan):
 
 
 def _placement(pl: Plan, built):
-    if pl.source.placement is not None and "index_to_object" in built.grid.meta:
-        return pl.source.placement() @ built.grid.meta["index_to_object"]
+    """The grid's index-to-world now: its object at the object's current matrix."""
+    if pl.source.placement is not None:
+        return built.grid.placed().moved(pl.source.placement()).index_to_world
     return built.grid.index_to_world
 
 

@@ -202,12 +202,10 @@ class PTREE_OT_glyph_slice(_ScatterBase, bpy.types.Operator):
 
     def values(self, context) -> dict:
         v = scatter.operator_values(self, context)
-        given = self.properties.is_property_set
-        if (given("region") and v["region"] != "VOLUME") or \
-                (given("region_object") and v["region_object"] is not None):
-            raise table.SettingsError("region restricts the volume scatter, not a slice: a "
-                                      "slice already lies where its plane cuts the volume; "
-                                      "give no region to glyph_slice")
+        given = {n for n in scatter.given_names(self) if n != "region_object" or
+                 v["region_object"] is not None}
+        table.check({"region": v["region"]}, role="SLICE", given=given,
+                    name=lambda n: "glyph_slice" if n == "slice" else n)
         for alias, name in (("axis", "slice_axis"), ("position", "slice_position")):
             if self.properties.is_property_set(alias) \
                     and not self.properties.is_property_set(name):
@@ -354,4 +352,10 @@ classes = (PTREE_OT_scatter_glyphs, PTREE_OT_glyph_slice, PTREE_OT_clear_glyphs,
            PTREE_OT_bake_glyph_animation)
 
 # Blender's own idiom: register in order, unregister in reverse
-register, unregister = bpy.utils.register_classes_factory(classes)
+_register, unregister = bpy.utils.register_classes_factory(classes)
+
+
+def register():
+    for c in classes:
+        props.refresh_registry_enums(c, hard=False)
+    _register()

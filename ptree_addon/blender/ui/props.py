@@ -175,8 +175,19 @@ class PTreeSettings(bpy.types.PropertyGroup):
 classes = (PTreeSettings,)
 
 
+def refresh_registry_enums(cls, hard: bool) -> None:
+    """Remake ``cls``'s enums whose choices come from a registry (source kinds, importance
+    modes) before ``cls`` is registered: a kind or mode registered after this module was
+    imported is offered too."""
+    for s in table.SETTINGS:
+        if callable(s.items) and s.name in cls.__annotations__:
+            cls.__annotations__[s.name] = bpy_property(s, hard=hard,
+                                                       update=_update(s) if hard else None)
+
+
 def register():
     for c in classes:
+        refresh_registry_enums(c, hard=True)
         bpy.utils.register_class(c)
     bpy.types.Scene.ptree = PointerProperty(type=PTreeSettings)
 

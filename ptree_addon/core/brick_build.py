@@ -1,0 +1,143 @@
+"""Pass 1 of the brick tree (``bricks``): read every occupied brick once, check it, and keep its
+levels down to ``layout.stored`` (masses and "all voxels equal, with mass" flags, heap order).
+
+A brick's masses are the dense build's pairwise sums (``chunks.box_pass``: the two halves of
+each split, deepest level first, float64) done in the brick's own array layout, without a
+gather (``reduce``); the cells of level ``stored`` are then put in heap order and summed on up
+to the brick's root in heap order (``brick_walk.heap_pyramid``). Float addition is commutative,
+and every node's mass is the sum of its two children's whichever layout holds them, so every
+mass is the dense tree's to the bit.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .brick_layout import BrickError, BrickLayout
+from .brick_walk import equal_pyramid, heap_pyramid
+
+
+class Stored:
+    """The kept levels of the occupied bricks (``positions``, sorted): ``m[l]`` (n, 2^l)
+    float64 masses of the cells l levels below each brick's root (l = 0 .. stored - level),
+    ``eq[l]`` the same shape of flags (None: no such cell in any brick). ``dtype``: the bricks'
+    (all alike); ``peak``: their largest value."""
+
+    def __init__(self, layout: BrickLayout, positions: np.ndarray):
+        kept = layout.stored - layout.level
+        self.positions = positions
+        self.m = [np.zeros((positions.size, 1 << lv)) for lv in range(kept + 1)]
+        self.eq = [None] * (kept + 1)
+        self.dtype = None
+        self.peak = 0.0
+
+    @property
+    def nbytes(self) -> int:
+        return int(sum(a.nbytes for a in self.m) + sum(a.nbytes for a in self.eq
+                                                       if a is not None) + self.positions.nbytes)
+
+    def put(self, rows: slice, m: list, eq: list) -> None:
+        for lv, a in enumerate(m):
+            self.m[lv][rows] = a
+        for lv, e in enumerate(eq):
+            if e is None:
+                continue
+            if self.eq[lv] is None:
+                self.eq[lv] = np.zeros(self.m[lv].shape, dtype=bool)
+            self.eq[lv][rows] = e
+
+
+def read_stack(layout: BrickLayout, read_brick, positions: np.ndarray, dtype=None,
+               check: bool = True):
+    """The bricks at ``positions`` read into one (n, *extent) array, zero outside the grid.
+    ``dtype``: the dtype every brick must have (None: the first brick's). With ``check``, a
+    brick holding NaN, infinities or negative values is a ``BrickError`` naming it. Returns
+    (stack, least value per brick (None without check))."""
+    origins = layout.origins(positions)
+    stack = None
+    for i, o in enumerate(origins):
+        origin = tuple(int(v) for v in o)
+        arr = read_brick(origin)
+        dtype = check_brick(layout, origin, arr, dtype)
+        if stack is None:
+            stack = np.empty((positions.size,) + layout.extent, dtype=dtype)
+        if arr.shape == layout.extent:
+            stack[i] = arr
+        else:
+            stack[i] = 0
+            stack[(i,) + tuple(slice(0, n) for n in arr.shape)] = arr
+    if not check:
+        return stack, None
+    rows = stack.reshape(positions.size, -1)
+    low, high = rows.min(axis=1), rows.max(axis=1)
+    bad = ~(np.isfinite(low) & np.isfinite(high))
+    for flags, what in ((bad, "NaN or infinite values"), (low < 0, "negative values")):
+        if flags.any():
+            o = tuple(int(v) for v in origins[np.flatnonzero(flags)[0]])
+            raise BrickError(f"the brick at {o} holds {what}; an importance must be finite and "
+                             ">= 0 (clip or replace them first)")
+    return stack, high
+
+
+def check_brick(layout: BrickLayout, origin: tuple, arr, dtype):
+    """``arr`` is what ``read_brick(origin)`` must return (``BrickError`` otherwise); its dtype."""
+    if not isinstance(arr, np.ndarray) or arr.dtype not in (np.float32, np.float64):
+        raise BrickError(f"read_brick({origin}) must return a float32 or float64 numpy array, "
+                         f"got {type(arr).__name__} {getattr(arr, 'dtype', '')}")
+    if dtype is not None and arr.dtype != dtype:
+        raise BrickError(f"read_brick({origin}) returned {arr.dtype}, the bricks before it "
+                         f"{np.dtype(dtype)}: every brick must have the same dtype")
+    want = layout.brick_shape(origin)
+    if arr.shape != want:
+        raise BrickError(f"read_brick({origin}) returned shape {arr.shape}; the brick's part "
+                         f"inside the grid is {want}")
+    return arr.dtype
+
+
+def reduce(stack: np.ndarray, layout: BrickLayout, upto: int):
+    """Masses of the cells of level ``upto`` of bricks ``stack`` (nb, *extent) in the bricks'
+    own layout (float64), and their "all voxels equal, with mass" flags (None: none)."""
+    m, cur = stack, None
+    for L in range(layout.depth - 1, upto - 1, -1):
+        ax = 1 + int(layout.axes[L])
+        lo = [slice(None)] * m.ndim
+        hi = [slice(None)] * m.ndim
+        lo[ax], hi[ax] = slice(0, None, 2), slice(1, None, 2)
+        a0, a1 = m[tuple(lo)], m[tuple(hi)]
+        if L == layout.depth - 1 or cur is not None:
+            same = a0 == a1
+            if cur is None:
+                same &= a0 > 0
+            else:
+                same &= cur[tuple(lo)]
+                same &= cur[tuple(hi)]
+            cur = same if same.any() else None
+        m = np.add(a0, a1, dtype=np.float64)
+    if upto == layout.depth:              # the cells are voxels: equal, with mass, when > 0
+        m, cur = stack.astype(np.float64), stack > 0
+    return m, cur
+
+
+def brick_levels(stack: np.ndarray, layout: BrickLayout):
+    """The kept levels (``Stored``'s m and eq, levels 0 .. stored - level) of bricks ``stack``."""
+    nb = stack.shape[0]
+    m, cur = reduce(stack, layout, layout.stored)
+    heap = np.take(m.reshape(nb, -1), layout.cell_offsets, axis=1)
+    levels = heap_pyramid(heap)
+    if cur is None:
+        return levels, [None] * len(levels)
+    flags = np.take(cur.reshape(nb, -1), layout.cell_offsets, axis=1)
+    return levels, equal_pyramid(levels, flags)
+
+
+def first_pass(layout: BrickLayout, read_brick, positions: np.ndarray, batch: int) -> Stored:
+    """Read, check and reduce the bricks at ``positions`` (sorted), ``batch`` at a time."""
+    out = Stored(layout, positions)
+    for s in range(0, positions.size, batch):
+        sel = positions[s:s + batch]
+        stack, high = read_stack(layout, read_brick, sel, out.dtype)
+        out.dtype = stack.dtype
+        out.peak = max(out.peak, float(high.max()))
+        m, eq = brick_levels(stack, layout)
+        del stack
+        out.put(slice(s, s + sel.size), m, eq)
+    return out

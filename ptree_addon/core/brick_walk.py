@@ -1,0 +1,156 @@
+"""The arithmetic of the brick tree (``bricks``): mass pyramids in heap order, the walk of samples
+through them, and the placing at the leaves, each step the dense tree's own to the bit.
+
+The dense build (``build``, ``heap``) stores, per internal node, ``T = split_thresholds(lo, hi,
+m0, m1)`` with [lo, hi) the interval of the split axis's uniform that reaches the node and m0,
+m1 the masses of its two children (pairwise sums of float64 voxels: ``adaptive.masses``). A node
+is a leaf when it has no mass or when all its voxels are equal (and it lies wholly inside the
+grid). The descent (``descend``) compares u >= T level by level and at the leaf reads back, per
+axis, the deepest threshold passed upwards (lo, else 0.0) and downwards (hi, else 1.0).
+
+Here nothing is stored per node but the masses: a sample's [lo, hi) is exactly the interval of
+the node it is at (``_interval`` in ``heap`` hands the same values down), so each threshold on
+a sample's path is recomputed from its own interval and the two children's masses, by the same
+``split_thresholds``: the same float64 operations on the same operands, so the same bits, and
+a subtree costs only its masses (a whole-array pass) plus the samples' paths.
+
+"All voxels equal, with mass" is a pyramid of flags (``equal_pyramid``): a node is one when its
+two children are and their masses are equal (a voxel pair: equal and positive). Positive values
+lie inside the grid (the padding is zero), so "wholly inside" needs no flag of its own.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .heap import split_thresholds
+from .patterns import ONE_MINUS_EPSILON
+
+
+def heap_pyramid(v: np.ndarray) -> list:
+    """Masses per level of a forest of complete binary trees: ``v`` (nb, 2^H) is the bottom level
+    of nb trees in heap order (node i's children at 2i, 2i + 1); level l is (nb, 2^l) float64,
+    the pairwise sums of level l + 1 (the bottom is kept as given)."""
+    H = int(v.shape[1]).bit_length() - 1
+    m = [None] * (H + 1)
+    m[H] = v
+    for level in range(H - 1, -1, -1):
+        below = m[level + 1]
+        m[level] = np.add(below[:, 0::2], below[:, 1::2], dtype=np.float64)
+    return m
+
+
+def equal_pyramid(m: list, bottom=None) -> list:
+    """Per level: which nodes have mass and all voxels equal (None: none of that level, nor of
+    any level above). ``bottom``: the flags of the bottom level (None: the bottom are voxels,
+    which are leaves anyway; their pairs are equal when equal and positive)."""
+    H = len(m) - 1
+    eq = [None] * (H + 1)
+    eq[H] = bottom
+    cur = (m[H] > 0) if bottom is None else bottom
+    for level in range(H - 1, -1, -1):
+        below = m[level + 1]
+        same = below[:, 0::2] == below[:, 1::2]
+        same &= cur[:, 0::2]
+        same &= cur[:, 1::2]
+        if not same.any():
+            break
+        eq[level] = cur = same
+    return eq
+
+
+# long: one loop over the levels with its in-place masked updates; split, it would pass them all
+def walk(m: list, eq: list, axes, u: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+         j: np.ndarray, first_check: int = 0, check_bottom: bool = False):
+    """Descend samples through the pyramid ``m`` (levels 0..H, as ``heap_pyramid`` makes them,
+    each flattened: a node's children are at 2i, 2i + 1 of the next level).
+
+    ``axes[l]``: the axis split at level l; ``u``: (k, S) uniforms; ``lo``, ``hi``: (k, S) the
+    interval of each axis's uniform at the samples' nodes, moved down in place; ``j``: (S,) the
+    node index at level 0. A node is tested for "a leaf with mass" (``eq``) at levels
+    ``first_check`` .. H - 1, and at H when ``check_bottom``. Returns ``(j, level)``: each
+    sample's node index at its leaf's level and that level, or at the bottom and -1 for a sample
+    that reached the bottom without meeting a leaf.
+    """
+    H = len(m) - 1
+    S = j.size
+    level = np.full(S, -1, dtype=np.int64)
+    out = np.empty(S, dtype=np.int64)
+    done = None                                   # samples stopped at a leaf (None: none yet)
+    ja = np.array(j, dtype=np.int64)
+    for lv in range(H + 1):
+        if eq[lv] is not None and (first_check <= lv < H or (lv == H and check_bottom)):
+            hit = eq[lv].reshape(-1).take(ja)
+            if done is not None:
+                hit &= ~done
+            if hit.any():
+                level[hit] = lv
+                out[hit] = ja[hit]
+                done = hit if done is None else done | hit
+        if lv == H:
+            break
+        a = axes[lv]
+        c = ja + ja
+        below = m[lv + 1].reshape(-1)
+        m0 = below.take(c).astype(np.float64, copy=False)
+        m1 = below.take(c + 1).astype(np.float64, copy=False)
+        t = split_thresholds(lo[a], hi[a], m0, m1)
+        up = u[a] >= t
+        down = ~up
+        if done is not None:
+            up &= ~done
+            down &= ~done
+        np.copyto(lo[a], t, where=up)
+        np.copyto(hi[a], t, where=down)
+        c += up
+        ja = c
+    rest = level < 0
+    out[rest] = ja[rest]
+    return out, level
+
+
+def place_voxels(box, u, lo, hi, corner) -> np.ndarray:
+    """(S, k) positions of samples in voxel leaves (``corner`` (k, S) their voxels): ``descend``'s
+    ``_place``, operation for operation (y = (u - lo) / (hi - lo); (corner + y) * width + low;
+    near the voxel's end y <= 1 - eps and x clipped below the next voxel)."""
+    k, S = u.shape
+    x = np.empty((S, k))
+    for a in range(k):
+        d = hi[a] - lo[a]
+        y = u[a] - lo[a]
+        y /= d
+        near = y > box.near_end(a)
+        xa = corner[a] + y
+        xa *= box.width[a]
+        xa += box.bounds[a, 0]
+        x[:, a] = xa
+        if near.any():
+            rows = np.flatnonzero(near)
+            yr = np.minimum(y[rows], ONE_MINUS_EPSILON)
+            xr = (corner[a, rows] + yr) * box.width[a] + box.bounds[a, 0]
+            x[rows, a] = np.minimum(xr, box.voxel_below_end(a, corner[a, rows]))
+    return x
+
+
+def place_leaves(box, u, lo, hi, corner, size) -> np.ndarray:
+    """(S, k) positions of samples in leaves above the voxels (``corner``, ``size``: (k, S) their
+    first voxel and width in voxels): ``descend``'s ``_large_leaves`` (``_inside`` then
+    ``box.place``)."""
+    k, S = u.shape
+    x = np.empty((S, k))
+    for a in range(k):
+        width = hi[a] - lo[a]
+        y = u[a] - lo[a]
+        y /= width
+        np.minimum(y, ONE_MINUS_EPSILON, out=y)
+        x[:, a] = box.place(a, corner[a], y, size[a])
+    return x
+
+
+def node_corners(axes, half, k: int, level: int, j: np.ndarray) -> np.ndarray:
+    """(k, n) first voxels of the nodes ``j`` of ``level`` (positions in heap order from the
+    root): bit i of the path moves the corner on ``axes[i]`` by ``half[i]``."""
+    out = np.zeros((k, j.size), dtype=np.int64)
+    for i in range(level):
+        bit = (j >> (level - 1 - i)) & 1
+        out[int(axes[i])] += bit * int(half[i])
+    return out

@@ -1,0 +1,342 @@
+"""``BrickTree``: the probability tree of a grid too large to hold, built from its bricks.
+
+A sparse volume (a cloud, an explosion) is mostly empty; its dense copy is what does not fit.
+The brick tree is the dense ``ProbabilityTree`` cut at one level of its own schedule
+(``brick_layout``): the top levels over the bricks' masses, then each occupied brick's subtree,
+read through a callback (from openvdb, say: ``io.vdb_bricks``).
+
+    tree = BrickTree.from_bricks(shape, read_brick, occupied=origins, bounds=bounds)
+    x, pdf = tree.generate(u)          # bit for bit ProbabilityTree.from_grid(grid).generate(u)
+    x = tree.sample(n, seed=1, pattern="sobol")
+
+``read_brick(origin)``: ``origin`` is a brick's first voxel (a tuple of k ints in the grid's
+index space, a multiple of ``tree.layout.extent``); it returns the brick's values inside the
+grid, shape ``layout.brick_shape(origin)``, float32 or float64 (one dtype for all bricks),
+finite and >= 0. ``occupied``: the origins of the bricks that may hold a non-zero value (None:
+every brick); the others are zero and never read.
+
+Pass 1 (``from_bricks``, ``brick_build``) reads each occupied brick once: its masses in the
+dense build's summation order, so every kept mass (hence the thresholds and the total) is the
+dense tree's, bit for bit; it keeps the levels down to cells of 2^leaf_bits voxels (16 /
+2^leaf_bits bytes a voxel of the occupied bricks; the voxels are not kept). Pass 2 (each
+``generate``) walks every sample through the kept levels (``brick_walk.walk``, recomputing each
+threshold on its path from its interval and the two masses, as the dense build computed it),
+groups the samples by brick, reads the bricks a batch at a time (or takes them from a cache of
+at most ``cache_bytes``), rebuilds each sample's last cell from its voxels and walks it; the
+leaf arithmetic is the dense descent's. So order-0 positions and pdfs are those of
+``ProbabilityTree.from_grid(grid, bounds).generate(u)`` to the bit (tests/core/test_bricks.py).
+
+Not supported yet, refused with ``BrickUnsupportedError`` naming it: slices (``fixed``) and
+slabs, orders 1 and 2, the "curve" pattern, tolerance > 0, float64 bricks beyond 2^+-500 (the
+dense build rescales those).
+"""
+from __future__ import annotations
+
+import time
+from collections import OrderedDict
+
+import numpy as np
+
+from . import checks
+from . import patterns as _patterns
+from .brick_build import first_pass, read_stack
+from .brick_layout import DEFAULT_BRICK_BITS, DEFAULT_LEAF_BITS, BrickError, BrickLayout
+from .brick_walk import equal_pyramid, heap_pyramid, place_leaves, place_voxels, walk
+from .errors import PTreeError
+from .voxel_box import VoxelBox
+
+__all__ = ["BrickTree", "BrickError", "BrickUnsupportedError", "BrickLayout"]
+
+DEFAULT_CACHE_BYTES = 256 << 20     # bricks' voxels kept between scatters
+DEFAULT_BATCH_VOXELS = 1 << 22      # voxels read at a time (16 MiB of float32)
+
+
+class BrickUnsupportedError(PTreeError):
+    """What the dense tree does and the brick tree does not do yet; the message names it."""
+
+
+class _Cache:
+    """Bricks' voxels by position, least recently used out first, at most ``limit`` bytes."""
+
+    def __init__(self, limit: int):
+        self.limit = max(0, int(limit))
+        self.items: OrderedDict = OrderedDict()
+        self.nbytes = 0
+
+    def get(self, p: int):
+        got = self.items.get(p)
+        if got is not None:
+            self.items.move_to_end(p)
+        return got
+
+    def put(self, p: int, voxels: np.ndarray) -> None:
+        if voxels.nbytes > self.limit or p in self.items:
+            return
+        while self.nbytes + voxels.nbytes > self.limit:
+            self.nbytes -= self.items.popitem(last=False)[1].nbytes
+        self.items[p] = voxels
+        self.nbytes += voxels.nbytes
+
+    def clear(self) -> None:
+        self.items.clear()
+        self.nbytes = 0
+
+
+class BrickTree:
+    """A probability tree over a grid read brick by brick (see the module's docstring).
+
+    Attributes: ``k``, ``shape``, ``bounds``, ``box``, ``layout``, ``total`` (the mass: the sum
+    of the grid), ``n_read`` (bricks read in pass 1), ``n_massive`` (those with mass),
+    ``pass1_seconds``, ``stats`` (of the last ``generate``: seconds of the walk through the kept
+    levels and of the bricks, bricks read, cache hits, samples that stopped at leaves above the
+    voxels: above the bricks, in their kept levels, in the rebuilt cells), ``nbytes``.
+    """
+
+    def __init__(self, *args, **kwargs):
+        raise TypeError("build a BrickTree with BrickTree.from_bricks(shape, read_brick, ...)")
+
+    @classmethod
+    def from_bricks(cls, shape, read_brick, occupied=None, bounds=None,
+                    brick_bits: int = DEFAULT_BRICK_BITS, leaf_bits: int = DEFAULT_LEAF_BITS,
+                    cache_bytes: int = DEFAULT_CACHE_BYTES,
+                    batch_voxels: int = DEFAULT_BATCH_VOXELS, tolerance: float = 0.0):
+        """Pass 1: read the occupied bricks, keep their levels, build the top over them.
+
+        ``shape``: the grid's (k,) voxels; ``read_brick``, ``occupied``: see the module's
+        docstring; ``bounds``: (k, 2) world box (None: the unit box), as ``ProbabilityTree``;
+        ``brick_bits``: log2 of a brick's voxels (its extent follows the dense schedule:
+        ``layout.extent``); ``leaf_bits``: log2 of the voxels of the cells rebuilt per sample;
+        ``cache_bytes``: bricks' voxels kept between calls; ``batch_voxels``: voxels read and
+        reduced at a time. ``BrickError`` for bad input, naming it."""
+        t0 = time.perf_counter()
+        if not callable(read_brick):
+            raise BrickError(f"read_brick must be callable (origin -> array), got {read_brick!r}")
+        if checks.tolerance(tolerance) != 0.0:
+            raise BrickUnsupportedError("a brick tree is exact: tolerance > 0 (an adaptive "
+                                        "tree) is not supported yet; use tolerance=0")
+        layout = BrickLayout(shape, brick_bits, leaf_bits)
+        self = object.__new__(cls)
+        self.layout = layout
+        self.box = VoxelBox.from_bounds(bounds, layout.shape)
+        self.k, self.shape, self.bounds = layout.k, layout.shape, self.box.bounds
+        self._read = read_brick
+        self._batch = max(1, int(batch_voxels) // layout.brick_voxels)
+        self._cache = _Cache(cache_bytes)
+        pos = np.sort(layout.grid_positions() if occupied is None else
+                      layout.positions(occupied))
+        if pos.size > 1 and np.any(pos[1:] == pos[:-1]):
+            dup = layout.origins(pos[1:][pos[1:] == pos[:-1]][:1])[0]
+            raise BrickError(f"brick origin {tuple(int(v) for v in dup)} is listed twice")
+        kept = first_pass(layout, read_brick, pos, self._batch)
+        if kept.dtype == np.float64 and kept.peak > 0 and abs(int(np.frexp(kept.peak)[1])) > 500:
+            raise BrickUnsupportedError(f"float64 bricks reaching {kept.peak!r}: the dense "
+                                        "build rescales such grids, the brick tree does not yet")
+        masses = np.zeros(layout.n_positions)
+        flags = np.zeros(layout.n_positions, dtype=bool)
+        masses[pos] = kept.m[0][:, 0]
+        if kept.eq[0] is not None:
+            flags[pos] = kept.eq[0][:, 0]
+        self._top = heap_pyramid(masses[None, :])
+        self._top_eq = equal_pyramid(self._top, flags[None, :])
+        self._kept = kept
+        self.total = float(self._top[0][0, 0])
+        if not self.total > 0:
+            raise BrickError(f"the {pos.size} occupied bricks of the grid {layout.shape} hold "
+                             "no mass: nothing to sample")
+        volume = self.box.voxel_volume
+        self._denom = [self.total * (volume * float(np.prod(layout.sizes[L])))
+                       for L in range(layout.depth + 1)]
+        self.n_read = int(pos.size)
+        self.n_massive = int(np.count_nonzero(kept.m[0]))
+        self.pass1_seconds = time.perf_counter() - t0
+        self.stats = {}
+        return self
+
+    # ---------------------------------------------------------------------------- sampling
+    def generate(self, u, order: int = 0):
+        """Warp uniforms ``u`` (N, k) in [0, 1] onto the density: ``x`` (N, k) and ``pdf`` (N,),
+        bit for bit ``ProbabilityTree.generate`` on the whole grid. ``order`` must be 0."""
+        _check_order(order)
+        return self._generate(checks.uniforms(u, self.k), True)
+
+    def sample(self, n: int, seed=None, pattern: str = "sobol", fixed=None,
+               return_pdf: bool = False, exact: bool = True, order: int = 0):
+        """``ProbabilityTree.sample`` for ``fixed=None``, ``order=0`` and the patterns
+        "random", "jitter" and "sobol": the same points (and pdfs) for the same seed."""
+        _check_order(order)
+        if fixed is not None:
+            raise BrickUnsupportedError("slices (fixed=...) of a brick tree are not supported "
+                                        "yet: sample the whole volume, or use the dense tree")
+        if pattern == "curve":
+            raise BrickUnsupportedError('the "curve" pattern is not supported by a brick tree '
+                                        'yet: use "sobol", "jitter" or "random"')
+        if pattern not in _patterns.PATTERNS:
+            raise PTreeError(f"unknown pattern {pattern!r}: it must be one of "
+                             f"{_patterns.PATTERNS}")
+        u = _patterns.rows(pattern, n, self.k, _patterns.resolve_seed(seed)).T
+        x, pdf = self._generate(u, return_pdf)
+        return (x, pdf) if return_pdf else x
+
+    def _generate(self, u: np.ndarray, with_pdf: bool):
+        t0 = time.perf_counter()
+        self.stats = {"bricks_read": 0, "cache_hits": 0, "top_leaves": 0, "kept_leaves": 0,
+                      "cell_leaves": 0}
+        lay = self.layout
+        n = u.shape[0]
+        out = (np.empty((n, self.k)), np.empty(n) if with_pdf else None)
+        rows = np.ascontiguousarray(u.T, dtype=np.float64)
+        lo, hi = np.zeros((self.k, n)), np.ones((self.k, n))
+        j, level = walk(self._top, self._top_eq, lay.axes[:lay.level], rows, lo, hi,
+                        np.zeros(n, dtype=np.int64), check_bottom=lay.level < lay.depth)
+        at = np.flatnonzero(level >= 0)                      # leaves above the bricks
+        self.stats["top_leaves"] = int(at.size)
+        if at.size:
+            self._leaves(at, level[at], j[at], self._top, 0, rows, lo, hi, out,
+                         lay.corners(lay.level, j[at] << (lay.level - level[at])))
+        sel = np.flatnonzero(level < 0)
+        rank = np.searchsorted(self._kept.positions, j[sel])
+        lo_s, hi_s = lo[:, sel], hi[:, sel]
+        j, level = walk(self._kept.m, self._kept.eq, lay.axes[lay.level:lay.stored],
+                        rows[:, sel], lo_s, hi_s, rank, first_check=1,
+                        check_bottom=lay.stored < lay.depth)
+        lo[:, sel], hi[:, sel] = lo_s, hi_s
+        at = np.flatnonzero(level >= 0)                      # leaves in the kept brick levels
+        self.stats["kept_leaves"] = int(at.size)
+        if at.size:
+            lv, jl = level[at], j[at]
+            bits = lay.stored - lay.level
+            q = (jl & ((np.int64(1) << lv) - 1)) << (bits - lv)    # its first cell's, below
+            corner = lay.origins(self._kept.positions[jl >> lv]).T + lay.local_corners(bits, q)
+            self._leaves(sel[at], lv, jl, self._kept.m, lay.level, rows, lo, hi, out, corner)
+        t1 = time.perf_counter()
+        deep = np.flatnonzero(level < 0)
+        self._cells(sel[deep], j[deep], rows, lo, hi, out)
+        self.stats.update(kept_seconds=t1 - t0, brick_seconds=time.perf_counter() - t1)
+        return out
+
+    def _leaves(self, idx, lv, j, m, level0, rows, lo, hi, out, corner) -> None:
+        """Samples ``idx`` stopped at leaves above the voxels (levels ``level0 + lv``, indices
+        ``j`` into the pyramid ``m``, first voxels ``corner`` (k, n)): placed, and their pdfs."""
+        x, pdf = out
+        size = self.layout.sizes[level0 + lv].T
+        x[idx] = place_leaves(self.box, rows[:, idx], lo[:, idx], hi[:, idx], corner, size)
+        if pdf is None:
+            return
+        for L in np.unique(lv):
+            sub = np.flatnonzero(lv == L)
+            pdf[idx[sub]] = m[int(L)].reshape(-1).take(j[sub]) / self._denom[level0 + int(L)]
+
+    def _cells(self, idx, j, rows, lo, hi, out) -> None:
+        """Samples ``idx`` at cells ``j`` of the kept bottom level (brick rank << bits | q):
+        grouped by brick, the bricks read a batch at a time, each sample's cell rebuilt from
+        its voxels and walked to its leaf."""
+        lay = self.layout
+        bits = lay.stored - lay.level
+        order = np.argsort(j >> bits, kind="stable")
+        idx, j = idx[order], j[order]
+        rank = j >> bits
+        ranks, starts = np.unique(rank, return_index=True)
+        ends = np.append(starts[1:], rank.size)
+        for s in range(0, ranks.size, self._batch):
+            e = min(s + self._batch, ranks.size)
+            part = slice(int(starts[s]), int(ends[e - 1]))
+            stack = self._voxels(self._kept.positions[ranks[s:e]])
+            slot = np.searchsorted(ranks[s:e], rank[part])
+            self._walk_cells(stack, slot, idx[part], j[part], rows, lo, hi, out)
+
+    def _voxels(self, positions: np.ndarray) -> np.ndarray:
+        """(n, brick voxels) of the bricks at ``positions``: cached, or read (and cached)."""
+        got = [self._cache.get(int(p)) for p in positions]
+        missing = np.array([p for p, g in zip(positions, got) if g is None], dtype=np.int64)
+        self.stats["cache_hits"] += positions.size - missing.size
+        if not missing.size:
+            return np.stack(got)
+        stack = read_stack(self.layout, self._read, missing, self._kept.dtype, False)[0]
+        stack = stack.reshape(missing.size, -1)
+        self.stats["bricks_read"] += missing.size
+        if self._cache.limit:
+            for p, v in zip(missing, stack):
+                self._cache.put(int(p), v.copy())
+        if missing.size == positions.size:
+            return stack
+        fresh = iter(stack)
+        return np.stack([next(fresh) if g is None else g for g in got])
+
+    # long: the last levels of every sample of a batch, index arithmetic and placing in one place
+    def _walk_cells(self, stack, slot, idx, j, rows, lo, hi, out) -> None:
+        lay = self.layout
+        x, pdf = out
+        bits = lay.stored - lay.level
+        below = lay.depth - lay.stored
+        q = j & ((1 << bits) - 1)
+        cell = lay.local_corners(bits, q)                          # (k, n) in the brick
+        flat = slot * stack.shape[1] + lay.strides @ cell
+        v = stack.reshape(-1).take(flat[:, None] + lay.node_offsets[None, :])
+        m = heap_pyramid(v)                                        # each sample's own cell
+        if not np.array_equal(m[0].reshape(-1).astype(np.float64),
+                              self._kept.m[bits].reshape(-1).take(j)):
+            raise BrickError("a brick read differently in pass 2 than in pass 1 (did the "
+                             "source change?): rebuild the tree")
+        u_s, lo_s, hi_s = rows[:, idx], lo[:, idx], hi[:, idx]
+        n = idx.size
+        jj, level = walk(m, equal_pyramid(m), lay.axes[lay.stored:], u_s, lo_s, hi_s,
+                         np.arange(n, dtype=np.int64), first_check=1)
+        origin = lay.origins(self._kept.positions[j >> bits]).T + cell
+        vox = np.flatnonzero(level < 0)
+        if vox.size:
+            jv = jj[vox]
+            corner = origin[:, vox] + lay.small_corners(below, jv & ((1 << below) - 1))
+            x[idx[vox]] = place_voxels(self.box, u_s[:, vox], lo_s[:, vox], hi_s[:, vox],
+                                       corner)
+            if pdf is not None:
+                pdf[idx[vox]] = np.divide(m[below].reshape(-1).take(jv),
+                                          self._denom[lay.depth], dtype=np.float64)
+        at = np.flatnonzero(level >= 0)
+        self.stats["cell_leaves"] += int(at.size)
+        if at.size:
+            lv, jl = level[at], jj[at]
+            q = (jl & ((np.int64(1) << lv) - 1)) << (below - lv)
+            corner = origin[:, at] + lay.small_corners(below, q)
+            lo_s, hi_s = lo_s[:, at], hi_s[:, at]
+            sub_rows = u_s[:, at]
+            x[idx[at]] = place_leaves(self.box, sub_rows, lo_s, hi_s, corner,
+                                      lay.sizes[lay.stored + lv].T)
+            if pdf is not None:
+                for L in np.unique(lv):
+                    s = np.flatnonzero(lv == L)
+                    pdf[idx[at[s]]] = (m[int(L)].reshape(-1).take(jl[s])
+                                       / self._denom[lay.stored + int(L)])
+
+    # --------------------------------------------------------------------------- the rest
+    def voxel_index(self, x) -> np.ndarray:
+        """(N, k) integer voxel indices of world points ``x`` (N, k), clipped to the grid."""
+        return self.box.voxel_index(checks.points(x, self.k))
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held: the top levels, the bricks' kept levels and the cached voxels."""
+        top = sum(a.nbytes for a in self._top) + sum(a.nbytes for a in self._top_eq
+                                                     if a is not None)
+        return int(top + self._kept.nbytes + self._cache.nbytes)
+
+    @property
+    def cached_bytes(self) -> int:
+        return self._cache.nbytes
+
+    def clear_cache(self) -> None:
+        self._cache.clear()
+
+    def __repr__(self) -> str:
+        return (f"BrickTree(shape={self.shape}, bricks of {self.layout.extent}: "
+                f"{self.n_massive} with mass of {self.n_read} read, nbytes={self.nbytes})")
+
+
+def _check_order(order) -> None:
+    if isinstance(order, (bool, np.bool_)) or not isinstance(order, (int, np.integer)) \
+            or int(order) not in (0, 1, 2):
+        raise PTreeError(f"order must be the integer 0, 1 or 2 (piecewise constant, linear or "
+                         f"quadratic B-spline), got {order!r}")
+    if int(order):
+        raise BrickUnsupportedError(f"order {int(order)} (B-spline smoothing) of a brick tree "
+                                    "is not supported yet: it needs each brick's neighbours "
+                                    "(a halo); use order 0 or the dense tree")
