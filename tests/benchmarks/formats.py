@@ -2,7 +2,7 @@
 
     .venv-test-np1/bin/python tests/benchmarks/formats.py [--n 256] [--keep DIR] [--only MRC]
 
-Each file is written by the format's own library (as in tests/io/test_formats.py), then read
+Each file is written by the format's own library (as in tests/io/format_files.py), then read
 by ``ptree_addon.io.formats.read`` in a fresh child process, three times; the table gives the
 median wall time and the child's peak resident memory above what it held before the read
 (the libraries imported), in MiB and in multiples of the float32 grid (n^3 x 4 bytes).
@@ -19,7 +19,6 @@ import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 sys.path.insert(0, ROOT)
-sys.path.insert(0, os.path.join(ROOT, "tests", "io"))
 
 CHILD = r"""
 import json, sys, time
@@ -53,7 +52,7 @@ def write_all(d, n):
     import mrcfile
     import nibabel as nib
     import tifffile
-    import test_formats as tf
+    from tests.io import format_files as tf
     v = volume(n)
     out = {}
     p = os.path.join(d, "v.mrc")

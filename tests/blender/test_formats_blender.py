@@ -14,8 +14,7 @@ mrcfile = pytest.importorskip("mrcfile", reason="tests/run.sh installs the bundl
 from ptree_addon.io import formats  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-sys.path.insert(0, os.path.join(ROOT, "tests", "io"))
-import test_formats as tf  # noqa: E402
+from tests.io import format_files as tf  # noqa: E402
 
 
 def run_py(args, tmp_path, timeout=300):

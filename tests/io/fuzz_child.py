@@ -738,7 +738,7 @@ def make_cases(bases: dict, n_vdb: int, n_image: int, seed: int = 1):
 
 # ---------------------------------------------------------------------------------------------
 # The scientific formats (MRC/CCP4, NIfTI, TIFF, VTK .vti, DICOM series): seed files written by
-# the formats' own libraries in the driver (``make_format_bases``: test_formats' writers, so the
+# the formats' own libraries in the driver (``make_format_bases``: format_files' writers, so the
 # driver needs pytest and the bundled wheels; the child does not), mutated here, read in the
 # same children as the VDBs and images, with the same outcome classes.
 
@@ -789,10 +789,10 @@ def make_format_bases(folder: str) -> dict:
     MRC plain and gzip, NIfTI plain, gzip and 4D, OME-TIFF, .vti appended zlib, raw and base64,
     a DICOM series (8 slices; a case damages one, the others come along as ``series``), and
     the same series as legacy files without the preamble.
-    Written in the driver by the formats' libraries (tests/io/test_formats.py's writers)."""
+    Written in the driver by the formats' libraries (tests/io/format_files.py's writers)."""
     sys.path[:0] = [p for p in (HERE, REPO) if p not in sys.path]
     import numpy as np
-    import test_formats as tf           # driver side only: it imports pytest
+    from tests.io import format_files as tf     # driver side only: it imports pytest
     import nibabel as nib
     import tifffile
     os.makedirs(folder, exist_ok=True)
@@ -838,7 +838,7 @@ def make_format_bases(folder: str) -> dict:
     for p in files:
         q = os.path.join(folder, "dcm_raw", os.path.basename(p))
         shutil.copyfile(p, q)
-        raw[os.path.basename(p)] = open(tf._strip_preamble(q), "rb").read()
+        raw[os.path.basename(p)] = open(tf.strip_preamble(q), "rb").read()
     bases["dicom_raw"] = {"fmt": "dicom", "ext": "", "data": raw["IM0003"], "series":
                           {k: b for k, b in raw.items() if k != "IM0003"}, "slice": "IM0003"}
     return bases
