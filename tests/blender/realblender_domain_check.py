@@ -79,7 +79,7 @@ res["frame3"] = {"count": len(c), "mean": c.mean(axis=0).tolist(), "std": c.std(
                  "min": c.min(axis=0).tolist(),
                  "max": c.max(axis=0).tolist()}
 # the base resolution Blender gave the domain, to turn [0, 1] into cells (the installed add-on's)
-from bl_ext.user_default.ptree_addon.blender import fluid_domain  # noqa: E402
+from bl_ext.user_default.ptree_addon.blender.read import fluid_domain  # noqa: E402
 res["base"] = [int(x) for x in fluid_domain.base_resolution(size * np.abs(np.array(dom.scale)),
                                                              RES)]
 json.dump(res, open(OUT, "w"))

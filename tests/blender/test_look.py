@@ -138,7 +138,7 @@ def test_panel_material_recolours_the_output_at_once(scene, tmp_path):
 def test_the_grid_list_wraps_instead_of_being_cut():
     """Blender cuts a long label short mid-word ("velocity (vect... (float)"): the panel lists
     the grids over lines of about the sidebar's width, every grid whole, in order."""
-    from ptree_addon.blender.ui.panel import wrapped
+    from ptree_addon.blender.ui.source_panels import wrapped
     items = ["density (float)", "velocity (vector)", "heat (float)", "flame (float)",
              "temperature (float)"]
     lines = wrapped(items, "Grids: ")
@@ -151,7 +151,7 @@ def test_the_grid_list_wraps_instead_of_being_cut():
 def test_file_notes_and_errors_wrap_instead_of_being_cut():
     """The File source's notes and errors (a skewed cell, "images carry no voxel size: ...")
     are labels of the sidebar's width, every word kept, the icon on the first."""
-    from ptree_addon.blender.ui.panel import lines
+    from ptree_addon.blender.ui.source_panels import lines
 
     class Col:
         def __init__(self):
