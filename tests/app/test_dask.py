@@ -20,7 +20,7 @@ pytest.importorskip("distributed", reason="needs distributed (pip install 'ptree
 from ptree_addon.app.farm import manifest
 from ptree_addon.io import outputs  # noqa: E402
 from tests.blender.test_animation import blob  # noqa: E402
-from tests.farm.test_pool import ROOT, env, files, run, wait_for, worker_pids  # noqa: E402
+from tests.app.test_pool import ROOT, env, files, run, wait_for, worker_pids  # noqa: E402
 
 FRAMES = 16
 

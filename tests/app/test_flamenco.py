@@ -15,7 +15,7 @@ from ptree_addon.app import batch
 from ptree_addon.app.farm import flamenco
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-STANDIN = os.path.join(ROOT, "tests", "farm", "flamenco_standin.js")
+STANDIN = os.path.join(ROOT, "tests", "app", "flamenco_standin.js")
 NODE = shutil.which("node")
 pytestmark = pytest.mark.skipif(NODE is None, reason="needs Node.js to run the job type")
 
@@ -157,7 +157,7 @@ def _same_points(a_dir, b_dir, frames):
 @pytest.mark.parametrize("frames, chunk", [("1-6", 4), ("2-5", 1)])
 def test_compiled_commands_run_the_batch(scene_file, frames, chunk, tmp_path):
     """The commands as a worker runs them, with the bpy wheel standing in for `blender`
-    (tests/farm/blender_like.py takes Blender's command line: -b, -y, the .blend,
+    (tests/app/blender_like.py takes Blender's command line: -b, -y, the .blend,
     --python-exit-code, -P script -- args)."""
     blend, first = scene_file
     out = tmp_path / "out"
@@ -165,7 +165,7 @@ def test_compiled_commands_run_the_batch(scene_file, frames, chunk, tmp_path):
     tasks = compile_job(dict(BASE, blendfile=str(blend), volume_object="Seq", frames=frames,
                              chunk_size=chunk, count=200,
                              points_output=str(out / "g_####.npz")), tmp_path)
-    _run_tasks(tasks, [sys.executable, os.path.join(ROOT, "tests", "farm", "blender_like.py")],
+    _run_tasks(tasks, [sys.executable, os.path.join(ROOT, "tests", "app", "blender_like.py")],
                tmp_path)
     want = batch.parse_frames(frames)
     assert sorted(p.name for p in out.glob("g_*.npz")) == [f"g_{f:04d}.npz" for f in want]
@@ -175,7 +175,7 @@ def test_compiled_commands_run_the_batch(scene_file, frames, chunk, tmp_path):
     _same_points(out, ref, want)
     # re-queued, the job redoes nothing: the manifest has every frame
     before = {p.name: p.stat().st_mtime_ns for p in out.glob("g_*.npz")}
-    _run_tasks(tasks, [sys.executable, os.path.join(ROOT, "tests", "farm", "blender_like.py")],
+    _run_tasks(tasks, [sys.executable, os.path.join(ROOT, "tests", "app", "blender_like.py")],
                tmp_path)
     assert {p.name: p.stat().st_mtime_ns for p in out.glob("g_*.npz")} == before
 

@@ -83,7 +83,7 @@ def assert_tv_follows_the_data(g, built, n):
                                                          order=0))
     x = _index_of(g, sc.positions)
     counts = convergence.histogram(x, [[0, m] for m in g.values.shape], TV_BINS)
-    # exact bin masses (a voxel across a bin edge shares its mass; tests/pipeline/
+    # exact bin masses (a voxel across a bin edge shares its mass; tests/sampling/
     # test_convergence.py checks them)
     p = convergence.bin_masses(np.asarray(built.importance), TV_BINS)
     tv = convergence.total_variation(counts, p)
