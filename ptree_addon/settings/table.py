@@ -247,7 +247,7 @@ SETTINGS: tuple = (
             "Draw the colour legend beside the render: the colour map glyphs get by value, its "
             "value range and the grid's name (needs --engine CYCLES)",
             panel=False, operator=False),
-    # -- farm: a frame range on many processes or machines (ptree_addon/farm; CLI only)
+    # -- farm: a frame range on many processes or machines (ptree_addon/app/farm; CLI only)
     Setting("points", "farm", "path", "", "Points", "Write each frame's points and point "
             "attributes (positions, value, pdf, direction, scale, velocity, ptree_id) as named "
             "arrays in this numpy .npz, # = the frame's digits (with --frames)",

@@ -1,4 +1,4 @@
-"""The Flamenco job type (``ptree_addon/farm/flamenco/ptree_glyphs.js``) compiled by Node against
+"""The Flamenco job type (``ptree_addon/app/farm/flamenco/ptree_glyphs.js``) compiled by Node against
 a stand-in of Flamenco's job-author API (``flamenco_standin.js``: author.Task, author.Command,
 frameChunker as Flamenco defines them), for several ranges and chunk sizes: one task per chunk,
 every frame in exactly one task, each task a ``blender-render`` command whose arguments the

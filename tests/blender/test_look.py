@@ -165,3 +165,15 @@ def test_file_notes_and_errors_wrap_instead_of_being_cut():
     assert len(col.labels) > 1 and all(len(t) <= 40 for t, _ in col.labels)
     assert " ".join(t for t, _ in col.labels) == note
     assert [i for _, i in col.labels] == ['INFO'] + ['BLANK1'] * (len(col.labels) - 1)
+
+
+def test_the_label_width_follows_the_sidebar():
+    """The note "images carry no voxel size: set it below (x, y, slice spacing)" was cut after
+    36 characters in the real 5.2 window's default 270-pixel sidebar at 40 a line: the width
+    comes from the region, and a narrower or scaled-up sidebar gets fewer characters."""
+    from types import SimpleNamespace as NS
+    from ptree_addon.blender.ui.source_panels import label_width
+    ctx = lambda w, s=1.0: NS(region=NS(width=w), preferences=NS(view=NS(ui_scale=s)))  # noqa
+    assert label_width(ctx(270)) <= 36
+    assert label_width(ctx(540)) > label_width(ctx(270)) > label_width(ctx(270, 1.5))
+    assert label_width(ctx(60)) == 20 and label_width(NS()) == 40    # no region: the default

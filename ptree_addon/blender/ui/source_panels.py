@@ -72,7 +72,21 @@ def file_info(path: str):
     return _file_cache[key]
 
 
-def draw_file_source(col, p) -> None:
+def label_width(context, default: int = 40) -> int:
+    """Characters a label of the sidebar holds: Blender cuts a longer one mid-word. About 6.2
+    pixels a character at UI scale 1 (Blender 5.2's default font), less the label's indent and
+    icon (measured in the real 5.2 window: a 270-pixel sidebar cut a note after 36)."""
+    region = getattr(context, "region", None)
+    if region is None or not getattr(region, "width", 0):
+        return default
+    try:
+        scale = float(context.preferences.view.ui_scale) or 1.0
+    except AttributeError:
+        scale = 1.0
+    return max(20, int((region.width / scale - 50) / 6.2))
+
+
+def draw_file_source(col, p, context=None) -> None:
     """The File source: its path, the format read from its content, the voxel grid, units and
     axes, and the unit scale."""
     from ...io import formats
@@ -80,13 +94,13 @@ def draw_file_source(col, p) -> None:
     if p.file_path:
         info, error = file_info(os.path.normpath(bpy.path.abspath(p.file_path)))
         if info is None:
-            lines(col, error[:300], 'ERROR')
+            lines(col, error[:300], 'ERROR', label_width(context))
         else:
             col.label(text=formats.describe(info), icon='FILE_VOLUME')
             if info.get("axes"):
                 col.label(text="Axes: " + info["axes"])
             for note in info.get("notes", [])[:3]:
-                lines(col, note[:300], 'INFO')
+                lines(col, note[:300], 'INFO', label_width(context))
             if info.get("format") == formats.NAMES["stack"]:   # the stack's own settings
                 col.prop(p, "channel")
                 col.prop(p, "voxel_size")
@@ -112,7 +126,8 @@ def draw_volume_source(col, p, context) -> None:
     if grids:
         if p.grid not in {n for n, _ in grids}:
             col.label(text=f"no grid {p.grid!r} in this file", icon='ERROR')
-        for line in wrapped([f"{n} ({k.lower()})" for n, k in grids], "Grids: "):
+        for line in wrapped([f"{n} ({k.lower()})" for n, k in grids], "Grids: ",
+                            label_width(context, 42)):
             col.label(text=line)
     rows.draw(col, p, ("vector_grid",))
 
@@ -159,7 +174,7 @@ def draw_stack_source(col, p, context) -> None:
 
 
 DRAWERS = {"VOLUME": draw_volume_source, "IMAGE": draw_image_source, "STACK": draw_stack_source,
-           "FILE": lambda col, p, context: draw_file_source(col, p)}
+           "FILE": draw_file_source}
 
 
 def draw_source(col, p, context) -> None:
