@@ -13,27 +13,41 @@ from __future__ import annotations
 import numpy as np
 
 from .brick_layout import BrickError, BrickLayout
-from .brick_walk import equal_pyramid, heap_pyramid
+from .brick_walk import equal_pyramid, heap_pyramid, thresholds
 
 
 class Stored:
-    """The kept levels of the occupied bricks (``positions``, sorted): ``m[l]`` (n, 2^l)
-    float64 masses of the cells l levels below each brick's root (l = 0 .. stored - level),
-    ``eq[l]`` the same shape of flags (None: no such cell in any brick). ``dtype``: the bricks'
-    (all alike); ``peak``: their largest value."""
+    """The kept levels of the occupied bricks (``positions``, sorted; ``origins`` (k, n) their
+    first voxels): ``m[l]`` (n, 2^l) float64 masses of the cells l levels below each brick's root
+    (l = 0 .. stored - level), ``eq[l]`` the same shape of flags (None: no such cell in any
+    brick), ``thr[l]`` (l < stored - level) their thresholds once ``set_thresholds`` has run.
+    ``dtype``: the bricks' (all alike); ``peak``: their largest value."""
 
     def __init__(self, layout: BrickLayout, positions: np.ndarray):
         kept = layout.stored - layout.level
         self.positions = positions
+        self.origins = layout.origins(positions).T
         self.m = [np.zeros((positions.size, 1 << lv)) for lv in range(kept + 1)]
         self.eq = [None] * (kept + 1)
+        self.thr = [np.empty((positions.size, 1 << lv)) for lv in range(kept)]
         self.dtype = None
         self.peak = 0.0
 
     @property
     def nbytes(self) -> int:
-        return int(sum(a.nbytes for a in self.m) + sum(a.nbytes for a in self.eq
-                                                       if a is not None) + self.positions.nbytes)
+        arrays = self.m + self.thr + [e for e in self.eq if e is not None]
+        return int(sum(a.nbytes for a in arrays) + self.positions.nbytes + self.origins.nbytes)
+
+    def set_thresholds(self, layout: BrickLayout, lo: np.ndarray, hi: np.ndarray,
+                       rows: int = 1 << 12) -> None:
+        """The kept levels' thresholds, from each brick's root interval ``lo``, ``hi`` (k, n),
+        ``rows`` bricks at a time (their intervals are handed down level by level)."""
+        axes = layout.axes[layout.level:layout.stored]
+        for s in range(0, self.positions.size, rows):
+            part = slice(s, s + rows)
+            got = thresholds([a[part] for a in self.m], axes, lo[:, part], hi[:, part])
+            for lv, t in enumerate(got):
+                self.thr[lv][part] = t
 
     def put(self, rows: slice, m: list, eq: list) -> None:
         for lv, a in enumerate(m):
@@ -129,8 +143,11 @@ def brick_levels(stack: np.ndarray, layout: BrickLayout):
     return levels, equal_pyramid(levels, flags)
 
 
-def first_pass(layout: BrickLayout, read_brick, positions: np.ndarray, batch: int) -> Stored:
-    """Read, check and reduce the bricks at ``positions`` (sorted), ``batch`` at a time."""
+def first_pass(layout: BrickLayout, read_brick, positions: np.ndarray, batch: int,
+               cache=None) -> Stored:
+    """Read, check and reduce the bricks at ``positions`` (sorted), ``batch`` at a time;
+    ``cache`` (``room(nbytes)``, ``put(position, voxels)``) gets a flat copy of each brick's
+    voxels while it has room."""
     out = Stored(layout, positions)
     for s in range(0, positions.size, batch):
         sel = positions[s:s + batch]
@@ -138,6 +155,17 @@ def first_pass(layout: BrickLayout, read_brick, positions: np.ndarray, batch: in
         out.dtype = stack.dtype
         out.peak = max(out.peak, float(high.max()))
         m, eq = brick_levels(stack, layout)
+        if cache is not None:
+            keep(cache, sel, stack.reshape(sel.size, -1))
         del stack
         out.put(slice(s, s + sel.size), m, eq)
     return out
+
+
+def keep(cache, positions: np.ndarray, rows: np.ndarray) -> None:
+    """Offer ``cache`` the bricks' voxels ``rows`` (n, voxels): as views of ``rows`` when all of
+    them fit (the array is then held by the cache alone: no copy), else copies while room."""
+    whole = cache.room(rows.nbytes)
+    for p, v in zip(positions, rows):
+        if cache.room(v.nbytes):
+            cache.put(int(p), v if whole else v.copy())

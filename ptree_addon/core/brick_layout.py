@@ -22,6 +22,7 @@ from .errors import PTreeError
 DEFAULT_BRICK_BITS = 15   # 2^15 voxels a brick (32^3 on a cube): 13-15 us a copy, 1 ns a voxel
 MAX_TOP_LEVELS = 24       # at most 2^24 bricks: the top's masses are dense (2 x 128 MiB)
 MAX_BRICK_BITS = 24       # a brick of 2^24 voxels (64 MiB of float32 a read)
+_TABLE_BITS = 20         # cells' corners tabulated up to 2^20 cells a brick
 DEFAULT_LEAF_BITS = 5     # the last 5 levels rebuilt per sample (32 voxels): 0.5 B a voxel kept
 
 
@@ -77,6 +78,9 @@ class BrickLayout:
         below = node_corners(self.axes[self.stored:], self.half[self.stored:], self.k,
                              self.depth - self.stored, np.arange(1 << (self.depth - self.stored)))
         self.node_offsets = self.strides @ below
+        self.small_corner = below                   # (k, 2^(depth - stored))
+        self.cell_corner = (self.local_corners(kept, np.arange(1 << kept))
+                            if kept <= _TABLE_BITS else None)
 
     @property
     def brick_voxels(self) -> int:
@@ -92,11 +96,12 @@ class BrickLayout:
         return node_corners(self.axes[self.level:], self.half[self.level:], self.k, level,
                             np.asarray(q, dtype=np.int64))
 
-    def small_corners(self, level: int, q) -> np.ndarray:
-        """(k, n) first voxels, from their cell's first voxel, of the cells ``q`` of ``level``
-        levels below a cell of level ``stored``."""
-        return node_corners(self.axes[self.stored:], self.half[self.stored:], self.k, level,
-                            np.asarray(q, dtype=np.int64))
+    def cell_corners(self, q) -> np.ndarray:
+        """(k, n) first voxels, from their brick's, of the cells of level ``stored`` at heap
+        positions ``q`` (a table lookup where the table is small enough)."""
+        if self.cell_corner is not None:
+            return self.cell_corner[:, q]
+        return self.local_corners(self.stored - self.level, q)
 
     def origins(self, positions) -> np.ndarray:
         """(n, k) first voxels of the bricks at heap ``positions``."""

@@ -58,18 +58,59 @@ def equal_pyramid(m: list, bottom=None) -> list:
     return eq
 
 
+def thresholds(m: list, axes, lo: np.ndarray, hi: np.ndarray) -> list:
+    """The thresholds of every internal node of the forest ``m`` (as ``heap_pyramid`` makes
+    it): level l (nb, 2^l) for l < H. ``lo``, ``hi``: (k, nb) the interval of each axis's
+    uniform at the trees' roots. The intervals are handed down as ``heap`` does (a node's lower
+    and upper halves get [lo, T) and [T, hi) on its split axis, a run of descendants each)."""
+    H = len(m) - 1
+    nb = m[0].shape[0]
+    state = {}                               # axis -> (level, lo, hi, T) of its last split
+    out = []
+    for level in range(H):
+        a = int(axes[level])
+        if a in state:
+            l0, lo0, hi0, t0 = state[a]
+            run = 1 << (level - l0 - 1)
+            lo_a = np.repeat(np.stack([lo0, t0], 2).reshape(nb, -1), run, axis=1)
+            hi_a = np.repeat(np.stack([t0, hi0], 2).reshape(nb, -1), run, axis=1)
+        else:
+            lo_a = np.broadcast_to(lo[a][:, None], (nb, 1 << level))
+            hi_a = np.broadcast_to(hi[a][:, None], (nb, 1 << level))
+        below = m[level + 1]
+        with np.errstate(invalid="ignore"):
+            t = split_thresholds(lo_a, hi_a, below[:, 0::2], below[:, 1::2])
+        state[a] = (level, lo_a, hi_a, t)
+        out.append(t)
+    return out
+
+
+def path_intervals(thr: list, axes, k: int, level: int, p: np.ndarray):
+    """(lo, hi), each (k, n): the intervals of the axes' uniforms at the nodes ``p`` of
+    ``level``, from the thresholds ``thr`` of the levels above (one tree, heap order)."""
+    lo, hi = np.zeros((k, p.size)), np.ones((k, p.size))
+    for L in range(level):
+        a = int(axes[L])
+        t = thr[L].reshape(-1).take(p >> (level - L))
+        up = ((p >> (level - 1 - L)) & 1).astype(bool)
+        np.copyto(lo[a], t, where=up)
+        np.copyto(hi[a], t, where=~up)
+    return lo, hi
+
+
 # long: one loop over the levels with its in-place masked updates; split, it would pass them all
 def walk(m: list, eq: list, axes, u: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-         j: np.ndarray, first_check: int = 0, check_bottom: bool = False):
+         j: np.ndarray, first_check: int = 0, check_bottom: bool = False, thr=None):
     """Descend samples through the pyramid ``m`` (levels 0..H, as ``heap_pyramid`` makes them,
     each flattened: a node's children are at 2i, 2i + 1 of the next level).
 
     ``axes[l]``: the axis split at level l; ``u``: (k, S) uniforms; ``lo``, ``hi``: (k, S) the
     interval of each axis's uniform at the samples' nodes, moved down in place; ``j``: (S,) the
-    node index at level 0. A node is tested for "a leaf with mass" (``eq``) at levels
-    ``first_check`` .. H - 1, and at H when ``check_bottom``. Returns ``(j, level)``: each
-    sample's node index at its leaf's level and that level, or at the bottom and -1 for a sample
-    that reached the bottom without meeting a leaf.
+    node index at level 0; ``thr``: the nodes' thresholds (``thresholds``), or None to compute
+    each on the path from the sample's interval and the two children's masses (the same bits).
+    A node is tested for "a leaf with mass" (``eq``) at levels ``first_check`` .. H - 1, and at
+    H when ``check_bottom``. Returns ``(j, level)``: each sample's node index at its leaf's
+    level and that level, or at the bottom and -1 for a sample that met no leaf above it.
     """
     H = len(m) - 1
     S = j.size
@@ -90,10 +131,12 @@ def walk(m: list, eq: list, axes, u: np.ndarray, lo: np.ndarray, hi: np.ndarray,
             break
         a = axes[lv]
         c = ja + ja
-        below = m[lv + 1].reshape(-1)
-        m0 = below.take(c).astype(np.float64, copy=False)
-        m1 = below.take(c + 1).astype(np.float64, copy=False)
-        t = split_thresholds(lo[a], hi[a], m0, m1)
+        if thr is not None:
+            t = thr[lv].reshape(-1).take(ja)
+        else:
+            below = m[lv + 1].reshape(-1)
+            t = split_thresholds(lo[a], hi[a], below.take(c).astype(np.float64, copy=False),
+                                 below.take(c + 1).astype(np.float64, copy=False))
         up = u[a] >= t
         down = ~up
         if done is not None:

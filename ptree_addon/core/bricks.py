@@ -17,13 +17,14 @@ every brick); the others are zero and never read.
 
 Pass 1 (``from_bricks``, ``brick_build``) reads each occupied brick once: its masses in the
 dense build's summation order, so every kept mass (hence the thresholds and the total) is the
-dense tree's, bit for bit; it keeps the levels down to cells of 2^leaf_bits voxels (16 /
-2^leaf_bits bytes a voxel of the occupied bricks; the voxels are not kept). Pass 2 (each
-``generate``) walks every sample through the kept levels (``brick_walk.walk``, recomputing each
-threshold on its path from its interval and the two masses, as the dense build computed it),
-groups the samples by brick, reads the bricks a batch at a time (or takes them from a cache of
-at most ``cache_bytes``), rebuilds each sample's last cell from its voxels and walks it; the
-leaf arithmetic is the dense descent's. So order-0 positions and pdfs are those of
+dense tree's, bit for bit; it keeps the levels down to cells of 2^leaf_bits voxels, and their
+thresholds, computed once from the masses as the dense build does (24 / 2^leaf_bits bytes a
+voxel of the occupied bricks; the voxels are not kept). Pass 2 (each ``generate``) walks every
+sample through the kept levels (``brick_walk.walk``), groups the samples by brick, reads the
+bricks a batch at a time (or takes them from a cache of at most ``cache_bytes``), rebuilds each
+sample's last cell from its voxels (its thresholds from the sample's interval and the two
+masses, as the dense build computed them) and walks it; the leaf arithmetic is the dense
+descent's. So order-0 positions and pdfs are those of
 ``ProbabilityTree.from_grid(grid, bounds).generate(u)`` to the bit (tests/core/test_bricks.py).
 
 Not supported yet, refused with ``BrickUnsupportedError`` naming it: slices (``fixed``) and
@@ -33,15 +34,14 @@ dense build rescales those).
 from __future__ import annotations
 
 import time
-from collections import OrderedDict
-
 import numpy as np
 
 from . import checks
 from . import patterns as _patterns
-from .brick_build import first_pass, read_stack
+from .brick_build import first_pass, keep, read_stack
 from .brick_layout import DEFAULT_BRICK_BITS, DEFAULT_LEAF_BITS, BrickError, BrickLayout
-from .brick_walk import equal_pyramid, heap_pyramid, place_leaves, place_voxels, walk
+from .brick_walk import (equal_pyramid, heap_pyramid, path_intervals, place_leaves,
+                         place_voxels, thresholds, walk)
 from .errors import PTreeError
 from .voxel_box import VoxelBox
 
@@ -56,24 +56,24 @@ class BrickUnsupportedError(PTreeError):
 
 
 class _Cache:
-    """Bricks' voxels by position, least recently used out first, at most ``limit`` bytes."""
+    """Bricks' voxels by position, at most ``limit`` bytes. A brick is kept while there is room
+    and never evicted: the bricks are always visited in the same (sorted) order, for which
+    evicting the least recently used would keep none of those needed next (a scan)."""
 
     def __init__(self, limit: int):
         self.limit = max(0, int(limit))
-        self.items: OrderedDict = OrderedDict()
+        self.items: dict = {}
         self.nbytes = 0
 
     def get(self, p: int):
-        got = self.items.get(p)
-        if got is not None:
-            self.items.move_to_end(p)
-        return got
+        return self.items.get(p)
+
+    def room(self, nbytes: int) -> bool:
+        return self.nbytes + nbytes <= self.limit
 
     def put(self, p: int, voxels: np.ndarray) -> None:
-        if voxels.nbytes > self.limit or p in self.items:
+        if p in self.items or not self.room(voxels.nbytes):
             return
-        while self.nbytes + voxels.nbytes > self.limit:
-            self.nbytes -= self.items.popitem(last=False)[1].nbytes
         self.items[p] = voxels
         self.nbytes += voxels.nbytes
 
@@ -99,15 +99,18 @@ class BrickTree:
     def from_bricks(cls, shape, read_brick, occupied=None, bounds=None,
                     brick_bits: int = DEFAULT_BRICK_BITS, leaf_bits: int = DEFAULT_LEAF_BITS,
                     cache_bytes: int = DEFAULT_CACHE_BYTES,
-                    batch_voxels: int = DEFAULT_BATCH_VOXELS, tolerance: float = 0.0):
+                    batch_voxels: int = DEFAULT_BATCH_VOXELS, tolerance: float = 0.0,
+                    fill_cache: bool = True):
         """Pass 1: read the occupied bricks, keep their levels, build the top over them.
 
         ``shape``: the grid's (k,) voxels; ``read_brick``, ``occupied``: see the module's
         docstring; ``bounds``: (k, 2) world box (None: the unit box), as ``ProbabilityTree``;
         ``brick_bits``: log2 of a brick's voxels (its extent follows the dense schedule:
         ``layout.extent``); ``leaf_bits``: log2 of the voxels of the cells rebuilt per sample;
-        ``cache_bytes``: bricks' voxels kept between calls; ``batch_voxels``: voxels read and
-        reduced at a time. ``BrickError`` for bad input, naming it."""
+        ``cache_bytes``: bricks' voxels kept (float32 or float64 as read) so that a scatter need
+        not read them again; ``fill_cache``: pass 1 already keeps them (while there is room);
+        ``batch_voxels``: voxels read and reduced at a time. ``BrickError`` for bad input,
+        naming it."""
         t0 = time.perf_counter()
         if not callable(read_brick):
             raise BrickError(f"read_brick must be callable (origin -> array), got {read_brick!r}")
@@ -127,12 +130,25 @@ class BrickTree:
         if pos.size > 1 and np.any(pos[1:] == pos[:-1]):
             dup = layout.origins(pos[1:][pos[1:] == pos[:-1]][:1])[0]
             raise BrickError(f"brick origin {tuple(int(v) for v in dup)} is listed twice")
-        kept = first_pass(layout, read_brick, pos, self._batch)
+        kept = first_pass(layout, read_brick, pos, self._batch,
+                          self._cache if fill_cache and self._cache.limit else None)
         if kept.dtype == np.float64 and kept.peak > 0 and abs(int(np.frexp(kept.peak)[1])) > 500:
             raise BrickUnsupportedError(f"float64 bricks reaching {kept.peak!r}: the dense "
                                         "build rescales such grids, the brick tree does not yet")
-        masses = np.zeros(layout.n_positions)
-        flags = np.zeros(layout.n_positions, dtype=bool)
+        self._top_levels(kept)
+        self.n_read = int(pos.size)
+        self.n_massive = int(np.count_nonzero(kept.m[0]))
+        self.pass1_seconds = time.perf_counter() - t0
+        self.stats = {}
+        return self
+
+    def _top_levels(self, kept) -> None:
+        """The levels above the bricks (dense over every brick position), the total, every
+        threshold above the rebuilt cells (once: the dense build's, node by node) and the
+        normalisers per level."""
+        lay, pos = self.layout, kept.positions
+        masses = np.zeros(lay.n_positions)
+        flags = np.zeros(lay.n_positions, dtype=bool)
         masses[pos] = kept.m[0][:, 0]
         if kept.eq[0] is not None:
             flags[pos] = kept.eq[0][:, 0]
@@ -141,16 +157,15 @@ class BrickTree:
         self._kept = kept
         self.total = float(self._top[0][0, 0])
         if not self.total > 0:
-            raise BrickError(f"the {pos.size} occupied bricks of the grid {layout.shape} hold "
+            raise BrickError(f"the {pos.size} occupied bricks of the grid {lay.shape} hold "
                              "no mass: nothing to sample")
+        self._top_thr = thresholds(self._top, lay.axes[:lay.level], np.zeros((self.k, 1)),
+                                   np.ones((self.k, 1)))
+        kept.set_thresholds(lay, *path_intervals(self._top_thr, lay.axes, self.k, lay.level,
+                                                 pos))
         volume = self.box.voxel_volume
-        self._denom = [self.total * (volume * float(np.prod(layout.sizes[L])))
-                       for L in range(layout.depth + 1)]
-        self.n_read = int(pos.size)
-        self.n_massive = int(np.count_nonzero(kept.m[0]))
-        self.pass1_seconds = time.perf_counter() - t0
-        self.stats = {}
-        return self
+        self._denom = [self.total * (volume * float(np.prod(lay.sizes[L])))
+                       for L in range(lay.depth + 1)]
 
     # ---------------------------------------------------------------------------- sampling
     def generate(self, u, order: int = 0):
@@ -187,7 +202,8 @@ class BrickTree:
         rows = np.ascontiguousarray(u.T, dtype=np.float64)
         lo, hi = np.zeros((self.k, n)), np.ones((self.k, n))
         j, level = walk(self._top, self._top_eq, lay.axes[:lay.level], rows, lo, hi,
-                        np.zeros(n, dtype=np.int64), check_bottom=lay.level < lay.depth)
+                        np.zeros(n, dtype=np.int64), check_bottom=lay.level < lay.depth,
+                        thr=self._top_thr)
         at = np.flatnonzero(level >= 0)                      # leaves above the bricks
         self.stats["top_leaves"] = int(at.size)
         if at.size:
@@ -198,7 +214,7 @@ class BrickTree:
         lo_s, hi_s = lo[:, sel], hi[:, sel]
         j, level = walk(self._kept.m, self._kept.eq, lay.axes[lay.level:lay.stored],
                         rows[:, sel], lo_s, hi_s, rank, first_check=1,
-                        check_bottom=lay.stored < lay.depth)
+                        check_bottom=lay.stored < lay.depth, thr=self._kept.thr)
         lo[:, sel], hi[:, sel] = lo_s, hi_s
         at = np.flatnonzero(level >= 0)                      # leaves in the kept brick levels
         self.stats["kept_leaves"] = int(at.size)
@@ -206,7 +222,7 @@ class BrickTree:
             lv, jl = level[at], j[at]
             bits = lay.stored - lay.level
             q = (jl & ((np.int64(1) << lv) - 1)) << (bits - lv)    # its first cell's, below
-            corner = lay.origins(self._kept.positions[jl >> lv]).T + lay.local_corners(bits, q)
+            corner = self._kept.origins[:, jl >> lv] + lay.cell_corners(q)
             self._leaves(sel[at], lv, jl, self._kept.m, lay.level, rows, lo, hi, out, corner)
         t1 = time.perf_counter()
         deep = np.flatnonzero(level < 0)
@@ -254,9 +270,7 @@ class BrickTree:
         stack = read_stack(self.layout, self._read, missing, self._kept.dtype, False)[0]
         stack = stack.reshape(missing.size, -1)
         self.stats["bricks_read"] += missing.size
-        if self._cache.limit:
-            for p, v in zip(missing, stack):
-                self._cache.put(int(p), v.copy())
+        keep(self._cache, missing, stack)
         if missing.size == positions.size:
             return stack
         fresh = iter(stack)
@@ -269,7 +283,7 @@ class BrickTree:
         bits = lay.stored - lay.level
         below = lay.depth - lay.stored
         q = j & ((1 << bits) - 1)
-        cell = lay.local_corners(bits, q)                          # (k, n) in the brick
+        cell = lay.cell_corners(q)                                 # (k, n) in the brick
         flat = slot * stack.shape[1] + lay.strides @ cell
         v = stack.reshape(-1).take(flat[:, None] + lay.node_offsets[None, :])
         m = heap_pyramid(v)                                        # each sample's own cell
@@ -281,11 +295,11 @@ class BrickTree:
         n = idx.size
         jj, level = walk(m, equal_pyramid(m), lay.axes[lay.stored:], u_s, lo_s, hi_s,
                          np.arange(n, dtype=np.int64), first_check=1)
-        origin = lay.origins(self._kept.positions[j >> bits]).T + cell
+        origin = self._kept.origins[:, j >> bits] + cell
         vox = np.flatnonzero(level < 0)
         if vox.size:
             jv = jj[vox]
-            corner = origin[:, vox] + lay.small_corners(below, jv & ((1 << below) - 1))
+            corner = origin[:, vox] + lay.small_corner[:, jv & ((1 << below) - 1)]
             x[idx[vox]] = place_voxels(self.box, u_s[:, vox], lo_s[:, vox], hi_s[:, vox],
                                        corner)
             if pdf is not None:
@@ -296,7 +310,7 @@ class BrickTree:
         if at.size:
             lv, jl = level[at], jj[at]
             q = (jl & ((np.int64(1) << lv) - 1)) << (below - lv)
-            corner = origin[:, at] + lay.small_corners(below, q)
+            corner = origin[:, at] + lay.small_corner[:, q]
             lo_s, hi_s = lo_s[:, at], hi_s[:, at]
             sub_rows = u_s[:, at]
             x[idx[at]] = place_leaves(self.box, sub_rows, lo_s, hi_s, corner,

@@ -40,7 +40,8 @@ from .memory import default_budget, size_text
 from .vdb_header import inspect_vdb
 from .vdb_native import binding_attr, grid_kind, native_call, native_errors
 
-__all__ = ["SparseGrid", "Occupancy", "open_sparse", "occupied_bricks", "brick_reader"]
+__all__ = ["SparseGrid", "Occupancy", "open_sparse", "occupied_bricks", "brick_reader",
+           "values_at"]
 
 _LIMIT = 1 << 30        # openvdb's copy splits boxes at (min + max) >> 1 in int32 (vdb_read)
 
@@ -221,6 +222,19 @@ def brick_reader(grid, lo, shape, extent, path: str = "", name: str = ""):
                             f"{type(e).__name__}: {e}", path, name) from e
         return out
     return read
+
+
+def values_at(grid, lo, ijk, path: str = "", name: str = "") -> np.ndarray:
+    """(n,) float32 values of the grid at voxels ``ijk`` (n, 3) of our index space (what the
+    dense copy holds there), by accessor reads (~0.3 us each: 30 ms for 10^5 glyphs)."""
+    vdb = native.import_openvdb()
+    at = np.asarray(ijk, dtype=np.int64).reshape(-1, 3) + np.asarray(lo, dtype=np.int64)
+    get = grid.getConstAccessor().getValue
+    try:
+        return np.array([get(tuple(v)) for v in at.tolist()], dtype=np.float32)
+    except native_errors(vdb) as e:
+        raise ReadError(f"openvdb could not read values: {type(e).__name__}: {e}", path,
+                        name) from e
 
 
 def _metadata(g) -> dict:

@@ -244,7 +244,8 @@ def test_cache_keeps_bricks_within_its_budget():
     grid = noisy((64, 64, 32), seed=14)
     layout = BrickLayout(grid.shape, 12)
     log = []
-    tree = BrickTree.from_bricks(grid.shape, reader(grid, layout, log), brick_bits=12)
+    tree = BrickTree.from_bricks(grid.shape, reader(grid, layout, log), brick_bits=12,
+                                 fill_cache=False)
     assert len(log) == tree.n_read
     first = tree.sample(10_000, seed=1, return_pdf=True)
     assert tree.stats["bricks_read"] == tree.n_read and tree.stats["cache_hits"] == 0
@@ -252,11 +253,18 @@ def test_cache_keeps_bricks_within_its_budget():
     assert tree.stats["bricks_read"] == 0 and tree.stats["cache_hits"] == tree.n_read
     assert all(np.array_equal(a, b) for a, b in zip(first, again))
     assert tree.cached_bytes == tree.n_read * 4 * layout.brick_voxels
+    # pass 1 keeps the voxels it read (while there is room): the first scatter reads nothing
+    filled = BrickTree.from_bricks(grid.shape, reader(grid, layout, log), brick_bits=12)
+    got = filled.sample(10_000, seed=1, return_pdf=True)
+    assert filled.stats["bricks_read"] == 0 and len(log) == 3 * tree.n_read   # 2 + 1 pass 1
+    assert all(np.array_equal(a, b) for a, b in zip(first, got))
+    # a cache of 3 bricks keeps the first 3 it meets (a scan in the same order every time)
     small = BrickTree.from_bricks(grid.shape, reader(grid, layout), brick_bits=12,
                                   cache_bytes=3 * 4 * layout.brick_voxels, batch_voxels=1)
     for _ in range(2):
         got = small.sample(10_000, seed=1, return_pdf=True)
-        assert small.cached_bytes <= 3 * 4 * layout.brick_voxels
+        assert small.cached_bytes == 3 * 4 * layout.brick_voxels
+        assert small.stats["cache_hits"] == 3 and small.stats["bricks_read"] == tree.n_read - 3
         assert all(np.array_equal(a, b) for a, b in zip(first, got))
     none = BrickTree.from_bricks(grid.shape, reader(grid, layout), brick_bits=12, cache_bytes=0)
     none.sample(100, seed=1)
@@ -269,8 +277,9 @@ def test_cache_keeps_bricks_within_its_budget():
 def test_the_tree_keeps_a_fraction_of_the_occupied_voxels():
     grid = noisy((64, 64, 64), seed=15)
     _, tree = both(grid, None, brick_bits=15, leaf_bits=5, cache_bytes=0)
-    # the kept levels: masses of cells of 2^5 voxels and up, float64: 16 / 2^5 bytes a voxel
-    assert tree.nbytes < 0.6 * grid.size + 2 * 8 * tree.layout.n_positions + 4096
+    # the kept levels: masses of cells of 2^5 voxels and up and the thresholds of those above
+    # them, float64: (16 + 8) / 2^5 bytes a voxel
+    assert tree.nbytes < 0.8 * grid.size + 3 * 8 * tree.layout.n_positions + 4096
 
 
 def test_a_source_that_changes_between_the_passes_is_refused():
@@ -282,7 +291,7 @@ def test_a_source_that_changes_between_the_passes_is_refused():
         calls["n"] += 1
         b = reader(grid, layout)(origin).copy()
         return b if calls["n"] <= 64 else b * np.float32(1.5)
-    tree = BrickTree.from_bricks(grid.shape, read, brick_bits=9)
+    tree = BrickTree.from_bricks(grid.shape, read, brick_bits=9, cache_bytes=0)
     with pytest.raises(BrickError, match="read differently"):
         tree.sample(1000, seed=1)
 

@@ -13,7 +13,7 @@ from ptree_addon.core import ProbabilityTree
 from ptree_addon.core.bricks import BrickLayout, BrickTree
 from ptree_addon.io import vdb
 from ptree_addon.io.errors import ReadError
-from ptree_addon.io.vdb_bricks import brick_reader, occupied_bricks, open_sparse
+from ptree_addon.io.vdb_bricks import brick_reader, occupied_bricks, open_sparse, values_at
 
 
 def cloud(shape, seed=0):
@@ -56,6 +56,19 @@ def assert_same_samples(dense, tree, n=50_000, seed=3):
     x0, p0 = dense.sample(n, seed=seed, return_pdf=True)
     x1, p1 = tree.sample(n, seed=seed, return_pdf=True)
     assert np.array_equal(x0, x1) and np.array_equal(p0, p1)
+
+
+def test_values_at_glyph_voxels(openvdb, tmp_path):
+    a = np.zeros((40, 30, 20), np.float32)
+    a[5:35, 3:30, 2:18] = cloud((30, 27, 16), seed=3)
+    p = tmp_path / "values.vdb"
+    vdb.write_vdb(p, {"density": a})
+    g, dense, sparse, occ, tree = dense_and_bricks(p, 9)
+    x = tree.sample(2000, seed=5)
+    ijk = tree.voxel_index(x)
+    got = values_at(sparse.grid, sparse.lo, ijk)
+    assert got.dtype == np.float32
+    np.testing.assert_array_equal(got, g.values[tuple(ijk.T)])
 
 
 @pytest.mark.parametrize("brick_bits", [9, 12, 15])
