@@ -27,17 +27,21 @@ masses, as the dense build computed them) and walks it; the leaf arithmetic is t
 descent's. So order-0 positions and pdfs are those of
 ``ProbabilityTree.from_grid(grid, bounds).generate(u)`` to the bit (tests/core/test_bricks.py).
 
-Not supported yet, refused with ``BrickUnsupportedError`` naming it: slices (``fixed``) and
-slabs, orders 1 and 2, the "curve" pattern, tolerance > 0, float64 bricks beyond 2^+-500 (the
-dense build rescales those).
+Orders 1 and 2 (the B-spline reconstructions): the order-0 sample spread by ``smooth.spread``
+(which reads the box only), the pdf ``smooth.density`` over the bricks around the points
+(``brick_density``): the dense tree's bits too. Not supported yet, refused with
+``BrickUnsupportedError`` naming it: slices (``fixed``) and slabs, the "curve" pattern,
+tolerance > 0, float64 bricks beyond 2^+-500 (the dense build rescales those).
 """
 from __future__ import annotations
 
 import time
 import numpy as np
 
+from . import brick_density
 from . import checks
 from . import patterns as _patterns
+from . import smooth as _smooth
 from .brick_build import first_pass, keep, read_stack
 from .brick_layout import DEFAULT_BRICK_BITS, DEFAULT_LEAF_BITS, BrickError, BrickLayout
 from .brick_walk import (equal_pyramid, heap_pyramid, path_intervals, place_leaves,
@@ -170,15 +174,22 @@ class BrickTree:
     # ---------------------------------------------------------------------------- sampling
     def generate(self, u, order: int = 0):
         """Warp uniforms ``u`` (N, k) in [0, 1] onto the density: ``x`` (N, k) and ``pdf`` (N,),
-        bit for bit ``ProbabilityTree.generate`` on the whole grid. ``order`` must be 0."""
-        _check_order(order)
-        return self._generate(checks.uniforms(u, self.k), True)
+        bit for bit ``ProbabilityTree.generate`` on the whole grid, for every ``order`` (1, 2:
+        the B-spline reconstructions, ``smooth``; their pdfs read the bricks around the points:
+        ``brick_density``)."""
+        order = _smooth.check_order(order)
+        return self._generate(checks.uniforms(u, self.k), True, order)
+
+    def density(self, x, order: int = 0) -> np.ndarray:
+        """(N,) the density at world points ``x`` (N, k), as ``ProbabilityTree.density``."""
+        order = _smooth.check_order(order)
+        return brick_density.density(self, checks.points(x, self.k), order)
 
     def sample(self, n: int, seed=None, pattern: str = "sobol", fixed=None,
                return_pdf: bool = False, exact: bool = True, order: int = 0):
-        """``ProbabilityTree.sample`` for ``fixed=None``, ``order=0`` and the patterns
-        "random", "jitter" and "sobol": the same points (and pdfs) for the same seed."""
-        _check_order(order)
+        """``ProbabilityTree.sample`` for ``fixed=None`` and the patterns "random", "jitter" and
+        "sobol", every ``order``: the same points (and pdfs) for the same seed."""
+        order = _smooth.check_order(order)
         if fixed is not None:
             raise BrickUnsupportedError("slices (fixed=...) of a brick tree are not supported "
                                         "yet: sample the whole volume, or use the dense tree")
@@ -189,10 +200,17 @@ class BrickTree:
             raise PTreeError(f"unknown pattern {pattern!r}: it must be one of "
                              f"{_patterns.PATTERNS}")
         u = _patterns.rows(pattern, n, self.k, _patterns.resolve_seed(seed)).T
-        x, pdf = self._generate(u, return_pdf)
+        x, pdf = self._generate(u, return_pdf, order)
         return (x, pdf) if return_pdf else x
 
-    def _generate(self, u: np.ndarray, with_pdf: bool):
+    def _generate(self, u: np.ndarray, with_pdf: bool, order: int = 0):
+        x, pdf = self._descend(u, with_pdf and not order)
+        if order:
+            _smooth.spread(self, x, range(self.k), order)
+            pdf = brick_density.density(self, x, order) if with_pdf else None
+        return x, pdf
+
+    def _descend(self, u: np.ndarray, with_pdf: bool):
         t0 = time.perf_counter()
         self.stats = {"bricks_read": 0, "cache_hits": 0, "top_leaves": 0, "kept_leaves": 0,
                       "cell_leaves": 0}
@@ -262,14 +280,17 @@ class BrickTree:
 
     def _voxels(self, positions: np.ndarray) -> np.ndarray:
         """(n, brick voxels) of the bricks at ``positions``: cached, or read (and cached)."""
+        if not positions.size:
+            return np.zeros((0, self.layout.brick_voxels), dtype=self._kept.dtype)
         got = [self._cache.get(int(p)) for p in positions]
         missing = np.array([p for p, g in zip(positions, got) if g is None], dtype=np.int64)
-        self.stats["cache_hits"] += positions.size - missing.size
+        st = self.stats
+        st["cache_hits"] = st.get("cache_hits", 0) + positions.size - missing.size
         if not missing.size:
             return np.stack(got)
         stack = read_stack(self.layout, self._read, missing, self._kept.dtype, False)[0]
         stack = stack.reshape(missing.size, -1)
-        self.stats["bricks_read"] += missing.size
+        st["bricks_read"] = st.get("bricks_read", 0) + missing.size
         keep(self._cache, missing, stack)
         if missing.size == positions.size:
             return stack
@@ -321,6 +342,32 @@ class BrickTree:
                     pdf[idx[at[s]]] = (m[int(L)].reshape(-1).take(jl[s])
                                        / self._denom[lay.stored + int(L)])
 
+    # ----------------------------------------------------------- what brick_density reads
+    def brick_ranks(self, idx: np.ndarray) -> np.ndarray:
+        """(n,) the rank (in ``occupied`` order) of the brick holding each voxel ``idx`` (k, n),
+        -1 where that brick was not listed as occupied (all zero)."""
+        lay = self.layout
+        e = np.array(lay.extent, dtype=np.int64)[:, None]
+        origin = idx // e * e
+        p = np.zeros(idx.shape[1], dtype=np.int64)
+        for i in range(lay.level):
+            p = (p << 1) | ((origin[int(lay.axes[i])] // int(lay.half[i])) & 1)
+        pos = self._kept.positions
+        r = np.minimum(np.searchsorted(pos, p), max(pos.size - 1, 0))
+        return np.where(pos.take(r) == p, r, -1) if pos.size else np.full(p.size, -1)
+
+    def brick_voxels(self, ranks: np.ndarray) -> np.ndarray:
+        """(n, brick voxels) the voxels of the occupied bricks ``ranks`` (cached or read)."""
+        return self._voxels(self._kept.positions[ranks])
+
+    def normaliser(self, level: int) -> float:
+        """What a leaf's mass at ``level`` is divided by for its density (the dense build's)."""
+        return self._denom[level]
+
+    @property
+    def batch_bricks(self) -> int:
+        return self._batch
+
     # --------------------------------------------------------------------------- the rest
     def voxel_index(self, x) -> np.ndarray:
         """(N, k) integer voxel indices of world points ``x`` (N, k), clipped to the grid."""
@@ -344,13 +391,3 @@ class BrickTree:
         return (f"BrickTree(shape={self.shape}, bricks of {self.layout.extent}: "
                 f"{self.n_massive} with mass of {self.n_read} read, nbytes={self.nbytes})")
 
-
-def _check_order(order) -> None:
-    if isinstance(order, (bool, np.bool_)) or not isinstance(order, (int, np.integer)) \
-            or int(order) not in (0, 1, 2):
-        raise PTreeError(f"order must be the integer 0, 1 or 2 (piecewise constant, linear or "
-                         f"quadratic B-spline), got {order!r}")
-    if int(order):
-        raise BrickUnsupportedError(f"order {int(order)} (B-spline smoothing) of a brick tree "
-                                    "is not supported yet: it needs each brick's neighbours "
-                                    "(a halo); use order 0 or the dense tree")

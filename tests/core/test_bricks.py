@@ -6,8 +6,8 @@ not allclose), for the same uniforms, seed and pattern; on 1D-4D grids, shapes t
 of two, bricks at the faces, empty bricks never read, a single occupied brick, an offset box,
 float32 and float64 grids, constant regions (leaves above the voxels: above the bricks, at a
 brick's root, in a brick's kept levels, in the cells rebuilt per sample), and every brick and
-leaf size. Then the law itself (chi-square and total variation against the grid), the cache,
-and every refusal.
+leaf size; orders 1 and 2 (the B-spline reconstructions) and ``density`` too. Then the law
+itself (chi-square and total variation against the grid), the cache, and every refusal.
 """
 import math
 
@@ -123,6 +123,48 @@ def test_leaves_in_each_part_of_the_brick_tree_are_reached():
     assert_same(dense, bricks, np.random.default_rng(0).random((100_000, 3)))
     s = bricks.stats
     assert s["top_leaves"] > 0 and s["kept_leaves"] > 0 and s["cell_leaves"] > 0, s
+
+
+@pytest.mark.parametrize("shape,brick_bits,leaf_bits", [((17,), 3, 2), ((33, 20), 6, 3),
+                                                         ((13, 22, 9), 6, 3),
+                                                         ((40, 1, 33), 9, 5), ((2, 3, 4, 5), 3, 1)])
+@pytest.mark.parametrize("order", [1, 2])
+def test_smoothed_samples_and_pdfs_are_the_dense_trees(shape, brick_bits, leaf_bits, order):
+    # positions: the order-0 warp spread by smooth.spread; pdfs: smooth.density over the bricks
+    # around the points (a halo of one voxel), both the dense tree's bits
+    grid = noisy(shape, seed=21 + order)
+    dense, bricks = both(grid, offset_bounds(len(shape)), brick_bits, leaf_bits)
+    assert dense.levels.grid_exact       # the premise: voxel densities are the grid's formula
+    assert_same_orders(dense, bricks, order, np.random.default_rng(order).random((20_000,
+                                                                                 len(shape))))
+
+
+def assert_same_orders(dense, bricks, order, u):
+    x0, p0 = dense.generate(u, order=order)
+    x1, p1 = bricks.generate(u, order=order)
+    assert np.array_equal(x0, x1) and np.array_equal(p0, p1)
+    a = dense.sample(3000, seed=4, order=order, return_pdf=True)
+    b = bricks.sample(3000, seed=4, order=order, return_pdf=True)
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+
+
+def test_smoothing_across_brick_faces_with_constant_regions():
+    g = blocky((64, 64, 64), seed=22, block=4)
+    g[20:40] = 0.0                                   # empty bricks between occupied ones
+    dense, bricks = both(g, None, brick_bits=9, leaf_bits=3)
+    for order in (1, 2):
+        assert_same_orders(dense, bricks, order, np.random.default_rng(5).random((40_000, 3)))
+
+
+@pytest.mark.parametrize("order", [0, 1, 2])
+def test_density_anywhere(order):
+    grid = noisy((21, 30, 12), seed=23)
+    bounds = offset_bounds(3)
+    dense, bricks = both(grid, bounds, brick_bits=7, leaf_bits=2)
+    x = np.random.default_rng(6).uniform(bounds[:, 0] - 0.2, bounds[:, 1] + 0.2, (20_000, 3))
+    x[:3] = bounds[:, 0]
+    x[3:6] = bounds[:, 1]                            # on the faces: the box is closed there
+    assert np.array_equal(dense.density(x, order), bricks.density(x, order))
 
 
 @pytest.mark.parametrize("pattern", ["sobol", "jitter", "random"])
@@ -332,9 +374,7 @@ def test_bad_input_is_a_brick_error():
 def test_what_is_not_supported_yet_is_named():
     g = noisy((16, 16, 8), seed=18)
     _, tree = both(g, None, brick_bits=5)
-    for call, word in [(lambda: tree.sample(10, seed=1, order=1), "order 1"),
-                       (lambda: tree.generate(np.zeros((3, 3)), order=2), "order 2"),
-                       (lambda: tree.sample(10, seed=1, fixed=[np.nan, np.nan, 0.5]), "slices"),
+    for call, word in [(lambda: tree.sample(10, seed=1, fixed=[np.nan, np.nan, 0.5]), "slices"),
                        (lambda: tree.sample(10, seed=1, pattern="curve"), "curve"),
                        (lambda: BrickTree.from_bricks(g.shape, reader(g, tree.layout),
                                                       brick_bits=5, tolerance=0.1),

@@ -52,9 +52,9 @@ def nonzero_bricks(values, extent):
     return out
 
 
-def assert_same_samples(dense, tree, n=50_000, seed=3):
-    x0, p0 = dense.sample(n, seed=seed, return_pdf=True)
-    x1, p1 = tree.sample(n, seed=seed, return_pdf=True)
+def assert_same_samples(dense, tree, n=50_000, seed=3, order=0):
+    x0, p0 = dense.sample(n, seed=seed, return_pdf=True, order=order)
+    x1, p1 = tree.sample(n, seed=seed, return_pdf=True, order=order)
     assert np.array_equal(x0, x1) and np.array_equal(p0, p1)
 
 
@@ -86,6 +86,9 @@ def test_a_cloud_file_samples_as_its_dense_copy(openvdb, tmp_path, brick_bits):
     assert len(got) < 0.9 * np.prod(tree.layout.count)  # the empty corners are not
     assert not occ.all_occupied and occ.probes > 0
     assert_same_samples(dense, tree)
+    if brick_bits == 12:
+        for order in (1, 2):                        # the smoothed pdfs read a halo of bricks
+            assert_same_samples(dense, tree, n=20_000, order=order)
 
 
 def _write_grid(path, grid):
