@@ -16,6 +16,33 @@ from .brick_layout import BrickError, BrickLayout
 from .brick_walk import equal_pyramid, heap_pyramid, thresholds
 
 
+class BrickCache:
+    """Bricks' voxels by position, at most ``limit`` bytes. A brick is kept while there is room
+    and never evicted: the bricks are always visited in the same (sorted) order, for which
+    evicting the least recently used would keep none of those needed next (a scan)."""
+
+    def __init__(self, limit: int):
+        self.limit = max(0, int(limit))
+        self.items: dict = {}
+        self.nbytes = 0
+
+    def get(self, p: int):
+        return self.items.get(p)
+
+    def room(self, nbytes: int) -> bool:
+        return self.nbytes + nbytes <= self.limit
+
+    def put(self, p: int, voxels: np.ndarray) -> None:
+        if p in self.items or not self.room(voxels.nbytes):
+            return
+        self.items[p] = voxels
+        self.nbytes += voxels.nbytes
+
+    def clear(self) -> None:
+        self.items.clear()
+        self.nbytes = 0
+
+
 class Stored:
     """The kept levels of the occupied bricks (``positions``, sorted; ``origins`` (k, n) their
     first voxels): ``m[l]`` (n, 2^l) float64 masses of the cells l levels below each brick's root

@@ -50,6 +50,23 @@ class _Voxels:
         return np.divide(v, self.denom, out=out, dtype=np.float64)
 
 
+class OnDemandVoxels(_Voxels):
+    """``_Voxels`` whose bricks are read (or taken from the tree's cache) when asked for."""
+
+    def __init__(self, tree):
+        super().__init__(tree, np.zeros(0, dtype=np.int64),
+                         np.zeros((0, tree.layout.brick_voxels), np.float32))
+
+    def voxel_values(self, flat, out=None) -> np.ndarray:
+        idx = np.stack(np.unravel_index(np.asarray(flat, dtype=np.int64), self.shape))
+        ranks = np.unique(self.tree.brick_ranks(idx))
+        ranks = ranks[ranks >= 0]
+        self.rowmap[:] = -1
+        self.rowmap[ranks] = np.arange(ranks.size)
+        self.voxels = self.tree.brick_voxels(ranks).reshape(-1)
+        return super().voxel_values(flat, out)
+
+
 class _Lens:
     """A tree as ``smooth`` sees it: ``box`` and ``levels``."""
 

@@ -31,6 +31,10 @@ class BrickError(PTreeError):
     list or brick array (its origin is named), or bricks holding no mass at all."""
 
 
+class BrickUnsupportedError(PTreeError):
+    """What the dense tree does and the brick tree does not do yet; the message names it."""
+
+
 class BrickLayout:
     """Bricks of a grid of ``shape``: the dense tree's cells ``brick_bits`` levels above the
     voxels (fewer for a grid of fewer levels). Attributes: ``shape``, ``k``, ``axes``, ``sizes``,

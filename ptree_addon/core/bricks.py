@@ -29,61 +29,37 @@ descent's. So order-0 positions and pdfs are those of
 
 Orders 1 and 2 (the B-spline reconstructions): the order-0 sample spread by ``smooth.spread``
 (which reads the box only), the pdf ``smooth.density`` over the bricks around the points
-(``brick_density``): the dense tree's bits too. Not supported yet, refused with
-``BrickUnsupportedError`` naming it: slices (``fixed``) and slabs, the "curve" pattern,
-tolerance > 0, float64 bricks beyond 2^+-500 (the dense build rescales those).
+(``brick_density``); slices (``fixed``, ``unify``, ``marginal``) and slabs (``slab``) of every
+order: the dense tree's plane trees rebuilt from the bricks the plane cuts (``brick_slice``).
+All the dense tree's bits. Not supported yet, refused with ``BrickUnsupportedError`` naming
+it: the one-pass unify (``exact=False``), the "curve" pattern, tolerance > 0, float64 bricks
+beyond 2^+-500 (the dense build rescales those).
 """
 from __future__ import annotations
 
 import time
 import numpy as np
 
+import functools
+
 from . import brick_density
+from . import brick_slice
 from . import checks
 from . import patterns as _patterns
 from . import smooth as _smooth
-from .brick_build import first_pass, keep, read_stack
-from .brick_layout import DEFAULT_BRICK_BITS, DEFAULT_LEAF_BITS, BrickError, BrickLayout
+from .brick_build import BrickCache, first_pass, keep, read_stack
+from .brick_layout import (DEFAULT_BRICK_BITS, DEFAULT_LEAF_BITS, BrickError, BrickLayout,
+                           BrickUnsupportedError)
 from .brick_walk import (equal_pyramid, heap_pyramid, path_intervals, place_leaves,
                          place_voxels, thresholds, walk)
 from .errors import PTreeError
+from .restrict import PlaneCache
 from .voxel_box import VoxelBox
 
 __all__ = ["BrickTree", "BrickError", "BrickUnsupportedError", "BrickLayout"]
 
 DEFAULT_CACHE_BYTES = 256 << 20     # bricks' voxels kept between scatters
 DEFAULT_BATCH_VOXELS = 1 << 22      # voxels read at a time (16 MiB of float32)
-
-
-class BrickUnsupportedError(PTreeError):
-    """What the dense tree does and the brick tree does not do yet; the message names it."""
-
-
-class _Cache:
-    """Bricks' voxels by position, at most ``limit`` bytes. A brick is kept while there is room
-    and never evicted: the bricks are always visited in the same (sorted) order, for which
-    evicting the least recently used would keep none of those needed next (a scan)."""
-
-    def __init__(self, limit: int):
-        self.limit = max(0, int(limit))
-        self.items: dict = {}
-        self.nbytes = 0
-
-    def get(self, p: int):
-        return self.items.get(p)
-
-    def room(self, nbytes: int) -> bool:
-        return self.nbytes + nbytes <= self.limit
-
-    def put(self, p: int, voxels: np.ndarray) -> None:
-        if p in self.items or not self.room(voxels.nbytes):
-            return
-        self.items[p] = voxels
-        self.nbytes += voxels.nbytes
-
-    def clear(self) -> None:
-        self.items.clear()
-        self.nbytes = 0
 
 
 class BrickTree:
@@ -128,7 +104,8 @@ class BrickTree:
         self.k, self.shape, self.bounds = layout.k, layout.shape, self.box.bounds
         self._read = read_brick
         self._batch = max(1, int(batch_voxels) // layout.brick_voxels)
-        self._cache = _Cache(cache_bytes)
+        self._cache = BrickCache(cache_bytes)
+        self._planes = PlaneCache(functools.partial(brick_slice.plane_tree, self))
         pos = np.sort(layout.grid_positions() if occupied is None else
                       layout.positions(occupied))
         if pos.size > 1 and np.any(pos[1:] == pos[:-1]):
@@ -190,18 +167,40 @@ class BrickTree:
         """``ProbabilityTree.sample`` for ``fixed=None`` and the patterns "random", "jitter" and
         "sobol", every ``order``: the same points (and pdfs) for the same seed."""
         order = _smooth.check_order(order)
-        if fixed is not None:
-            raise BrickUnsupportedError("slices (fixed=...) of a brick tree are not supported "
-                                        "yet: sample the whole volume, or use the dense tree")
         if pattern == "curve":
             raise BrickUnsupportedError('the "curve" pattern is not supported by a brick tree '
                                         'yet: use "sobol", "jitter" or "random"')
         if pattern not in _patterns.PATTERNS:
             raise PTreeError(f"unknown pattern {pattern!r}: it must be one of "
                              f"{_patterns.PATTERNS}")
-        u = _patterns.rows(pattern, n, self.k, _patterns.resolve_seed(seed)).T
-        x, pdf = self._generate(u, return_pdf, order)
+        seed = _patterns.resolve_seed(seed)
+        if fixed is None:
+            u = _patterns.rows(pattern, n, self.k, seed).T
+            x, pdf = self._generate(u, return_pdf, order)
+        else:
+            d = self.k - len(checks.fixed(fixed, self.box)[0])
+            x, pdf = self.unify(_patterns.rows(pattern, n, max(d, 1), seed)[:d].T, fixed,
+                                exact, order)
         return (x, pdf) if return_pdf else x
+
+    def unify(self, u, fixed, exact: bool = True, order: int = 0):
+        """``ProbabilityTree.unify``: the free axes sampled from the conditional density on the
+        plane ``fixed`` (NaN for a free axis); ``(x, joint pdf)``, the dense tree's bits
+        (``exact=False``, the paper's one-pass unify, is not supported yet)."""
+        return brick_slice.unify(self, u, fixed, exact, _smooth.check_order(order))
+
+    def slab(self, u, axis: int, lo: float, hi: float, order: int = 0):
+        """``ProbabilityTree.slab``: ``(x, joint, total)`` in the slab lo <= x[axis] <= hi."""
+        return brick_slice.slab(self, u, checks.slab_axis(axis, self.k), lo, hi,
+                                _smooth.check_order(order))
+
+    def marginal(self, fixed, order: int = 0) -> float:
+        """``ProbabilityTree.marginal``: the density of the fixed coordinates."""
+        return brick_slice.marginal(self, fixed, _smooth.check_order(order))
+
+    def plane(self, fixed_idx: dict):
+        """The plane tree {axis: voxel index} and its marginal (the last planes cached)."""
+        return self._planes.get(fixed_idx)
 
     def _generate(self, u: np.ndarray, with_pdf: bool, order: int = 0):
         x, pdf = self._descend(u, with_pdf and not order)
@@ -342,7 +341,15 @@ class BrickTree:
                     pdf[idx[at[s]]] = (m[int(L)].reshape(-1).take(jl[s])
                                        / self._denom[lay.stored + int(L)])
 
-    # ----------------------------------------------------------- what brick_density reads
+    # ------------------------------------------------ what brick_density, brick_slice read
+    def top_levels(self):
+        """The levels above the bricks: masses and "equal, with mass" flags (heap order)."""
+        return self._top, self._top_eq
+
+    def kept_levels(self):
+        """The bricks' kept levels: masses and flags, (occupied bricks, 2^l) each."""
+        return self._kept.m, self._kept.eq
+
     def brick_ranks(self, idx: np.ndarray) -> np.ndarray:
         """(n,) the rank (in ``occupied`` order) of the brick holding each voxel ``idx`` (k, n),
         -1 where that brick was not listed as occupied (all zero)."""
@@ -375,10 +382,10 @@ class BrickTree:
 
     @property
     def nbytes(self) -> int:
-        """Bytes held: the top levels, the bricks' kept levels and the cached voxels."""
+        """Bytes held: the top levels, the bricks' kept levels, the cached voxels and planes."""
         top = sum(a.nbytes for a in self._top) + sum(a.nbytes for a in self._top_eq
                                                      if a is not None)
-        return int(top + self._kept.nbytes + self._cache.nbytes)
+        return int(top + self._kept.nbytes + self._cache.nbytes + self._planes.nbytes)
 
     @property
     def cached_bytes(self) -> int:

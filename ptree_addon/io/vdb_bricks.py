@@ -44,6 +44,7 @@ __all__ = ["SparseGrid", "Occupancy", "open_sparse", "occupied_bricks", "brick_r
            "values_at"]
 
 _LIMIT = 1 << 30        # openvdb's copy splits boxes at (min + max) >> 1 in int32 (vdb_read)
+_BRICKS = 1 << 24       # bricks a box may be cut into (as core.brick_layout.MAX_TOP_LEVELS)
 
 
 @dataclass
@@ -129,6 +130,11 @@ def occupied_bricks(grid, lo, shape, extent, path: str = "", name: str = "") -> 
     t0 = time.perf_counter()
     lo, shape, extent = (np.asarray(v, dtype=np.int64).reshape(3) for v in (lo, shape, extent))
     count = -(-shape // extent)
+    if np.any(extent < 1) or np.any(shape < 1) or float(np.prod(count.astype(float))) > _BRICKS:
+        raise ReadError(f"the box {tuple(int(n) for n in shape)} holds "
+                        f"{float(np.prod(count.astype(float))):.3g} bricks of "
+                        f"{tuple(int(e) for e in extent)}, over the {_BRICKS:.3g} listed at most: "
+                        "use larger bricks", path, name)
     every = np.stack(np.meshgrid(*[np.arange(c) for c in count], indexing="ij"),
                      -1).reshape(-1, 3) * extent
     vdb = native.import_openvdb()

@@ -6,8 +6,9 @@ not allclose), for the same uniforms, seed and pattern; on 1D-4D grids, shapes t
 of two, bricks at the faces, empty bricks never read, a single occupied brick, an offset box,
 float32 and float64 grids, constant regions (leaves above the voxels: above the bricks, at a
 brick's root, in a brick's kept levels, in the cells rebuilt per sample), and every brick and
-leaf size; orders 1 and 2 (the B-spline reconstructions) and ``density`` too. Then the law
-itself (chi-square and total variation against the grid), the cache, and every refusal.
+leaf size; orders 1 and 2 (the B-spline reconstructions), ``density``, slices (``fixed``,
+``unify``, ``marginal``) and slabs of every order too. Then the law itself (chi-square and
+total variation against the grid), the cache, and every refusal.
 """
 import math
 
@@ -165,6 +166,53 @@ def test_density_anywhere(order):
     x[:3] = bounds[:, 0]
     x[3:6] = bounds[:, 1]                            # on the faces: the box is closed there
     assert np.array_equal(dense.density(x, order), bricks.density(x, order))
+
+
+SLICED = [((33, 20), 6, 3), ((13, 22, 9), 6, 3), ((40, 1, 33), 9, 5), ((2, 3, 4, 5), 3, 1)]
+
+
+@pytest.mark.parametrize("shape,brick_bits,leaf_bits", SLICED)
+@pytest.mark.parametrize("order", [0, 1, 2])
+def test_slices_and_marginals_are_the_dense_trees(shape, brick_bits, leaf_bits, order):
+    # the plane trees rebuilt from the bricks the plane cuts (order 0: restrict's inputs;
+    # orders 1, 2: smooth.unify's layer mixtures of them)
+    grid = noisy(shape, seed=31 + order)
+    k = len(shape)
+    bounds = offset_bounds(k)
+    dense, bricks = both(grid, bounds, brick_bits, leaf_bits)
+    rng = np.random.default_rng(order)
+    for t in range(4):
+        fixed = np.full(k, np.nan)
+        for a in rng.choice(k, size=int(rng.integers(1, k + 1)), replace=False):
+            fixed[a] = rng.uniform(bounds[a, 0], bounds[a, 1])
+        a = dense.sample(3000, seed=t, fixed=fixed, return_pdf=True, order=order)
+        b = bricks.sample(3000, seed=t, fixed=fixed, return_pdf=True, order=order)
+        assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1]), fixed
+        assert dense.marginal(fixed, order) == bricks.marginal(fixed, order)
+        u = rng.random((2000, k))
+        assert all(np.array_equal(p, q) for p, q in zip(dense.unify(u, fixed, order=order),
+                                                         bricks.unify(u, fixed, order=order)))
+
+
+@pytest.mark.parametrize("order", [0, 1, 2])
+def test_slabs_are_the_dense_trees(order):
+    g = blocky((64, 64, 64), seed=32, block=4)
+    dense, bricks = both(g, offset_bounds(3), brick_bits=9, leaf_bits=3)
+    u = np.random.default_rng(7).random((5000, 3))
+    for axis, lo, hi in [(0, -0.9, 0.3), (1, 0.0, 2.5), (2, -2.0, 9.0)]:
+        a = dense.slab(u, axis, lo, hi, order)
+        b = bricks.slab(u, axis, lo, hi, order)
+        assert all(np.array_equal(p, q) for p, q in zip(a, b))
+
+
+def test_a_slice_through_zero_mass_is_refused_as_by_the_dense_tree():
+    g = noisy((20, 16, 12), seed=33)
+    g[5] = 0.0
+    dense, bricks = both(g, None, brick_bits=6)
+    fixed = [5.5 / 20, np.nan, np.nan]
+    for tree in (dense, bricks):
+        with pytest.raises(PTreeError, match="zero mass"):
+            tree.sample(10, seed=1, fixed=fixed)
 
 
 @pytest.mark.parametrize("pattern", ["sobol", "jitter", "random"])
@@ -374,7 +422,8 @@ def test_bad_input_is_a_brick_error():
 def test_what_is_not_supported_yet_is_named():
     g = noisy((16, 16, 8), seed=18)
     _, tree = both(g, None, brick_bits=5)
-    for call, word in [(lambda: tree.sample(10, seed=1, fixed=[np.nan, np.nan, 0.5]), "slices"),
+    for call, word in [(lambda: tree.sample(10, seed=1, fixed=[np.nan, np.nan, 0.5],
+                                            exact=False), "one-pass"),
                        (lambda: tree.sample(10, seed=1, pattern="curve"), "curve"),
                        (lambda: BrickTree.from_bricks(g.shape, reader(g, tree.layout),
                                                       brick_bits=5, tolerance=0.1),

@@ -89,6 +89,11 @@ def test_a_cloud_file_samples_as_its_dense_copy(openvdb, tmp_path, brick_bits):
     if brick_bits == 12:
         for order in (1, 2):                        # the smoothed pdfs read a halo of bricks
             assert_same_samples(dense, tree, n=20_000, order=order)
+        for order in (0, 1):                        # a slice: the plane tree from the bricks
+            fixed = [np.nan, 61.3, np.nan]
+            a = dense.sample(5000, seed=2, fixed=fixed, return_pdf=True, order=order)
+            b = tree.sample(5000, seed=2, fixed=fixed, return_pdf=True, order=order)
+            assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
 
 
 def _write_grid(path, grid):
@@ -172,3 +177,23 @@ def test_open_sparse_refusals(openvdb, tmp_path):
         open_sparse(e)
     s = open_sparse(p, "density", budget=1 << 30)
     assert s.mem_bytes > 0 and s.active_voxels == int(np.count_nonzero(a))
+
+
+def test_tiles_only(openvdb, tmp_path):
+    # a grid of nothing but 128^3 tiles (and one leaf): bricks inside a tile are constant, so the
+    # tree makes them leaves above the voxels, as the dense tree does
+    g = openvdb.FloatGrid()
+    g.fill((0, 0, 0), (255, 127, 127), 2.0, True)
+    g.fill((128, 128, 0), (255, 255, 127), 0.5, True)
+    g.getAccessor().setValueOn((3, 200, 5), 7.0)
+    p = tmp_path / "tiles_only.vdb"
+    _write_grid(p, g)
+    gd, dense, sparse, occ, tree = dense_and_bricks(p, 15)
+    assert_same_samples(dense, tree)
+    assert tree.stats["top_leaves"] + tree.stats["kept_leaves"] > 0
+
+
+def test_a_box_of_too_many_bricks_is_refused_before_probing(openvdb):
+    g = openvdb.FloatGrid()
+    with pytest.raises(ReadError, match="bricks"):
+        occupied_bricks(g, (0, 0, 0), (1 << 20, 1 << 20, 1 << 20), (8, 8, 8))
