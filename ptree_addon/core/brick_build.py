@@ -171,12 +171,15 @@ def brick_levels(stack: np.ndarray, layout: BrickLayout):
 
 
 def first_pass(layout: BrickLayout, read_brick, positions: np.ndarray, batch: int,
-               cache=None) -> Stored:
+               cache=None, progress=None) -> Stored:
     """Read, check and reduce the bricks at ``positions`` (sorted), ``batch`` at a time;
     ``cache`` (``room(nbytes)``, ``put(position, voxels)``) gets a flat copy of each brick's
-    voxels while it has room."""
+    voxels while it has room; ``progress(fraction)`` is called after each batch (what it
+    raises, a cancel, propagates)."""
     out = Stored(layout, positions)
     for s in range(0, positions.size, batch):
+        if progress is not None:
+            progress(s / max(positions.size, 1))
         sel = positions[s:s + batch]
         stack, high = read_stack(layout, read_brick, sel, out.dtype)
         out.dtype = stack.dtype

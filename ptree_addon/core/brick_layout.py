@@ -104,7 +104,7 @@ class BrickLayout:
         """(k, n) first voxels, from their brick's, of the cells of level ``stored`` at heap
         positions ``q`` (a table lookup where the table is small enough)."""
         if self.cell_corner is not None:
-            return self.cell_corner[:, q]
+            return np.take(self.cell_corner, q, axis=1)
         return self.local_corners(self.stored - self.level, q)
 
     def origins(self, positions) -> np.ndarray:
@@ -140,6 +140,15 @@ class BrickLayout:
         axes = [np.arange(c, dtype=np.int64) * e for c, e in zip(self.count, self.extent)]
         grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, self.k)
         return np.sort(self.positions(grid))
+
+    def tree_bytes(self, n_occupied: int) -> int:
+        """Bytes a tree over ``n_occupied`` bricks keeps (cache and planes aside): the levels
+        above the bricks (masses, thresholds) and each brick's kept levels (masses,
+        thresholds, first voxel), float64: about 24 / 2^leaf_bits bytes a voxel of the bricks,
+        plus a pass's batch."""
+        kept = self.stored - self.level
+        top = 3 * 8 << self.level
+        return int(top + int(n_occupied) * (8 * ((2 << kept) + (1 << kept)) + 8 * (self.k + 1)))
 
     def brick_shape(self, origin) -> tuple:
         """The part of the brick at ``origin`` inside the grid (what a reader returns)."""

@@ -98,7 +98,9 @@ def path_intervals(thr: list, axes, k: int, level: int, p: np.ndarray):
     return lo, hi
 
 
-# long: one loop over the levels with its in-place masked updates; split, it would pass them all
+_CHUNK = 1 << 15          # samples walked at a time: their rows stay in cache (as descend's)
+
+
 def walk(m: list, eq: list, axes, u: np.ndarray, lo: np.ndarray, hi: np.ndarray,
          j: np.ndarray, first_check: int = 0, check_bottom: bool = False, thr=None):
     """Descend samples through the pyramid ``m`` (levels 0..H, as ``heap_pyramid`` makes them,
@@ -112,12 +114,25 @@ def walk(m: list, eq: list, axes, u: np.ndarray, lo: np.ndarray, hi: np.ndarray,
     H when ``check_bottom``. Returns ``(j, level)``: each sample's node index at its leaf's
     level and that level, or at the bottom and -1 for a sample that met no leaf above it.
     """
-    H = len(m) - 1
     S = j.size
     level = np.full(S, -1, dtype=np.int64)
     out = np.empty(S, dtype=np.int64)
-    done = None                                   # samples stopped at a leaf (None: none yet)
+    for s in range(0, S, _CHUNK):
+        e = min(S, s + _CHUNK)
+        _walk_chunk(m, eq, axes, u[:, s:e], lo[:, s:e], hi[:, s:e], j[s:e], first_check,
+                    check_bottom, thr, out[s:e], level[s:e])
+    return out, level
+
+
+# long: one loop over the levels with its in-place masked updates; split, it would pass them all
+def _walk_chunk(m, eq, axes, u, lo, hi, j, first_check, check_bottom, thr, out, level):
+    H = len(m) - 1
+    n = j.size
     ja = np.array(j, dtype=np.int64)
+    t = np.empty(n)
+    up = np.empty(n, dtype=bool)
+    down = np.empty(n, dtype=bool)
+    done = None                                   # samples stopped at a leaf (None: none yet)
     for lv in range(H + 1):
         if eq[lv] is not None and (first_check <= lv < H or (lv == H and check_bottom)):
             hit = eq[lv].reshape(-1).take(ja)
@@ -130,25 +145,24 @@ def walk(m: list, eq: list, axes, u: np.ndarray, lo: np.ndarray, hi: np.ndarray,
         if lv == H:
             break
         a = axes[lv]
-        c = ja + ja
         if thr is not None:
-            t = thr[lv].reshape(-1).take(ja)
+            thr[lv].reshape(-1).take(ja, out=t)
         else:
             below = m[lv + 1].reshape(-1)
+            c = ja + ja
             t = split_thresholds(lo[a], hi[a], below.take(c).astype(np.float64, copy=False),
                                  below.take(c + 1).astype(np.float64, copy=False))
-        up = u[a] >= t
-        down = ~up
+        np.greater_equal(u[a], t, out=up)
+        np.invert(up, out=down)
         if done is not None:
             up &= ~done
             down &= ~done
         np.copyto(lo[a], t, where=up)
         np.copyto(hi[a], t, where=down)
-        c += up
-        ja = c
+        ja += ja
+        ja += up
     rest = level < 0
     out[rest] = ja[rest]
-    return out, level
 
 
 def place_voxels(box, u, lo, hi, corner) -> np.ndarray:

@@ -60,6 +60,7 @@ __all__ = ["BrickTree", "BrickError", "BrickUnsupportedError", "BrickLayout"]
 
 DEFAULT_CACHE_BYTES = 256 << 20     # bricks' voxels kept between scatters
 DEFAULT_BATCH_VOXELS = 1 << 22      # voxels read at a time (16 MiB of float32)
+_SAMPLES = 1 << 16                  # samples rebuilding their cells at a time (~40 MiB)
 
 
 class BrickTree:
@@ -80,7 +81,7 @@ class BrickTree:
                     brick_bits: int = DEFAULT_BRICK_BITS, leaf_bits: int = DEFAULT_LEAF_BITS,
                     cache_bytes: int = DEFAULT_CACHE_BYTES,
                     batch_voxels: int = DEFAULT_BATCH_VOXELS, tolerance: float = 0.0,
-                    fill_cache: bool = True):
+                    fill_cache: bool = True, progress=None):
         """Pass 1: read the occupied bricks, keep their levels, build the top over them.
 
         ``shape``: the grid's (k,) voxels; ``read_brick``, ``occupied``: see the module's
@@ -89,8 +90,9 @@ class BrickTree:
         ``layout.extent``); ``leaf_bits``: log2 of the voxels of the cells rebuilt per sample;
         ``cache_bytes``: bricks' voxels kept (float32 or float64 as read) so that a scatter need
         not read them again; ``fill_cache``: pass 1 already keeps them (while there is room);
-        ``batch_voxels``: voxels read and reduced at a time. ``BrickError`` for bad input,
-        naming it."""
+        ``batch_voxels``: voxels read and reduced at a time; ``progress(fraction)``: called
+        between batches (raise in it to cancel: nothing is kept). ``BrickError`` for bad input,
+        naming it. Memory: ``layout.tree_bytes(len(occupied))`` plus ``cache_bytes``."""
         t0 = time.perf_counter()
         if not callable(read_brick):
             raise BrickError(f"read_brick must be callable (origin -> array), got {read_brick!r}")
@@ -112,7 +114,7 @@ class BrickTree:
             dup = layout.origins(pos[1:][pos[1:] == pos[:-1]][:1])[0]
             raise BrickError(f"brick origin {tuple(int(v) for v in dup)} is listed twice")
         kept = first_pass(layout, read_brick, pos, self._batch,
-                          self._cache if fill_cache and self._cache.limit else None)
+                          self._cache if fill_cache and self._cache.limit else None, progress)
         if kept.dtype == np.float64 and kept.peak > 0 and abs(int(np.frexp(kept.peak)[1])) > 500:
             raise BrickUnsupportedError(f"float64 bricks reaching {kept.peak!r}: the dense "
                                         "build rescales such grids, the brick tree does not yet")
@@ -227,19 +229,21 @@ class BrickTree:
             self._leaves(at, level[at], j[at], self._top, 0, rows, lo, hi, out,
                          lay.corners(lay.level, j[at] << (lay.level - level[at])))
         sel = np.flatnonzero(level < 0)
-        rank = np.searchsorted(self._kept.positions, j[sel])
-        lo_s, hi_s = lo[:, sel], hi[:, sel]
+        every = sel.size == n                       # the usual case: no copies then
+        rank = np.searchsorted(self._kept.positions, j if every else j[sel])
+        lo_s, hi_s = (lo, hi) if every else (_cols(lo, sel), _cols(hi, sel))
         j, level = walk(self._kept.m, self._kept.eq, lay.axes[lay.level:lay.stored],
-                        rows[:, sel], lo_s, hi_s, rank, first_check=1,
+                        rows if every else _cols(rows, sel), lo_s, hi_s, rank, first_check=1,
                         check_bottom=lay.stored < lay.depth, thr=self._kept.thr)
-        lo[:, sel], hi[:, sel] = lo_s, hi_s
+        if not every:
+            lo[:, sel], hi[:, sel] = lo_s, hi_s
         at = np.flatnonzero(level >= 0)                      # leaves in the kept brick levels
         self.stats["kept_leaves"] = int(at.size)
         if at.size:
             lv, jl = level[at], j[at]
             bits = lay.stored - lay.level
             q = (jl & ((np.int64(1) << lv) - 1)) << (bits - lv)    # its first cell's, below
-            corner = self._kept.origins[:, jl >> lv] + lay.cell_corners(q)
+            corner = _cols(self._kept.origins, jl >> lv) + lay.cell_corners(q)
             self._leaves(sel[at], lv, jl, self._kept.m, lay.level, rows, lo, hi, out, corner)
         t1 = time.perf_counter()
         deep = np.flatnonzero(level < 0)
@@ -252,7 +256,8 @@ class BrickTree:
         ``j`` into the pyramid ``m``, first voxels ``corner`` (k, n)): placed, and their pdfs."""
         x, pdf = out
         size = self.layout.sizes[level0 + lv].T
-        x[idx] = place_leaves(self.box, rows[:, idx], lo[:, idx], hi[:, idx], corner, size)
+        x[idx] = place_leaves(self.box, _cols(rows, idx), _cols(lo, idx), _cols(hi, idx),
+                              corner, size)
         if pdf is None:
             return
         for L in np.unique(lv):
@@ -274,8 +279,10 @@ class BrickTree:
             e = min(s + self._batch, ranks.size)
             part = slice(int(starts[s]), int(ends[e - 1]))
             stack = self._voxels(self._kept.positions[ranks[s:e]])
-            slot = np.searchsorted(ranks[s:e], rank[part])
-            self._walk_cells(stack, slot, idx[part], j[part], rows, lo, hi, out)
+            for c in range(part.start, part.stop, _SAMPLES):       # bounded temporaries
+                sub = slice(c, min(c + _SAMPLES, part.stop))
+                slot = np.searchsorted(ranks[s:e], rank[sub])
+                self._walk_cells(stack, slot, idx[sub], j[sub], rows, lo, hi, out)
 
     def _voxels(self, positions: np.ndarray) -> np.ndarray:
         """(n, brick voxels) of the bricks at ``positions``: cached, or read (and cached)."""
@@ -311,26 +318,26 @@ class BrickTree:
                               self._kept.m[bits].reshape(-1).take(j)):
             raise BrickError("a brick read differently in pass 2 than in pass 1 (did the "
                              "source change?): rebuild the tree")
-        u_s, lo_s, hi_s = rows[:, idx], lo[:, idx], hi[:, idx]
+        u_s, lo_s, hi_s = _cols(rows, idx), _cols(lo, idx), _cols(hi, idx)
         n = idx.size
         jj, level = walk(m, equal_pyramid(m), lay.axes[lay.stored:], u_s, lo_s, hi_s,
                          np.arange(n, dtype=np.int64), first_check=1)
-        origin = self._kept.origins[:, j >> bits] + cell
-        vox = np.flatnonzero(level < 0)
-        if vox.size:
-            jv = jj[vox]
-            corner = origin[:, vox] + lay.small_corner[:, jv & ((1 << below) - 1)]
+        origin = _cols(self._kept.origins, j >> bits) + cell
+        at = np.flatnonzero(level >= 0)
+        vox = slice(None) if not at.size else np.flatnonzero(level < 0)   # no copies then
+        jv = jj[vox]
+        if jv.size:
+            corner = origin[:, vox] + _cols(lay.small_corner, jv & ((1 << below) - 1))
             x[idx[vox]] = place_voxels(self.box, u_s[:, vox], lo_s[:, vox], hi_s[:, vox],
                                        corner)
             if pdf is not None:
                 pdf[idx[vox]] = np.divide(m[below].reshape(-1).take(jv),
                                           self._denom[lay.depth], dtype=np.float64)
-        at = np.flatnonzero(level >= 0)
         self.stats["cell_leaves"] += int(at.size)
         if at.size:
             lv, jl = level[at], jj[at]
             q = (jl & ((np.int64(1) << lv) - 1)) << (below - lv)
-            corner = origin[:, at] + lay.small_corner[:, q]
+            corner = _cols(origin, at) + _cols(lay.small_corner, q)
             lo_s, hi_s = lo_s[:, at], hi_s[:, at]
             sub_rows = u_s[:, at]
             x[idx[at]] = place_leaves(self.box, sub_rows, lo_s, hi_s, corner,
@@ -398,3 +405,7 @@ class BrickTree:
         return (f"BrickTree(shape={self.shape}, bricks of {self.layout.extent}: "
                 f"{self.n_massive} with mass of {self.n_read} read, nbytes={self.nbytes})")
 
+
+def _cols(a: np.ndarray, idx) -> np.ndarray:
+    """Columns ``idx`` of a (k, n) array: ``np.take`` (fancy indexing is several times slower)."""
+    return np.take(a, idx, axis=1)

@@ -372,6 +372,26 @@ def test_the_tree_keeps_a_fraction_of_the_occupied_voxels():
     assert tree.nbytes < 0.8 * grid.size + 3 * 8 * tree.layout.n_positions + 4096
 
 
+def test_progress_and_cancel():
+    grid = noisy((64, 64, 32), seed=24)
+    layout = BrickLayout(grid.shape, 12)
+    seen = []
+    tree = BrickTree.from_bricks(grid.shape, reader(grid, layout), brick_bits=12,
+                                 batch_voxels=4 * layout.brick_voxels, progress=seen.append)
+    assert seen == sorted(seen) and seen[0] == 0.0 and len(seen) == -(-tree.n_read // 4)
+    assert tree.nbytes - tree.cached_bytes <= layout.tree_bytes(tree.n_read)
+
+    class Cancelled(Exception):
+        pass
+
+    def cancel(fraction):
+        if fraction > 0.5:
+            raise Cancelled
+    with pytest.raises(Cancelled):
+        BrickTree.from_bricks(grid.shape, reader(grid, layout), brick_bits=12,
+                              batch_voxels=4 * layout.brick_voxels, progress=cancel)
+
+
 def test_a_source_that_changes_between_the_passes_is_refused():
     grid = noisy((32, 32, 32), seed=16)
     layout = BrickLayout(grid.shape, 9)
