@@ -199,3 +199,23 @@ def keep(cache, positions: np.ndarray, rows: np.ndarray) -> None:
     for p, v in zip(positions, rows):
         if cache.room(v.nbytes):
             cache.put(int(p), v if whole else v.copy())
+
+
+def load(layout: BrickLayout, read_brick, cache, positions: np.ndarray, dtype,
+         stats: dict) -> np.ndarray:
+    """(n, brick voxels) of the bricks at ``positions``: from ``cache``, or read (unchecked:
+    pass 1 checked them) and offered to it; ``stats`` counts reads and hits."""
+    if not positions.size:
+        return np.zeros((0, layout.brick_voxels), dtype=dtype)
+    got = [cache.get(int(p)) for p in positions]
+    missing = np.array([p for p, g in zip(positions, got) if g is None], dtype=np.int64)
+    stats["cache_hits"] = stats.get("cache_hits", 0) + positions.size - missing.size
+    if not missing.size:
+        return np.stack(got)
+    stack = read_stack(layout, read_brick, missing, dtype, False)[0].reshape(missing.size, -1)
+    stats["bricks_read"] = stats.get("bricks_read", 0) + missing.size
+    keep(cache, missing, stack)
+    if missing.size == positions.size:
+        return stack
+    fresh = iter(stack)
+    return np.stack([next(fresh) if g is None else g for g in got])

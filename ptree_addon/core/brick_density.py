@@ -115,3 +115,43 @@ def _halo(tree, idx: np.ndarray) -> np.ndarray:
         found.append(np.unique(tree.brick_ranks(moved)))
     ranks = np.unique(np.concatenate(found))
     return ranks[ranks >= 0]
+
+
+def read_box(tree, j0, j1) -> np.ndarray:
+    """The grid's values on the voxel box [j0, j1) from the bricks it meets (zero elsewhere)."""
+    lay = tree.layout
+    j0 = np.maximum(np.asarray(j0, dtype=np.int64), 0)
+    j1 = np.minimum(np.asarray(j1, dtype=np.int64), lay.shape)
+    out = np.zeros(tuple(int(n) for n in np.maximum(j1 - j0, 0)), dtype=tree.dtype)
+    if not out.size:
+        return out
+    e = np.array(lay.extent, dtype=np.int64)
+    lattice = [np.arange(a // s, -(-b // s)) * s for a, b, s in zip(j0, j1, e)]
+    origins = np.stack(np.meshgrid(*lattice, indexing="ij"), -1).reshape(-1, lay.k).T
+    ranks = tree.brick_ranks(origins)
+    keep = ranks >= 0
+    voxels = tree.brick_voxels(ranks[keep])
+    for o, v in zip(origins[:, keep].T, voxels):
+        lo, hi = np.maximum(o, j0), np.minimum(o + e, j1)
+        brick = v.reshape(lay.extent)
+        out[tuple(slice(int(a - b), int(c - b)) for a, b, c in zip(lo, j0, hi))] = \
+            brick[tuple(slice(int(a - b), int(c - b)) for a, b, c in zip(lo, o, hi))]
+    return out
+
+
+class LazyGrid:
+    """A brick tree's grid as an array-like: ``shape``, ``dtype``, ``[slices]`` (steps of 1)."""
+
+    def __init__(self, tree):
+        self.tree = tree
+        self.shape = tuple(tree.shape)
+        self.dtype = tree.dtype
+
+    def __getitem__(self, key) -> np.ndarray:
+        key = key if isinstance(key, tuple) else (key,)
+        if len(key) != len(self.shape) or not all(isinstance(s, slice) and s.step in (None, 1)
+                                                  for s in key):
+            raise TypeError("a brick tree's grid is read by boxes: index it with one slice "
+                            "(step 1) per axis")
+        box = [s.indices(n) for s, n in zip(key, self.shape)]
+        return read_box(self.tree, [b[0] for b in box], [b[1] for b in box])

@@ -47,7 +47,7 @@ from . import brick_slice
 from . import checks
 from . import patterns as _patterns
 from . import smooth as _smooth
-from .brick_build import BrickCache, first_pass, keep, read_stack
+from .brick_build import BrickCache, first_pass, load
 from .brick_layout import (DEFAULT_BRICK_BITS, DEFAULT_LEAF_BITS, BrickError, BrickLayout,
                            BrickUnsupportedError)
 from .brick_walk import (equal_pyramid, heap_pyramid, path_intervals, place_leaves,
@@ -104,6 +104,7 @@ class BrickTree:
         self.layout = layout
         self.box = VoxelBox.from_bounds(bounds, layout.shape)
         self.k, self.shape, self.bounds = layout.k, layout.shape, self.box.bounds
+        self.tolerance = 0.0
         self._read = read_brick
         self._batch = max(1, int(batch_voxels) // layout.brick_voxels)
         self._cache = BrickCache(cache_bytes)
@@ -286,22 +287,8 @@ class BrickTree:
 
     def _voxels(self, positions: np.ndarray) -> np.ndarray:
         """(n, brick voxels) of the bricks at ``positions``: cached, or read (and cached)."""
-        if not positions.size:
-            return np.zeros((0, self.layout.brick_voxels), dtype=self._kept.dtype)
-        got = [self._cache.get(int(p)) for p in positions]
-        missing = np.array([p for p, g in zip(positions, got) if g is None], dtype=np.int64)
-        st = self.stats
-        st["cache_hits"] = st.get("cache_hits", 0) + positions.size - missing.size
-        if not missing.size:
-            return np.stack(got)
-        stack = read_stack(self.layout, self._read, missing, self._kept.dtype, False)[0]
-        stack = stack.reshape(missing.size, -1)
-        st["bricks_read"] = st.get("bricks_read", 0) + missing.size
-        keep(self._cache, missing, stack)
-        if missing.size == positions.size:
-            return stack
-        fresh = iter(stack)
-        return np.stack([next(fresh) if g is None else g for g in got])
+        return load(self.layout, self._read, self._cache, positions, self._kept.dtype,
+                    self.stats)
 
     # long: the last levels of every sample of a batch, index arithmetic and placing in one place
     def _walk_cells(self, stack, slot, idx, j, rows, lo, hi, out) -> None:
@@ -382,7 +369,22 @@ class BrickTree:
     def batch_bricks(self) -> int:
         return self._batch
 
+    @property
+    def dtype(self):
+        """The bricks' dtype (float32 or float64)."""
+        return self._kept.dtype if self._kept.dtype is not None else np.dtype(np.float32)
+
     # --------------------------------------------------------------------------- the rest
+    def read_box(self, j0, j1) -> np.ndarray:
+        """The grid's values (as ``read_brick`` gives them) on the voxel box [j0, j1), from
+        the bricks it meets (cached or read); zero in bricks not occupied."""
+        return brick_density.read_box(self, j0, j1)
+
+    def values(self):
+        """The grid as an array-like read lazily: ``values()[slices]`` is ``read_box`` (what
+        a caller that crops the importance, e.g. ``sampling.regions.crop_tree``, indexes)."""
+        return brick_density.LazyGrid(self)
+
     def voxel_index(self, x) -> np.ndarray:
         """(N, k) integer voxel indices of world points ``x`` (N, k), clipped to the grid."""
         return self.box.voxel_index(checks.points(x, self.k))

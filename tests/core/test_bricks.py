@@ -329,6 +329,25 @@ def test_pdf_is_the_voxel_density():
     np.testing.assert_allclose(pdf, v / grid.sum(dtype=np.float64) / vol, rtol=1e-12)
 
 
+def test_read_box_and_the_lazy_grid():
+    # what a caller that crops the importance reads (sampling.regions.crop_tree indexes it)
+    g = np.zeros((50, 41, 30), np.float32)
+    g[3:40, 10:41, 2:25] = noisy((37, 31, 23), seed=25)
+    _, tree = both(g, None, brick_bits=9)
+    for j0, j1 in [((0, 0, 0), g.shape), ((3, 5, 7), (39, 30, 28)), ((45, 0, 0), (50, 5, 5)),
+                   ((10, 10, 10), (10, 20, 20))]:
+        got = tree.read_box(j0, j1)
+        assert got.dtype == np.float32
+        assert np.array_equal(got, g[tuple(slice(a, b) for a, b in zip(j0, j1))])
+    grid = tree.values()
+    assert grid.shape == g.shape and grid.dtype == np.float32
+    assert np.array_equal(grid[2:10, :, 5:], g[2:10, :, 5:])
+    assert np.array_equal(grid[-5:, 3:4, :], g[-5:, 3:4, :])
+    with pytest.raises(TypeError):
+        grid[::2, :, :]
+    assert tree.tolerance == 0.0
+
+
 # ------------------------------------------------------------------------------ the cache
 def test_cache_keeps_bricks_within_its_budget():
     grid = noisy((64, 64, 32), seed=14)
