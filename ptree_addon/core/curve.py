@@ -178,6 +178,17 @@ def table_bytes(table) -> int:
     return table.nbytes
 
 
+def full_table_bytes(shape, voxels_with_mass: int) -> int:
+    """About what ``full_table`` will take (before making it, for a memory budget): 12 bytes
+    a cell with mass, the box cut into 2^q cells an axis (q = ceil(log2 of the longest
+    axis)), so a voxel with mass holds prod(2^q / n) cells on average (at most)."""
+    q = max(int(n) - 1 for n in shape).bit_length()
+    cells = 1.0
+    for n in shape:
+        cells *= (1 << q) / int(n)
+    return int(12 * voxels_with_mass * cells)
+
+
 def dims(k: int) -> int:
     """Uniforms a point of the curve pattern takes on k free axes."""
     return 1 + k

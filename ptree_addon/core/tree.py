@@ -125,6 +125,10 @@ class ProbabilityTree:
         the plane's marginal density."""
         return self._planes.get(fixed_idx)
 
+    def has_table(self, name: str) -> bool:
+        """Whether the derived table ``name`` is made already (``table``)."""
+        return name in self._smooth_cache
+
     def table(self, name: str, make):
         """The derived table ``name`` (it may be None), made by ``make()`` on first use and kept
         with the tree (counted in ``nbytes``)."""

@@ -303,7 +303,7 @@ def whole_gradient_pays(n_points: int, shape) -> bool:
     return n_points * (1 << len(shape)) * 200 > int(np.prod(shape))
 
 
-def gradient_at(values, x_index, spacing=None) -> np.ndarray:
+def gradient_at(values, x_index, spacing=None, whole=None) -> np.ndarray:
     """The Zucker-Hummel gradient at (N, k) index-space points, interpolated multilinearly
     between voxel centres (as :func:`trilinear_at` of :func:`zucker_hummel_gradient`), float32
     (N, k), per world unit given ``spacing``.
@@ -312,7 +312,9 @@ def gradient_at(values, x_index, spacing=None) -> np.ndarray:
     so a few thousand glyphs on a large grid cost a few thousand operator evaluations, not a
     gradient field the size of the grid, and the grid is never scanned whole (only what is read
     is checked). For float32 grids the result is bit for bit the interpolated whole field. The
-    whole field is made instead when the points would touch more than 1/200 of the voxels.
+    whole field is made instead when the points would touch more than 1/200 of the voxels
+    (``whole=None``); ``whole=False`` never makes it (a caller whose memory budget has no room
+    for 4 bytes a voxel per axis), ``whole=True`` always does.
     """
     f = as_array(values, "values")
     if not 1 <= f.ndim <= 3 or f.size == 0:
@@ -324,7 +326,7 @@ def gradient_at(values, x_index, spacing=None) -> np.ndarray:
     x = np.asarray(x, dtype=np.float64)
     check_finite(x, "x_index")
     h = spacing_per_axis(spacing, k)
-    if whole_gradient_pays(x.shape[0], f.shape):
+    if whole if whole is not None else whole_gradient_pays(x.shape[0], f.shape):
         return trilinear_at(zucker_hummel_gradient(f, h), x)
     out = np.empty((x.shape[0], k), dtype=np.float32)
     flat = f.reshape(-1)

@@ -56,33 +56,42 @@ class Grid:
 
 
 def check_budget(shape, itemsize: int = 4, budget: Optional[int] = None, path: str = "",
-                 grid: str = "", copies: float = 1.0) -> None:
-    """Refuse a dense grid of ``shape`` whose ``copies`` x size would exceed ``budget`` bytes.
+                 grid: str = "", copies: float = 1.0, held: int = 0, held_what: str = "") -> None:
+    """Refuse a dense grid of ``shape`` whose ``copies`` x size, with ``held`` bytes held
+    beside it (``held_what``: Blender's own copy of the volume, the glyphs to come), would
+    exceed ``budget`` bytes.
 
-    The error offers the smallest integer downsampling factor per axis that fits.
+    The error offers the smallest integer downsampling factor per axis that fits (downsampling
+    shrinks the grid's copies, not what is held beside them).
     """
     budget = default_budget() if budget is None else int(budget)
+    held = max(int(held), 0)
     cells = 1
     for n in shape:
         cells *= int(n)
     need = cells * itemsize * copies
-    if need <= budget:
+    if need + held <= budget:
         return
-    k = max(len(shape), 1)
+    dims = "x".join(str(int(n)) for n in shape)
+    what = "a dense copy" if copies == 1 else f"{copies:g} dense copies"
+    need_text = f"{what} of the {dims} grid need{'s' if copies == 1 else ''} {size_text(need)}"
+    if held:
+        need_text += f" and {held_what or 'what the scatter holds beside it'} " \
+                     f"{size_text(held)} more, {size_text(need + held)} in all"
+    if held >= budget:
+        raise BudgetError(f"{need_text}, over the memory budget of {size_text(budget)}; "
+                          f"{FIX}", 0, path, grid)
     factor = 2
     while True:
         cells_f = 1
         for n in shape:
             cells_f *= -(-int(n) // factor)
-        if cells_f * itemsize * copies <= budget:
+        if cells_f * itemsize * copies + held <= budget:
             break
         factor += 1
-    dims = "x".join(str(int(n)) for n in shape)
-    what = "a dense copy" if copies == 1 else f"{copies:g} dense copies"
     raise BudgetError(
-        f"{what} of the {dims} grid need{'s' if copies == 1 else ''} {size_text(need)}, over "
-        f"the memory budget of {size_text(budget)}; downsample by {factor} per axis "
-        f"(--downsample {factor} / Downsample {factor} in the panel), or {FIX}",
+        f"{need_text}, over the memory budget of {size_text(budget)}; downsample by {factor} "
+        f"per axis (--downsample {factor} / Downsample {factor} in the panel), or {FIX}",
         factor, path, grid)
 
 

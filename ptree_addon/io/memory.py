@@ -54,6 +54,11 @@ def budget_bytes(gib) -> int:
     return int(float(gib) * GIB)
 
 
+def share_gib(gib, n: int) -> float:
+    """The budget setting ``gib`` (0 = automatic) split between ``n`` processes, in GiB."""
+    return budget_bytes(gib) / max(int(n), 1) / GIB
+
+
 def describe(gib) -> str:
     """The budget as the refusals name it: "6.0 GiB (automatic: ...)" or "0.5 GiB"."""
     text = size_text(budget_bytes(gib))
@@ -66,6 +71,25 @@ def size_text(n: float) -> str:
         if n >= scale:
             return f"{n / scale:.3g} {unit}"
     return f"{n / 1024:.3g} KiB"
+
+
+def held(volume_bytes: int, count: int, candidates: int = 1, drawn: bool = False) -> tuple:
+    """(bytes, what) a scatter holds beside its grid's copies: Blender's own copy of a loaded
+    volume (``volume_bytes``, what openvdb says the file's grids take) and its glyphs
+    (``candidates`` points drawn a glyph: the relax draws 3)."""
+    glyphs = int(count) * int(candidates) * bytes_per_glyph(drawn)
+    parts = [(int(volume_bytes), "Blender's own copy of the volume"),
+             (glyphs, f"{int(count):,} glyphs")]
+    parts = [(b, w) for b, w in parts if b > 0]
+    return sum(b for b, _ in parts), " and ".join(w for _, w in parts)
+
+
+def with_vectors(held_: tuple, vectors) -> tuple:
+    """``held_`` with a vector grid read beside the scalar one (3 floats a voxel)."""
+    if vectors is None:
+        return held_
+    b, what = held_
+    return b + int(vectors.nbytes), " and ".join(w for w in (what, "the vector grid") if w)
 
 
 def bytes_per_glyph(drawn: bool = False) -> int:
@@ -91,3 +115,39 @@ def count_refusal(count: int, gib, candidates: int = 1, drawn: bool = False) -> 
     return (f"{int(count):,} glyphs need about {size_text(need)} ({each} bytes each{shown}"
             f"{relax}: {parts}), over the memory budget of {describe(gib)}; "
             f"{glyphs_that_fit(gib, drawn) // candidates:,} fit: lower the count, or {FIX}")
+
+
+class Peak:
+    """The peak resident memory of this process while open, above what it held at the start:
+    exact on Linux (the high-water mark is reset first, through /proc/self/clear_refs), None
+    elsewhere. ``now()`` gives it so far."""
+
+    def __enter__(self):
+        try:
+            self.start = _status("VmRSS")
+            with open("/proc/self/clear_refs", "w") as f:
+                f.write("5")                   # 5: reset the peak RSS (VmHWM) to the RSS
+        except (OSError, ValueError):
+            self.start = None
+        return self
+
+    def now(self):
+        if self.start is None:
+            return None
+        try:
+            return max(_status("VmHWM") - self.start, 0)
+        except (OSError, ValueError):
+            return None
+
+    def __exit__(self, *exc):
+        self.bytes = self.now()
+        return False
+
+
+def _status(key: str) -> int:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith(key + ":"):
+                return int(line.split()[1]) * 1024
+    raise ValueError(key)
+

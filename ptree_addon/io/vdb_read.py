@@ -43,6 +43,24 @@ def list_grids(path) -> list:
     return [(m.name, grid_kind(m)) for m in metas]
 
 
+def memory_bytes(path) -> int:
+    """What openvdb holds once every grid of ``path`` is loaded, as the file itself counts it
+    (each grid's ``file_mem_bytes``, read from the metadata alone after the file's header is
+    checked); 0 where the file does not say. Blender's own copy of a loaded volume is about
+    this (issue 26: measured 0.20 GiB for a dense 384^3 float grid that says 0.19)."""
+    path = os.fspath(path)
+    inspect_vdb(path)                                   # nothing native sees an unchecked file
+    vdb = native.import_openvdb()
+    metas = native_call(vdb, "read the grid metadata", path, "", vdb.readAllGridMetadata, path)
+    total = 0
+    for m in metas:
+        try:
+            total += int(dict(m.metadata).get("file_mem_bytes", 0))
+        except (TypeError, ValueError, AttributeError):
+            continue
+    return total
+
+
 def read_vdb(path, grid: str = "density", vector_grid: Optional[str] = None, *,
              budget: Optional[int] = None, downsample: int = 1,
              frame: Optional[int] = None) -> Grid:

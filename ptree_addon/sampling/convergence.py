@@ -191,21 +191,30 @@ def bin_masses(values, bins: int = 8) -> np.ndarray:
     straddling a bin edge gives each bin its exact share. Returns shape (bins,)*k, summing to 1.
     """
     try:
-        v = np.asarray(values, dtype=np.float64)
+        v = np.asarray(values)
+        if v.dtype.kind not in "biuf":
+            v = v.astype(np.float64)
     except (TypeError, ValueError):
         raise PTreeError("values must be an array of numbers") from None
     if v.ndim < 1 or v.ndim > 3 or v.size == 0:
         raise PTreeError(f"values must be a non-empty 1-D to 3-D grid, got shape {v.shape}")
-    if not np.isfinite(v).all() or (v < 0).any():
-        raise PTreeError("values must be finite and >= 0")
     bins = _bins(bins, v.ndim)
-    # reduce the longest axis first: the array shrinks fastest
-    for axis in sorted(range(v.ndim), key=lambda a: -v.shape[a]):
-        v = _reduce_axis(v, axis, bins)
-    total = v.sum()
+    # slab by slab along axis 0, each slab in float64 and reduced over the other axes (longest
+    # first), so no float64 copy of the whole grid is made (8 bytes a voxel: issue 26)
+    rows = max(1, (_CHUNK >> 2) // max(1, int(np.prod(v.shape[1:]))))     # 2 MiB slabs
+    parts = []
+    for s in range(0, v.shape[0], rows):
+        slab = np.asarray(v[s:s + rows], dtype=np.float64)
+        if not np.isfinite(slab).all() or (slab < 0).any():
+            raise PTreeError("values must be finite and >= 0")
+        for axis in sorted(range(1, v.ndim), key=lambda a: -v.shape[a]):
+            slab = _reduce_axis(slab, axis, bins)
+        parts.append(slab)
+    m = _reduce_axis(np.concatenate(parts, axis=0), 0, bins)
+    total = m.sum()
     if not total > 0:
         raise PTreeError("values are all zero: there is no target distribution")
-    return v / total
+    return m / total
 
 
 def tree_bin_masses(tree, bins: int = 8) -> np.ndarray:

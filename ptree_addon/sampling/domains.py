@@ -21,7 +21,9 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from ..core import PTreeError, patterns
+from ..core import PTreeError, curve, patterns
+from ..io.errors import BudgetError
+from ..io.memory import FIX, size_text
 from ..io.placement import measure
 from . import plane_slice, regions
 
@@ -90,6 +92,12 @@ def uniforms(s, n: int, d: int) -> np.ndarray:
 # ------------------------------------------------------------------------ the built-in five
 def _volume(built, s, n, w: Where) -> Drawn:
     tree = built.tree
+    if s.pattern == "curve" and not tree.has_table("curve"):
+        need = curve.full_table_bytes(tree.shape, built.support_voxels)
+        if not built.affords(need):          # refused before it is made (issue 26)
+            raise BudgetError(f"the Hilbert curve pattern's table of this volume takes about "
+                              f"{size_text(need)} beside the tree, over the memory budget; "
+                              f"choose the Sobol' pattern, or {FIX}", 0)
     x, pdf = tree.sample(n, seed=s.seed, pattern=s.pattern, return_pdf=True, order=int(s.order))
     return Drawn(x, pdf / measure(w.index_to_world, range(tree.k)), tree.k, {})
 

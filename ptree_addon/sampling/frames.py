@@ -56,23 +56,32 @@ def _blocks(grid: Grid):
     return [dyadic_block(lv, lv + s - 1) + (lv,) for lv, s in zip(lo_v, grid.values.shape)]
 
 
-def anchored(grid: Grid, budget: Optional[int] = None) -> Grid:
+def anchored(grid: Grid, budget: Optional[int] = None, held: tuple = (0, ""),
+             zero_padding: bool = False) -> Grid:
     """``grid`` padded with zeros to the dyadic block (``dyadic_block``) of its active box in
     the file's index space (``meta['bbox_min']``, ``bbox_max``, in file voxels; with a downsampling f the block
     is one of the downsampled voxels, starting at ``bbox_min // f``); the same grid where the
     reader gives no box. ``budget`` (bytes; None = automatic): the padded grid and the build
-    over it must fit (``pipeline.BUILD_COPIES`` float32 copies, the build's own check), refused
-    before the padding is allocated with a ``BudgetError`` saying so."""
+    over it must fit (``pipeline.BUILD_COPIES`` float32 copies, the build's own check, with
+    ``held``: (bytes, what) held beside them), refused before the padding is allocated with a
+    ``BudgetError`` saying so. ``zero_padding``: the importance of the padding is zero (the
+    value itself), so the tree and the build's scratch follow the active box alone (12 bytes a
+    voxel) and only the padded grid and its importance the block (8 bytes a voxel)."""
     box = _blocks(grid)
     if box is None:
         return grid
     starts, sizes, lo_v = zip(*box)
     n = grid.values.shape
-    from .pipeline import BUILD_COPIES
-    channels = 1 if grid.vectors is None else 4
+    from .pipeline import build_copies
+    cells = int(np.prod(sizes))
+    copies = build_copies(cells, int(np.prod(n)) if zero_padding else None)
+    held_bytes, held_what = held
+    if grid.vectors is not None:            # the padded vector grid beside the scalar copies
+        held_bytes += 12 * cells
+        held_what = " and ".join(w for w in (held_what, "the vector grid") if w)
     try:
-        check_budget(sizes, itemsize=4 * channels, copies=BUILD_COPIES, budget=budget,
-                     path=grid.source, grid=grid.name)
+        check_budget(sizes, itemsize=4, copies=copies, budget=budget,
+                     path=grid.source, grid=grid.name, held=held_bytes, held_what=held_what)
     except BudgetError as e:
         raise BudgetError(
             f"an animated frame is padded from its active box "
@@ -84,7 +93,8 @@ def anchored(grid: Grid, budget: Optional[int] = None) -> Grid:
     vectors = None if grid.vectors is None else np.pad(grid.vectors, pad + [(0, 0)])
     shift = np.eye(4)
     shift[:3, 3] = -np.array(before, dtype=np.float64)     # new corner p -> old p - before
-    meta = dict(grid.meta, anchored_box=(tuple(starts), tuple(sizes)))
+    meta = dict(grid.meta, anchored_box=(tuple(starts), tuple(sizes)),
+                active_cells=int(np.prod(n)))
     placement = grid.placement.shifted(shift) if grid.placement is not None else None
     return replace(grid, values=values, vectors=vectors, placement=placement,
                    index_to_world=np.asarray(grid.index_to_world) @ shift, meta=meta)

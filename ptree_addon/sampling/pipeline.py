@@ -24,10 +24,22 @@ from ..core import ProbabilityTree, PTreeError
 from ..core.eliminate import eliminate
 from ..io import placement
 from ..io.grid import Grid, check_budget
+from ..io import memory
+from ..io.memory import default_budget
 from ..settings.table import SettingsError  # noqa: F401  (re-exported)
 
 AXES = ("X", "Y", "Z")
-BUILD_COPIES = 5    # the build's peak in float32 grids (measured: 4.3x; see build)
+BUILD_COPIES = 5    # the build's peak in float32 grids (measured: 4.9x; see build)
+
+
+def build_copies(cells: int, active_cells: Optional[int] = None) -> float:
+    """The build's peak in float32 copies of a grid of ``cells`` voxels: ``BUILD_COPIES``; for
+    a grid padded with zeros of zero importance around ``active_cells`` voxels (an animated
+    frame on its lattice), the grid and its importance over every voxel (2 copies) and the
+    tree and its scratch over the active ones only (the tree keeps no empty block)."""
+    if active_cells is None or active_cells >= cells:
+        return float(BUILD_COPIES)
+    return round((2 * cells + (BUILD_COPIES - 2) * int(active_cells)) / cells, 2)
 
 # ------------------------------------------------------------------------- settings records
 BuildSettings = table.record(
@@ -82,10 +94,15 @@ class GridTree:
     importance: np.ndarray
     build_seconds: float
     spacing: np.ndarray
+    budget: Optional[int] = None      # the bytes the build was allowed (what memoising may add)
 
     @property
     def k(self) -> int:
         return self.tree.k
+
+    def affords(self, extra: int) -> bool:
+        """Whether memoising ``extra`` more bytes with the tree stays within its budget."""
+        return self.budget is None or self.nbytes + int(extra) <= self.budget
 
     @cached_property
     def gradient_field(self) -> np.ndarray:
@@ -145,19 +162,26 @@ class Scatter:
 
 
 def build(grid: Grid, settings: BuildSettings, progress: Optional[Callable] = None,
-          budget: Optional[int] = None) -> GridTree:
+          budget: Optional[int] = None, held: tuple = (0, "")) -> GridTree:
     """Importance field, then the tree over it (in index space). ``progress(fraction)`` is
     called between the steps, for Blender's progress bar. ``budget``: bytes the build may use
-    (the ``budget`` setting, ``memory.budget_bytes``; None = automatic)."""
+    (the ``budget`` setting, ``memory.budget_bytes``; None = automatic); ``held``: (bytes,
+    what) held beside the grid's copies meanwhile (``memory.held``), counted in it."""
     settings.validate()
     values = grid.values
     if not isinstance(values, np.ndarray) or values.ndim not in (1, 2, 3) or values.size == 0:
         raise SettingsError(f"the grid must be a non-empty 1D-3D array, got shape "
                             f"{getattr(values, 'shape', None)}")
-    # the whole build peaks at 4.3x the float32 grid (256^3 and 512^3 dense, bench_speed.py;
-    # 3.3x when the tree can share a read-only importance): refuse before trying
-    check_budget(values.shape, itemsize=4, copies=BUILD_COPIES, budget=budget, path=grid.source,
-                 grid=grid.name)
+    # the whole build peaks at 4.9x the float32 grid (the grid, its importance, the tree's 8
+    # bytes a voxel and scratch: 384^3 dense, tests/benchmarks/bench_memory.py); a vector grid
+    # is held beside it: refuse before trying
+    budget = default_budget() if budget is None else int(budget)
+    held_bytes, held_what = memory.with_vectors(held, grid.vectors)
+    zero_padded = grid.meta.get("active_cells") if fields.modes.get(settings.importance).signed \
+        else None
+    check_budget(values.shape, itemsize=4, copies=build_copies(values.size, zero_padded),
+                 budget=budget, path=grid.source, grid=grid.name, held=held_bytes,
+                 held_what=held_what)
     t0 = time.perf_counter()
     spacing = placement.spacing(grid.index_to_world, values.ndim)
     imp = fields.importance(values, settings.importance, clamp=settings.clamp,
@@ -174,7 +198,8 @@ def build(grid: Grid, settings: BuildSettings, progress: Optional[Callable] = No
     if progress:
         progress(1.0)
     built = GridTree(grid=grid, settings=settings, tree=tree, importance=imp,
-                     build_seconds=time.perf_counter() - t0, spacing=spacing)
+                     build_seconds=time.perf_counter() - t0, spacing=spacing,
+                     budget=budget - held_bytes)
     built.clipped            # measured with the build (in its thread), kept with the tree
     return built
 
@@ -185,9 +210,12 @@ def mode_params(s: BuildSettings) -> dict:
 
 
 def cached_build(cache: TreeCache, key, read: Callable, settings: BuildSettings,
-                 progress: Optional[Callable] = None, budget: Optional[int] = None) -> GridTree:
-    """The tree of ``key`` from ``cache``; on a miss ``read()`` the grid and ``build`` it."""
-    return cache.get_or_build(key, lambda: build(read(), settings, progress, budget), budget)
+                 progress: Optional[Callable] = None, budget: Optional[int] = None,
+                 held: tuple = (0, "")) -> GridTree:
+    """The tree of ``key`` from ``cache``; on a miss ``read()`` the grid and ``build`` it. The
+    cache's own bound is the budget less what is ``held`` beside the trees."""
+    return cache.get_or_build(key, lambda: build(read(), settings, progress, budget, held),
+                              None if budget is None else max(int(budget) - held[0], 0))
 
 
 def _empty_message(grid: Grid, s: BuildSettings, values: np.ndarray) -> str:
@@ -300,10 +328,14 @@ def directions_at(built: GridTree, x: np.ndarray, M: np.ndarray):
                                 "'velocity') or orient by GRADIENT")
         return _unit(fields.trilinear_at(grid.vectors, x))
     # the whole field once it is made (memoised with the tree), or when these points pay for it
-    if "gradient_field" in built.__dict__ or fields.whole_gradient_pays(n, grid.values.shape):
+    # and it fits the budget beside the tree (12 bytes a voxel in 3D); else point by point,
+    # which needs only the points' own blocks (issue 26: work in pieces rather than refuse)
+    field_bytes = 4 * grid.values.ndim * grid.values.size
+    if "gradient_field" in built.__dict__ or (fields.whole_gradient_pays(n, grid.values.shape)
+                                               and built.affords(field_bytes)):
         g_index = fields.trilinear_at(built.gradient_field, x)
     else:
-        g_index = fields.gradient_at(grid.values, x)      # (n, k) per index step
+        g_index = fields.gradient_at(grid.values, x, whole=False)   # (n, k) per index step
     # the world gradient of a field given in index coordinates is A^-T g_index for the linear
     # part A of index_to_world (pinv covers an image's 3x2 plane map)
     B = np.linalg.pinv(np.asarray(M, dtype=np.float64)[:3, :grid.values.ndim])

@@ -325,7 +325,11 @@ def test_unbaked_frames_are_cached_under_the_memory_budget(scene, tmp_path):
     frames = [k for k in cache._items if cache.is_frame(k)]
     assert len(frames) == FRAMES
     each = max(b.nbytes for b in cache._items.values())
-    gib = 2.5 * each / memory.GIB                        # room for two frames and a half
+    # room for two frames and a half beside what the scatter holds besides its trees (issue
+    # 26: Blender's own copy of the volume and the glyphs count in the budget too)
+    from ptree_addon.blender.service import scatter
+    held = scatter.plan(bpy.context, scatter.scene_values(scene), "SCATTER").held[0]
+    gib = (2.5 * each + held) / memory.GIB
     cache.clear()
     bpy.context.view_layer.objects.active = bpy.data.objects["Seq"]
     assert bpy.ops.ptree.scatter_glyphs(count=200, animate=True, budget=gib) == {'FINISHED'}

@@ -28,7 +28,8 @@ from ...settings import table
 from ...core.errors import PTreeError
 from . import manifest
 from ...io import outputs, points
-from .job import Job
+from ...io import memory
+from .job import Job, worker_share
 
 KEEP = 4                          # samples kept: a frame and its two neighbours, and one more
 PAUSE_ENV = "PTREE_FARM_TEST_PAUSE"     # seconds to hold a finished temp file before its rename
@@ -56,6 +57,8 @@ class FrameRunner:
         animation.unregister()
         self.scene = bpy.context.scene
         v = job.table_values()
+        # the processes of a pool share the machine: each frame gets its share of the budget
+        v["budget"] = memory.share_gib(v["budget"], worker_share(job.values))
         args = Namespace(**{k: job.source.get(k) for k in ("volume", "object", "image", "stack")})
         scene_source.set_source(bpy, self.scene, args, v)
         for row in table.SETTINGS:

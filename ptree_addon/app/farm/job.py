@@ -32,6 +32,26 @@ def addon_version() -> str:
         return "unknown"
 
 
+def cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def worker_share(values: dict) -> int:
+    """How many worker processes share this machine's memory: each frame's scatter gets its
+    budget divided by it (the N processes together stay within the budget). A local pool's
+    size (``--workers``, 0 = one per core), a local Dask cluster's ``local:N``; 1 for frames
+    run in this process and for a remote Dask scheduler (its machines are not this one)."""
+    dask = str(values.get("dask") or "")
+    if dask:
+        head, _, n = dask.partition(":")
+        return max(int(n), 1) if head == "local" and n.isdigit() else 1
+    n = int(values.get("workers") or 0) or cores()
+    return 1 if n == 1 and not values.get("blender") else n
+
+
 def plain(values: dict) -> dict:
     """Table values as JSON data (vectors as lists, datablocks by name)."""
     out = {}

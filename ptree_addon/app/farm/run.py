@@ -14,7 +14,7 @@ import time
 from ...settings import table
 from . import FarmError, manifest
 from ...io import outputs
-from .job import Job, blender_command, frame_path, plain
+from .job import Job, blender_command, cores, frame_path, plain
 from .progress import Progress
 
 FARM_OPTIONS = ("points", "workers", "dask", "blender", "chunk", "retries", "redo")
@@ -22,7 +22,7 @@ FARM_OPTIONS = ("points", "workers", "dask", "blender", "chunk", "retries", "red
 
 def wanted(values: dict) -> bool:
     """Whether the batch runs its frames through the farm."""
-    return bool(values["frames"]) and not values["out"] \
+    return bool(values["frames"]) and not values["out"] and not values.get("usd") \
         and bool(values["points"] or values["render"])
 
 
@@ -40,6 +40,10 @@ def check(args, values: dict) -> None:
         raise table.SettingsError(f"--out bakes every frame into one .blend in this process: "
                                   f"it does not go with {', '.join(opts)}; write the frames with "
                                   "the farm first, then bake")
+    if values.get("usd") and values["frames"] and opts:
+        raise table.SettingsError(f"--usd writes every frame into one USD file in this "
+                                  f"process: it does not go with {', '.join(opts)}; write the "
+                                  "frames with the farm first, then export")
     if values["points"] and not values["points"].lower().endswith(".npz"):
         raise table.SettingsError(f"--points writes numpy .npz files: give a name like "
                                   f"out/glyphs_####.npz, got {values['points']!r}")
@@ -53,13 +57,6 @@ def check(args, values: dict) -> None:
     if values["dask"] and getattr(args, "workers", None) is not None:
         raise table.SettingsError("--workers sizes the local pool; with --dask the cluster's "
                                   "workers run the frames (--dask local:N for N local ones)")
-
-
-def cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        return os.cpu_count() or 1
 
 
 def make_job(args, values: dict, frames) -> Job:

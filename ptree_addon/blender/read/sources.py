@@ -17,6 +17,7 @@ from typing import Callable, Optional
 import bpy
 import numpy as np
 
+from ... import fields
 from ...sampling import frames
 from ...io import memory
 from ...settings import table
@@ -40,6 +41,7 @@ class Source:
     obj: Optional[bpy.types.Object] = None
     placement: Optional[Callable[[], np.ndarray]] = None   # current object matrix, for moves
     frames: bool = False           # the data changes with the scene frame (a sequence, 4D)
+    held_bytes: int = 0            # what Blender itself holds of the data (a loaded volume)
 
 
 def _stamp(path):
@@ -131,22 +133,36 @@ def _volume(context, v, settings_key, obj=None, frame=None) -> Source:
     shape = (fluid_domain.placement_key(obj),) if fluid else ()
     key = ("VOLUME", name, frame_path, _stamp(frame_path), packed,
            frame if sequence else None) + shape + settings_key
+    held = 0 if fluid or packed else volume_read.loaded_bytes(obj, frame_path)
+
     def read():
         budget = memory.budget_bytes(v["budget"])
         g = volume_read.read_volume_object(obj, v["grid"], vector, frame=frame,
                                            downsample=int(v["downsample"]), budget=budget)
         # the grid keeps its object-space map (Grid.placement): a moved object reuses the tree
-        return _on_lattice(g, v, budget)
+        return _on_lattice(g, v, budget, held)
     return Source("VOLUME", obj.name, f"VOLUME:{obj.name}", key, read, obj,
-                  placement=lambda: matrix(obj.matrix_world), frames=sequence)
+                  placement=lambda: matrix(obj.matrix_world), frames=sequence, held_bytes=held)
 
 
-def _on_lattice(g: Grid, v: dict, budget: int) -> Grid:
+def _on_lattice(g: Grid, v: dict, budget: int, held_bytes: int = 0) -> Grid:
     """An animated scatter's frame on the sequence's one lattice (``frames.anchored``: padded
-    to the dyadic block of its active box, the budget checked on the padded shape), so the
-    tree's split planes stay put from frame to frame; any other scatter's grid as read (the
-    ``animate`` setting is in the cache key, so the two never share a tree)."""
-    return frames.anchored(g, budget) if v.get("animate") else g
+    to the dyadic block of its active box, the budget checked on the padded shape with what
+    the scatter holds beside it), so the tree's split planes stay put from frame to frame; any
+    other scatter's grid as read (the ``animate`` setting is in the cache key, so the two never
+    share a tree)."""
+    if not v.get("animate"):
+        return g
+    zero = fields.modes.get(v["importance"]).signed     # the value: the padding's is zero
+    return frames.anchored(g, budget, held_beside(held_bytes, v), zero_padding=zero)
+
+
+def held_beside(held_bytes: int, v: dict) -> tuple:
+    """(bytes, what) a scatter of settings ``v`` holds beside its grid's copies
+    (``memory.held``): Blender's own copy of the data (``held_bytes``) and the glyphs, drawn
+    where a window shows them or a render is asked."""
+    return memory.held(held_bytes, v["count"], table.RELAX_CANDIDATES if v.get("relax") else 1,
+                       bool(v.get("render")) or not bpy.app.background)
 
 
 def _image(context, v, settings_key, obj=None, frame=None) -> Source:

@@ -18,7 +18,7 @@ import numpy as np
 from ...io.errors import BudgetError, ReadError
 from ...io.grid import Grid
 from ...io.vdb_header import inspect_vdb
-from ...io.vdb_read import read_vdb, transform_vectors
+from ...io.vdb_read import memory_bytes, read_vdb, transform_vectors
 from . import fluid_domain
 
 __all__ = ["read_volume_object", "volume_grid_names", "volume_file", "sequence_file",
@@ -163,6 +163,26 @@ def read_volume_object(obj, grid: str = "density", vector_grid: Optional[str] = 
         g.vectors = transform_vectors(g.vectors, mw, vt)
     g.meta.update(object=obj.name, matrix_world=mw, file_frame=file_frame)
     return g
+
+
+def loaded_bytes(obj, path: str) -> int:
+    """What Blender itself holds of a volume object's grids once it has loaded them (to draw
+    or evaluate it): openvdb's own count for the file (``vdb_read.memory_bytes``); 0 while
+    they are not loaded, or where the file does not say (its refusal comes from the read).
+    The evaluated copy is the one that loads (the depsgraph's, as last evaluated: asking for it
+    never evaluates, so no unchecked file reaches Blender's reader here)."""
+    if not path or getattr(obj, "type", None) != 'VOLUME':
+        return 0
+    try:
+        ev = obj.evaluated_get(bpy.context.view_layer.depsgraph)
+    except (AttributeError, RuntimeError, ReferenceError):
+        ev = obj
+    if not any(getattr(o.data.grids, "is_loaded", False) for o in (obj, ev)):
+        return 0
+    try:
+        return memory_bytes(path)
+    except (ReadError, OSError):
+        return 0
 
 
 def volume_grid_names(obj) -> list:

@@ -3,6 +3,7 @@ line: ``store_figures`` writes them into the scene's settings, ``summary`` is th
 (``f`` is the dict ``scatter.write`` returns), ``estimated_error`` the distribution error a
 scatter is expected to have. No bpy."""
 from ...core.errors import PTreeError
+from ...io import memory
 
 
 
@@ -21,6 +22,9 @@ def store_figures(p, f):
     p.stat_clipped_voxels = min(c["voxels"], 2**31 - 1)
     p.stat_clipped_fraction = c["fraction"]
     p.stat_clipped_mass = c["mass"]
+    peak = f.get("peak_bytes")
+    p.stat_peak_mib = -1.0 if peak is None else peak / 2**20
+    p.stat_budget_mib = f.get("budget_bytes", 0) / 2**20
 
 
 def percent(x: float) -> str:
@@ -50,8 +54,16 @@ def summary(f) -> str:
         (" (a temporary folder: save the .blend and scatter again to keep it beside)"
          if vol["temporary"] else ""))
     return (f"{f['count']} glyphs in {f['sample_ms']:.0f} ms ({how}; {f['leaves']} leaves, "
-            f"{f['bytes'] / 2**20:.1f} MiB, tree error {f['error']:.2g}{est}){clip}{relaxed}"
-            f"{volume}")
+            f"{f['bytes'] / 2**20:.1f} MiB, tree error {f['error']:.2g}{est}{memory_text(f)})"
+            f"{clip}{relaxed}{volume}")
+
+
+def memory_text(f) -> str:
+    """"; peak 1.2 GiB of the 1.34 GiB budget": what the scatter took beside its budget."""
+    if f.get("peak_bytes") is None or not f.get("budget_bytes"):
+        return ""
+    return (f"; peak {memory.size_text(f['peak_bytes'])} of the "
+            f"{memory.size_text(f['budget_bytes'])} budget")
 
 
 def estimated_error(built, samp):

@@ -21,6 +21,7 @@ from ...settings import rules, table
 from ..draw import glyphs, material, nodes, output
 from ..read import sources
 from . import data_volume, framing, geometry, plane_stamp   # plane objects and regions
+from .progress import Progress
 from .figures import estimated_error, store_figures, summary  # noqa: F401 (summary: scripts)
 
 
@@ -158,6 +159,12 @@ class Plan:
         """Bytes the read and the build may use (the ``budget`` setting)."""
         return memory.budget_bytes(self.values["budget"])
 
+    @property
+    def held(self) -> tuple:
+        """(bytes, what) the scatter holds beside the grid's copies: Blender's own copy of a
+        loaded volume and the glyphs it will make (``memory.held``)."""
+        return sources.held_beside(self.source.held_bytes, self.values)
+
 
 def plan(context, v: dict, role: str = "SCATTER", volume_object=None, frame=None) -> Plan:
     v = checked(v)
@@ -166,34 +173,13 @@ def plan(context, v: dict, role: str = "SCATTER", volume_object=None, frame=None
     return Plan(v, role, sources.resolve(context, v, volume_object, frame), bset, samp)
 
 
-class _Progress:
-    """window_manager.progress_* where there is a window manager (not in every batch)."""
-
-    def __init__(self, context):
-        self.wm = getattr(context, "window_manager", None)
-
-    def __enter__(self):
-        if self.wm is not None:
-            self.wm.progress_begin(0, 100)
-        return self
-
-    def __call__(self, fraction):
-        if self.wm is not None:
-            self.wm.progress_update(int(100 * fraction))
-
-    def __exit__(self, *exc):
-        if self.wm is not None:
-            self.wm.progress_end()
-        return False
-
-
 def grid_tree(context, pl: Plan):
     """The cached tree of the plan, built on a miss; and whether it was a cache hit."""
     built, cached = pipeline.CACHE.take(pl.key)
     if built is None:
-        with _Progress(context) as progress:
+        with Progress(context) as progress:
             built = pipeline.cached_build(pipeline.CACHE, pl.key, pl.source.read, pl.build,
-                                          progress, pl.budget)
+                                          progress, pl.budget, pl.held)
     return built, cached
 
 
@@ -234,7 +220,7 @@ def sample(context, v: dict, role: str = "SCATTER", volume_object=None,
     return Sampled(pl, built, sc, cached, auto)
 
 
-def write(context, s: Sampled, store: bool = True):
+def write(context, s: Sampled, store: bool = True, peak=None):
     """Put a sampled scatter in the scene in one step (rolled back on failure). Returns
     (object, figures); ``figures["values"]`` are the settings used (with the auto glyph size),
     written back to the panel when ``store``."""
@@ -259,7 +245,8 @@ def write(context, s: Sampled, store: bool = True):
                    source=pl.source.ident, est_tv=estimated_error(built, pl.sample),
                    relaxed=bool(sc.meta.get("relaxed")), values=pl.values,
                    volume=data_volume.figure(vol_obj),
-                   static=sources.static_note(pl.source, pl.values))
+                   static=sources.static_note(pl.source, pl.values),
+                   peak_bytes=None if peak is None else peak.now(), budget_bytes=pl.budget)
     if s.auto_size is not None:
         obj[AUTO_SIZE_PROP] = s.auto_size
     _remember(obj, pl)
@@ -289,8 +276,9 @@ def _remember(obj, pl: Plan):
 
 def scatter(context, v: dict, role: str = "SCATTER", store: bool = True, volume_object=None):
     """Read, build (or reuse), sample and write one output: ``write(sample(...))``. On any
-    error nothing in the scene has changed."""
-    return write(context, sample(context, v, role, volume_object), store)
+    error nothing in the scene has changed. The figures hold the peak memory it took."""
+    with memory.Peak() as peak:
+        return write(context, sample(context, v, role, volume_object), store, peak)
 
 
 def live_look(context):

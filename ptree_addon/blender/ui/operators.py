@@ -21,9 +21,10 @@ class BuildJob(threading.Thread):
     """``pipeline.build`` on a grid already read: numpy and the core only (no bpy), so it may
     run beside Blender's main thread. A PTreeError is kept for the operator to report."""
 
-    def __init__(self, grid, bset, key, budget=None):
+    def __init__(self, grid, bset, key, budget=None, held=(0, "")):
         super().__init__(daemon=True, name="ptree build")
         self.grid, self.bset, self.key, self.budget = grid, bset, key, budget
+        self.held = held
         self.built = None
         self.error = None
         self.fraction = 0.0
@@ -34,7 +35,8 @@ class BuildJob(threading.Thread):
 
     def run(self):
         try:
-            self.built = pipeline.build(self.grid, self.bset, self._progress, self.budget)
+            self.built = pipeline.build(self.grid, self.bset, self._progress, self.budget,
+                                        self.held)
         except PTreeError as e:
             self.error = e
         except failures.EXPECTED as e:
@@ -129,7 +131,7 @@ class _ScatterBase:
         except failures.EXPECTED as e:
             self.report({'ERROR'}, failures.failure_text(e, "reading the source"))
             return {'CANCELLED'}
-        self._job = BuildJob(grid, pl.build, pl.key, pl.budget)
+        self._job = BuildJob(grid, pl.build, pl.key, pl.budget, pl.held)
         self._job.start()
         return _start_modal(self, context, 0.1, "Building the probability tree...")
 
@@ -153,7 +155,8 @@ class _ScatterBase:
             self.report({'ERROR'}, str(job.error))
             return {'CANCELLED'}
         # built by this click: the figures show its build time
-        pipeline.CACHE.put(job.key, job.built, fresh=True, budget=job.budget)
+        pipeline.CACHE.put(job.key, job.built, fresh=True,
+                           budget=max(job.budget - job.held[0], 0))
         return self.execute(context)
 
 

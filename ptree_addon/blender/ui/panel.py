@@ -162,7 +162,10 @@ class PTREE_PT_figures(_Sidebar, bpy.types.Panel):
                 ("Tree", f"{p.stat_kib / 1024:.2f} MiB"), ("Tree error", f"{p.stat_error:.3g}"),
                 ("Build", "cached" if p.stat_cached else f"{p.stat_build_ms:.0f} ms"),
                 ("Sampling", f"{p.stat_sample_ms:.1f} ms"),
-                ("Expected error", "-" if p.stat_est_tv < 0 else f"{p.stat_est_tv:.3g}"))
+                ("Expected error", "-" if p.stat_est_tv < 0 else f"{p.stat_est_tv:.3g}"),
+                ("Peak memory", "-" if p.stat_peak_mib < 0 else
+                 f"{memory.size_text(p.stat_peak_mib * 2**20)} of "
+                 f"{memory.size_text(p.stat_budget_mib * 2**20)}"))
         if p.stat_clipped_voxels > 0:
             rows += (("Negatives clipped", f"{p.stat_clipped_voxels:,} voxels "
                       f"({figures.percent(p.stat_clipped_fraction)}), "

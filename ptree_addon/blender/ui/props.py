@@ -169,6 +169,8 @@ class PTreeSettings(bpy.types.PropertyGroup):
         "stat_clipped_voxels": IntProperty(name="Clipped voxels", default=0),
         "stat_clipped_fraction": FloatProperty(name="Clipped voxel fraction", default=0.0),
         "stat_clipped_mass": FloatProperty(name="Clipped mass fraction", default=0.0),
+        "stat_peak_mib": FloatProperty(name="Peak memory MiB", default=-1.0),
+        "stat_budget_mib": FloatProperty(name="Memory budget MiB", default=0.0),
     }
 
 
