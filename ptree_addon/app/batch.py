@@ -104,6 +104,10 @@ def _main(argv=None) -> int:
     if why:
         print(f"ptree batch: error: {why}", file=sys.stderr)
         return EXIT_DATA
+    why = _usd_refusal(values)
+    if why:                     # a bad --usd is a bad argument: exit 2, nothing done
+        print(f"ptree batch: error: {why}", file=sys.stderr)
+        return EXIT_ARGS
     from ptree_addon.app.farm import run as farm
     if farm.wanted(values):       # frames to files: this process, a local pool or Dask
         return farm.run(args, values, parse_frames(values["frames"]))
@@ -136,6 +140,39 @@ def _main(argv=None) -> int:
     return _render_and_save(bpy, scene, obj, values)
 
 
+def _usd_refusal(values) -> str:
+    """Why --usd cannot be written (the path, or no pxr in this Blender), or ""."""
+    if not values.get("usd"):
+        return ""
+    from ptree_addon.io import usd
+    frames = len(parse_frames(values["frames"])) if values["frames"] else 1
+    why = usd.refusal(values["usd"], "--usd", usd.need_bytes(values["count"], frames,
+                                                             values["usd"]))
+    if why:
+        return why
+    import bpy  # noqa: F401  (the wheels expose their bundled pxr once bpy is loaded)
+    try:
+        usd.import_pxr()
+    except usd.UsdError as e:
+        return f"--usd: {e}"
+    return ""
+
+
+def _write_usd(bpy, values) -> int:
+    """The scene's glyph outputs to --usd (an animation: its baked frames as time samples)."""
+    from ptree_addon.blender.time import usd_export
+    from ptree_addon.core.errors import PTreeError
+    try:
+        f = usd_export.export(bpy.context, os.path.abspath(values["usd"]))
+    except PTreeError as e:
+        print(f"ptree batch: error: {cli_text(e)}", file=sys.stderr)
+        return EXIT_DATA
+    samples = max(f["samples"].values(), default=0)
+    print(f"ptree batch: wrote {f['path']} ({f['instancers']} point instancer(s), "
+          f"{samples} time samples, {f['prims']} prims, {f['size']})")
+    return EXIT_OK
+
+
 def _render_and_save(bpy, scene, obj, values) -> int:
     """The one frame's --render picture and --out .blend, in that order."""
     from ptree_addon.blender.service import render
@@ -150,6 +187,8 @@ def _render_and_save(bpy, scene, obj, values) -> int:
             print(f"ptree batch: error: {cli_text(e)}", file=sys.stderr)
             return EXIT_DATA
         print(f"ptree batch: rendered {path}")
+    if values["usd"] and _write_usd(bpy, values) != EXIT_OK:
+        return EXIT_DATA
     if values["out"]:
         out = os.path.abspath(values["out"])
         p = scene.ptree
@@ -186,7 +225,7 @@ def _run_frames(bpy, scene, obj, values, frames) -> int:
     from ptree_addon.blender.service import render
     failed = {}
     bake = None
-    if values["out"] or scene.render.use_motion_blur:
+    if values["out"] or values["usd"] or scene.render.use_motion_blur:
         bake = animation.Bake(bpy.context, obj, frames).run()
         failed.update(bake.failed)
     for fr in frames:
@@ -208,6 +247,8 @@ def _run_frames(bpy, scene, obj, values, frames) -> int:
                 failed[fr] = str(e)
                 continue
             print(f"ptree batch: rendered {path}")
+    if values["usd"] and _write_usd(bpy, values) != EXIT_OK:
+        return EXIT_DATA
     if values["out"]:
         scene.frame_set(frames[0])
         out = os.path.abspath(values["out"])

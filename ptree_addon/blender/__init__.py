@@ -4,10 +4,11 @@ follow their planes (``time/``), and the panel, operators and properties (``ui/`
 package and the application layer (``app/``) import bpy."""
 from .time import animation
 from .time import follow              # slices that follow their plane objects
-from .ui import legend_operator, operators, panel, points_import, props
+from .ui import legend_operator, operators, panel, points_import, props, usd_operator
 
 # registered in this order (props first: the operators and the panel read them)
-_modules = (props, operators, legend_operator, panel, animation, follow, points_import)
+_modules = (props, operators, legend_operator, panel, animation, follow, points_import,
+            usd_operator)
 
 
 def register():

@@ -66,7 +66,18 @@ def _budget(v, role, given, name, drawn=None) -> Optional[str]:
     return None
 
 
-RULES: tuple = (_clamp, _relax, _slice_region, _render)
+USD_EXTENSIONS = (".usd", ".usda", ".usdc")     # = io.usd.EXTENSIONS (tests/io/test_usd_math)
+
+
+def _usd(v, role, given, name) -> Optional[str]:
+    path = v.get("usd") or ""
+    if path and not path.lower().endswith(USD_EXTENSIONS):
+        return (f"{name('usd')} writes a USD file: give a name ending in "
+                f"{', '.join(USD_EXTENSIONS)}, got {path!r}")
+    return None
+
+
+RULES: tuple = (_clamp, _relax, _slice_region, _render, _usd)
 
 
 def check(v: dict, role: Optional[str] = None, given=(), name: Optional[Callable] = None,

@@ -233,6 +233,9 @@ SETTINGS: tuple = (
             panel=False, operator=False, cli=("--out",)),
     Setting("render", "output", "path", "", "Render", "Render a picture (PNG) here",
             panel=False, operator=False),
+    Setting("usd", "output", "path", "", "USD", "Write the glyph outputs as USD point "
+            "instancers (.usd, .usda or .usdc) here; with --frames, one file of time samples "
+            "(needs Blender's bundled pxr)", panel=False, operator=False),
     Setting("engine", "output", "enum", "WORKBENCH", "Engine", "Cycles colours glyphs by value",
             items=_items(("WORKBENCH", "Workbench", ""), ("CYCLES", "Cycles", "")),
             panel=False, operator=False),

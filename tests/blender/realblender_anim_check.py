@@ -2,9 +2,10 @@
 volume sequence, add a camera, save. The saved file is then rendered by a second Blender with
 ``-f A -f B`` (tests/blender/test_real_blender.py), which must give two different frames.
 
-    blender -b --factory-startup -P tests/blender/realblender_anim_check.py -- ZIP SEQ_0001 OUT.blend [FRAMES]
+    blender -b --factory-startup -P tests/blender/realblender_anim_check.py -- ZIP SEQ_0001 OUT.blend [FRAMES [bake]]
 
-FRAMES (default 6): the sequence's length, and the scene's frame range 1..FRAMES.
+FRAMES (default 6): the sequence's length, and the scene's frame range 1..FRAMES. ``bake``:
+Bake glyph animation before saving (the frames then play without the add-on).
 """
 import sys
 
@@ -13,6 +14,7 @@ import bpy
 ARGS = sys.argv[sys.argv.index("--") + 1:]
 ZIP, FIRST, OUT = ARGS[:3]
 FRAMES = int(ARGS[3]) if len(ARGS) > 3 else 6
+BAKE = len(ARGS) > 4 and ARGS[4] == "bake"
 bpy.ops.wm.read_factory_settings(use_empty=True)
 r = bpy.ops.extensions.package_install_files(filepath=ZIP, repo="user_default",
                                               enable_on_install=True)
@@ -42,6 +44,10 @@ world.node_tree.nodes["Background"].inputs["Strength"].default_value = 3.0
 sc.world = world
 sc.render.resolution_x, sc.render.resolution_y = 160, 120
 sc.render.image_settings.file_format = 'PNG'
+if BAKE:
+    assert bpy.ops.ptree.bake_glyph_animation() == {"FINISHED"}
 bpy.ops.wm.save_as_mainfile(filepath=OUT)
+out = next(o for o in bpy.data.objects if o.get("ptree_output"))
+print("NOTE", out.get("ptree_playback"))            # written on the object as it is saved
 print("SAVED", OUT)
 sys.stdout.flush()

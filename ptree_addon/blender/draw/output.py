@@ -9,7 +9,7 @@ from typing import Optional
 import bpy
 import numpy as np
 
-from . import nodes, norms
+from . import baked, nodes, norms
 
 SOURCE_OBJECT_PROP = "ptree_source_object"   # on an output: its source volume object's name
 VOLUME_PROP = "ptree_volume_of"     # on a volume object Add volume made: the source it shows
@@ -143,6 +143,7 @@ def clear(ident: str) -> int:
     """Remove every output object (and its points mesh) of a source; returns how many."""
     objs = find_outputs(ident)
     for obj in objs:
+        baked.clear(obj)                  # the frame objects a bake made (draw/baked.py)
         mesh = obj.data
         bpy.data.objects.remove(obj)
         if mesh is not None and mesh.users == 0:

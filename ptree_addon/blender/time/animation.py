@@ -7,7 +7,9 @@ meshes when it has them (no disk, no sampling), else by the scatter service at t
 frame (same seed, count and pattern), so it moves little while the density changes little.
 
 Baking stores one points mesh per frame in the .blend (fake user, named after the output), so a
-saved file renders every frame the same on any machine without the volume files.
+saved file renders every frame the same on any machine without the volume files; each baked
+frame is also an object that the output's ``PTree Baked Frames`` modifier picks by Scene Time
+(``draw/baked.py``), so the frames play in a Blender without the add-on too.
 """
 from __future__ import annotations
 
@@ -17,7 +19,7 @@ import bpy
 from bpy.app.handlers import persistent
 
 from ...core.errors import PTreeError
-from ..draw import output
+from ..draw import baked, output
 from ..service import scatter
 
 FRAME_PROP = "ptree_frame"          # on a baked mesh: its frame
@@ -203,13 +205,24 @@ class Bake:
                     self.failed[f] = str(e)
         return self.samples[f]
 
+    def points_at(self, f):
+        """Frame ``f``'s points with their ``velocity`` (None where the frame failed: the
+        reason is in ``failed``); the samples of the frames before ``f``'s neighbour are
+        dropped, so frames asked in order keep a window of 3."""
+        around = neighbours(f, self.frames)      # only the frames asked for: one-sided at ends
+        cur = self._get(f)
+        if cur is not None:
+            cur.meta["velocity"] = velocity_at(f, around, cur, self._get, self.fps, self.d)
+        a = around[0]
+        for old in [g for g in self.samples if a is not None and g < a]:
+            del self.samples[old]
+        return cur
+
     def step(self) -> None:
         f = self.frames[self.i]
-        around = neighbours(f, self.frames)      # only the frames asked for: one-sided at ends
         try:
-            cur = self._get(f)
+            cur = self.points_at(f)
             if cur is not None:
-                cur.meta["velocity"] = velocity_at(f, around, cur, self._get, self.fps, self.d)
                 mesh = output.build_mesh(baked_name(self.obj, f), cur)
                 mesh[FRAME_PROP] = int(f)
                 mesh[BAKED_OF] = self.obj.name
@@ -217,9 +230,6 @@ class Bake:
         except BaseException:
             self.cancel()
             raise
-        a = around[0]
-        for old in [g for g in self.samples if a is not None and g < a]:  # a window of 3
-            del self.samples[old]
         self.i += 1
 
     def run(self, progress=None) -> "Bake":
@@ -235,7 +245,7 @@ class Bake:
         self.meshes = {}
 
     def finish(self) -> "Bake":
-        store_bake(self.obj, self.meshes)
+        store_bake(self.obj, self.meshes, self.frames, self.context.scene)
         frame = self.context.scene.frame_current
         old = self.obj.data
         if frame in self.meshes and old != self.meshes[frame]:
@@ -249,15 +259,21 @@ def _dims(obj) -> int:
     return 2 if obj.get("ptree_output") == "SLICE" else 3
 
 
-def store_bake(obj, meshes: dict) -> None:
-    """Replace the output's baked frames by ``meshes`` (kept in the .blend by a fake user)."""
+def store_bake(obj, meshes: dict, frames=None, scene=None) -> None:
+    """Replace the output's baked frames by ``meshes`` (kept in the .blend by a fake user) and
+    make them play without the add-on (``baked.store``: ``frames``, default the meshes' own,
+    each its mesh or, where it failed, no glyphs)."""
     clear_bake(obj, keep=set(meshes.values()))
     for mesh in meshes.values():
         mesh.use_fake_user = True
+    frames = sorted(meshes) if frames is None else list(frames)
+    if frames:
+        baked.store(scene or bpy.context.scene, obj, meshes, frames)
 
 
 def clear_bake(obj, keep=frozenset()) -> int:
     """Remove the output's baked frames (but ``keep``); the frame shown stays, unbaked."""
+    baked.clear(obj)
     old = [m for m in bpy.data.meshes if m.get(BAKED_OF) == obj.name and m not in keep]
     for m in old:
         if obj.data == m:
@@ -270,11 +286,29 @@ def clear_bake(obj, keep=frozenset()) -> int:
     return len(old)
 
 
+@persistent
+def on_save(*_args):
+    """Before a save, every output says on itself how it plays where the add-on is missing
+    (``baked.NOTE_PROP``: baked frames, or what an unbaked animation shows and how to bake).
+    Never raises: a failing save handler would stop the save."""
+    for obj in bpy.data.objects:
+        if obj.get("ptree_output") and obj.library is None:
+            try:
+                baked.describe(obj, bool(obj.get(scatter.ANIMATE_PROP)))
+            except Exception as e:          # noqa: BLE001 - see the docstring
+                print(f"ptree: {obj.name}: no playback note: {e}")
+
+
+_HANDLERS = (("frame_change_post", on_frame_change), ("save_pre", on_save))
+
+
 def register():
-    if on_frame_change not in bpy.app.handlers.frame_change_post:
-        bpy.app.handlers.frame_change_post.append(on_frame_change)
+    for name, fn in _HANDLERS:
+        if fn not in getattr(bpy.app.handlers, name):
+            getattr(bpy.app.handlers, name).append(fn)
 
 
 def unregister():
-    if on_frame_change in bpy.app.handlers.frame_change_post:
-        bpy.app.handlers.frame_change_post.remove(on_frame_change)
+    for name, fn in _HANDLERS:
+        if fn in getattr(bpy.app.handlers, name):
+            getattr(bpy.app.handlers, name).remove(fn)
