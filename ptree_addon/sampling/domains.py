@@ -132,7 +132,8 @@ def _slice_support(built, s, w: Where) -> tuple:
     tree = built.tree
     a = AXES.index(s.slice_axis)
     layer = min(int(float(s.slice_position) * tree.shape[a]), tree.shape[a] - 1)
-    cut = np.take(built.importance, layer, axis=a)
+    cut = built.importance[tuple(slice(layer, layer + 1) if b == a else slice(None)
+                                 for b in range(tree.k))]     # an array or a brick tree's
     free = [b for b in range(tree.k) if b != a]
     return int(np.count_nonzero(cut)) * measure(w.index_to_world, free), tree.k - 1
 

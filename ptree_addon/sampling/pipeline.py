@@ -17,13 +17,14 @@ from typing import Callable, Optional
 import numpy as np
 
 from .. import fields
-from . import domains, regions
+from . import domains, regions, sparse
 from ..settings import table
 from .cache import CACHE, TreeCache  # noqa: F401  (re-exported: pipeline.CACHE)
 from ..core import ProbabilityTree, PTreeError
 from ..core.eliminate import eliminate
 from ..io import placement
 from ..io.grid import Grid, check_budget
+from ..io.sparse_volume import SparseVolume
 from ..io import memory
 from ..io.memory import default_budget
 from ..settings.table import SettingsError  # noqa: F401  (re-exported)
@@ -104,6 +105,13 @@ class GridTree:
         """Whether memoising ``extra`` more bytes with the tree stays within its budget."""
         return self.budget is None or self.nbytes + int(extra) <= self.budget
 
+    def values_at(self, x: np.ndarray) -> np.ndarray:
+        """The grid's values at index points ``x`` (nearest voxel, ``fields.sample_at``)."""
+        return fields.sample_at(self.grid.values, x)
+
+    def importance_at(self, x: np.ndarray) -> np.ndarray:
+        return fields.sample_at(self.importance, x)
+
     @cached_property
     def gradient_field(self) -> np.ndarray:
         """The whole Zucker-Hummel field (per index step), made once when glyphs need it."""
@@ -166,8 +174,11 @@ def build(grid: Grid, settings: BuildSettings, progress: Optional[Callable] = No
     """Importance field, then the tree over it (in index space). ``progress(fraction)`` is
     called between the steps, for Blender's progress bar. ``budget``: bytes the build may use
     (the ``budget`` setting, ``memory.budget_bytes``; None = automatic); ``held``: (bytes,
-    what) held beside the grid's copies meanwhile (``memory.held``), counted in it."""
+    what) held beside the grid's copies meanwhile (``memory.held``), counted in it. A
+    ``SparseVolume`` is built brick by brick (``sampling.sparse``: a ``SparseTree``)."""
     settings.validate()
+    if isinstance(grid, SparseVolume):
+        return sparse.build(grid, settings, progress, budget, held)
     values = grid.values
     if not isinstance(values, np.ndarray) or values.ndim not in (1, 2, 3) or values.size == 0:
         raise SettingsError(f"the grid must be a non-empty 1D-3D array, got shape "
@@ -241,6 +252,8 @@ def scatter(built: GridTree, s: SampleSettings,
     exact (``regions``). Their figures are in ``meta``."""
     tree = built.tree
     s.validate(tree.k)
+    if isinstance(built, sparse.SparseTree) and sparse.refusal(_fields(s)):
+        raise sparse.SparseError(sparse.refusal(_fields(s)))
     M = built.grid.index_to_world if index_to_world is None else np.asarray(index_to_world,
                                                                             np.float64)
     t0 = time.perf_counter()
@@ -257,9 +270,9 @@ def scatter(built: GridTree, s: SampleSettings,
         x, pdf_world = _relax(x, pdf_world, int(s.count), M, dim)
         extra = dict(extra, relaxed=True, candidates=n)
     t1 = time.perf_counter()
-    value = np.asarray(fields.sample_at(built.grid.values, x), dtype=np.float32)
+    value = np.asarray(built.values_at(x), dtype=np.float32)
     if s.scale_by == "IMPORTANCE":
-        scale = np.asarray(fields.sample_at(built.importance, x), dtype=np.float32)
+        scale = np.asarray(built.importance_at(x), dtype=np.float32)
     t2 = time.perf_counter()
     direction, magnitude = directions_at(built, x, M)
     t3 = time.perf_counter()
@@ -275,6 +288,10 @@ def scatter(built: GridTree, s: SampleSettings,
     return Scatter(positions=positions, value=value, pdf=pdf32, direction=direction,
                    scale=scale, sample_seconds=t4 - t0,
                    meta={"index_points": x, "seconds": seconds, **extra})
+
+
+def _fields(rec) -> dict:
+    return {f: getattr(rec, f) for f in rec.__dataclass_fields__}
 
 
 AUTO_SIZE = 1.0     # glyph size over glyph spacing: neighbouring arrows just meet end to end

@@ -58,6 +58,43 @@ def _render(v, role, given, name) -> Optional[str]:
     return None
 
 
+SPARSE_IMPORTANCE = ("VALUE", "ISOSURFACE")   # a voxel's importance from its value alone
+
+
+def sparse_refusal(v, name=lambda s: s) -> Optional[str]:
+    """Why the sparse path (issue 22, ``sampling.sparse``) cannot build or scatter settings
+    ``v``, or None: it reads each voxel's importance from its value alone and nothing around a
+    glyph (yet)."""
+    sp = name("sparse")
+    imp = v.get("importance", "VALUE")
+    if imp not in SPARSE_IMPORTANCE:
+        return (f"the sparse path reads a voxel's importance from its value alone: importance "
+                f"{imp} needs its neighbours or the whole grid and is not supported sparse yet; "
+                f"choose VALUE or ISOSURFACE, or {sp} OFF")
+    if float(v.get("gamma", 1.0)) != 1.0 and not v.get("use_clamp", False):
+        return (f"{name('gamma')} without a clamp is relative to the whole grid's maximum, "
+                f"which the sparse path does not read: set a clamp ({name('use_clamp')}), "
+                f"{name('gamma')} 1, or {sp} OFF")
+    if v.get("orient", "NONE") in ("GRADIENT", "VECTOR"):
+        return (f"orientation {v['orient']} reads the volume around each glyph and is not "
+                f"supported sparse yet: use {name('orient')} NONE, or {sp} OFF")
+    if float(v.get("tolerance", 0.0)) > 0.0:
+        return (f"the sparse tree is exact: {name('tolerance')} > 0 is not supported sparse; "
+                f"use {name('tolerance')} 0, or {sp} OFF")
+    if v.get("pattern") == "curve":
+        return (f"the Hilbert curve pattern ({name('pattern')} curve) is not supported sparse: "
+                f"choose {name('pattern')} sobol, or {sp} OFF")
+    if v.get("relax"):
+        return f"the relax is not supported sparse: turn {name('relax')} off, or {sp} OFF"
+    return None
+
+
+def _sparse(v, role, given, name) -> Optional[str]:
+    if v.get("sparse") == "ON" and v.get("source", "VOLUME") == "VOLUME":
+        return sparse_refusal(v, name)
+    return None
+
+
 def _budget(v, role, given, name, drawn=None) -> Optional[str]:
     if "count" in v and "budget" in v:       # refused before any work, with what fits
         return memory.count_refusal(v["count"], v["budget"],
@@ -77,7 +114,7 @@ def _usd(v, role, given, name) -> Optional[str]:
     return None
 
 
-RULES: tuple = (_clamp, _relax, _slice_region, _render, _usd)
+RULES: tuple = (_clamp, _relax, _slice_region, _render, _usd, _sparse)
 
 
 def check(v: dict, role: Optional[str] = None, given=(), name: Optional[Callable] = None,

@@ -87,6 +87,15 @@ SETTINGS: tuple = (
     Setting("downsample", "source", "int", 1, "Downsample",
             "Average blocks of this many voxels per axis (for grids over the memory budget)",
             min=1, max=64, build=True),
+    Setting("sparse", "source", "enum", "AUTO", "Sparse",
+            "Build the tree brick by brick from the VDB's own nodes, with no dense copy "
+            "(issue 22)",
+            items=_items(("AUTO", "Auto", "Sparse when the dense copy would not fit the memory "
+                          "budget"),
+                         ("ON", "On", "Always brick by brick (order-0 glyphs as the dense "
+                          "tree's, bit for bit)"),
+                         ("OFF", "Off", "Always a dense copy of the active box")),
+            build=True, sources=("VOLUME",)),
     # -- importance: the density the tree is built over
     Setting("importance", "importance", "enum", "VALUE", "Importance",
             "What the glyph density follows",

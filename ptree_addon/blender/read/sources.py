@@ -19,10 +19,11 @@ import numpy as np
 
 from ... import fields
 from ...sampling import frames
-from ...io import memory
+from ...io import memory, sparse_volume
+from ...io.errors import BudgetError
 from ...settings import table
 from ...core.errors import PTreeError
-from ...io.grid import Grid
+from ...io.grid import Grid, check_budget
 from . import fluid_domain, image_read, volume_read
 from ..draw import output
 
@@ -137,12 +138,49 @@ def _volume(context, v, settings_key, obj=None, frame=None) -> Source:
 
     def read():
         budget = memory.budget_bytes(v["budget"])
+        if use_sparse(v, frame_path, fluid or packed is not None, budget, held):
+            return volume_read.read_volume_sparse(obj, frame_path, v["grid"], budget,
+                                                  held_beside(held, v), frame, sequence)
         g = volume_read.read_volume_object(obj, v["grid"], vector, frame=frame,
                                            downsample=int(v["downsample"]), budget=budget)
         # the grid keeps its object-space map (Grid.placement): a moved object reuses the tree
         return _on_lattice(g, v, budget, held)
     return Source("VOLUME", obj.name, f"VOLUME:{obj.name}", key, read, obj,
                   placement=lambda: matrix(obj.matrix_world), frames=sequence, held_bytes=held)
+
+
+def use_sparse(v: dict, path, not_file: bool, budget: int, held_bytes: int = 0) -> bool:
+    """Whether a Volume source of settings ``v`` is read sparse (``sampling.sparse``): ``sparse``
+    ON (refused, naming why, where the sparse path cannot read it), or AUTO when the dense
+    build of the file's active box (from its metadata: nothing read yet) would not fit the
+    budget and the sparse path takes the settings."""
+    from ...sampling import pipeline, sparse
+    mode = v.get("sparse", "OFF")
+    if mode == "OFF":
+        return False
+    blocked = ("a packed volume or a smoke domain's cache" if not_file or not path else
+               "an animated scatter (frames on one lattice)" if v.get("animate") else
+               "a downsampled grid" if int(v["downsample"]) > 1 else None)
+    if mode == "ON":
+        if blocked:
+            raise SourceError(f"the sparse path reads a volume object's own .vdb file, not "
+                              f"{blocked}: set Sparse to Off or Auto")
+        why = sparse.refusal(v)          # table.check refused it already, in the caller's words
+        if why:
+            raise sparse.SparseError(why)
+        return True
+    if blocked or sparse.refusal(v):
+        return False
+    head = sparse_volume.file_head(path, v["grid"])
+    if head.shape is None or head.mem_bytes is None:
+        return False
+    held_total = held_beside(held_bytes, v)[0]
+    try:
+        check_budget(head.shape, copies=pipeline.build_copies(int(np.prod(head.shape))),
+                     budget=budget, held=held_total)
+    except BudgetError:         # sparse where it fits; else the dense refusal says what does
+        return sparse.need(head.shape, head.mem_bytes, head.voxels) + held_total <= budget
+    return False
 
 
 def _on_lattice(g: Grid, v: dict, budget: int, held_bytes: int = 0) -> Grid:

@@ -17,6 +17,7 @@ import numpy as np
 
 from ...io.errors import BudgetError, ReadError
 from ...io.grid import Grid
+from ...io.sparse_volume import read_sparse
 from ...io.vdb_header import inspect_vdb
 from ...io.vdb_read import memory_bytes, read_vdb, transform_vectors
 from . import fluid_domain
@@ -163,6 +164,18 @@ def read_volume_object(obj, grid: str = "density", vector_grid: Optional[str] = 
         g.vectors = transform_vectors(g.vectors, mw, vt)
     g.meta.update(object=obj.name, matrix_world=mw, file_frame=file_frame)
     return g
+
+
+def read_volume_sparse(obj, path: str, grid: str, budget: int, held: tuple, frame: int,
+                       sequence: bool):
+    """A volume object's file read sparse (``io.sparse_volume``: refused before anything is
+    read when the loaded grid and what is ``held`` beside it exceed ``budget``), set in the
+    object as ``read_volume_object``'s grid is (its matrix applied once)."""
+    vol = read_sparse(path, grid, budget, held, frame=int(frame) if sequence else None)
+    mw = np.array(obj.matrix_world, dtype=np.float64)
+    vol.put_in(mw)
+    vol.meta.update(object=obj.name, matrix_world=mw)
+    return vol
 
 
 def loaded_bytes(obj, path: str) -> int:

@@ -53,7 +53,10 @@ def summary(f) -> str:
         f"; volume object {vol['object']!r} from {vol['path']}" +
         (" (a temporary folder: save the .blend and scatter again to keep it beside)"
          if vol["temporary"] else ""))
-    return (f"{f['count']} glyphs in {f['sample_ms']:.0f} ms ({how}; {f['leaves']} leaves, "
+    tree = (f"sparse: {f['leaves']:,} bricks with mass of {f['nodes']:,} read, grid "
+            f"{f['grid_bytes'] / 2**20:.1f} MiB in openvdb; tree" if f.get("sparse") else
+            f"{f['leaves']} leaves,")
+    return (f"{f['count']} glyphs in {f['sample_ms']:.0f} ms ({how}; {tree} "
             f"{f['bytes'] / 2**20:.1f} MiB, tree error {f['error']:.2g}{est}{memory_text(f)})"
             f"{clip}{relaxed}{volume}")
 

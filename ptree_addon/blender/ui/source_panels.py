@@ -129,7 +129,7 @@ def draw_volume_source(col, p, context) -> None:
         for line in wrapped([f"{n} ({k.lower()})" for n, k in grids], "Grids: ",
                             label_width(context, 42)):
             col.label(text=line)
-    rows.draw(col, p, ("vector_grid",))
+    rows.draw(col, p, ("vector_grid", "sparse"))
 
 
 def lines(col, text: str, icon: str, width: int = 40) -> None:
