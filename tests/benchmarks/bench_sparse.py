@@ -17,6 +17,10 @@ The file (``sparse_cloud.py``): a cumulus-like cluster, the issue's 984 x 672 x 
 * ``dense`` (where it fits, or ``--dense yes``): ``read_vdb`` (the dense copy of the active box),
   ``ProbabilityTree.from_grid``, ``sample``; its points and pdfs are compared with the sparse
   path's bit for bit.
+* ``batch``: the add-on's own path, ``python -m ptree_addon.batch --volume FILE --sparse ON
+  --orient NONE --count N --out x.blend`` in a child process (wall time, the batch's own build
+  and sample figures, its peak RSS); ``addon``: the Scatter operator on a volume object of the
+  file, twice (cold, then a re-scatter with another seed from the cached tree).
 * ``native``: the node on a volume object of the same file (Random mode, Density for ~count
   points): the first evaluation (file load and scatter) and a re-evaluation.
 
@@ -166,8 +170,51 @@ def phase_native(a) -> dict:
     return c.result(points=[n1, n2])
 
 
+def phase_batch(a) -> dict:
+    """The batch CLI, cold, in its own child process: wall time, its figures, its peak RSS."""
+    import re
+    import resource
+    out = os.path.join(os.path.dirname(a.out), "batch_sparse.blend")
+    cmd = [sys.executable, "-m", "ptree_addon.batch", "--volume", a.file, "--sparse", "ON",
+           "--orient", "NONE", "--count", str(a.count), "--seed", str(a.seed), "--out", out]
+    t0 = time.perf_counter()
+    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if p.returncode:
+        raise RuntimeError(p.stderr[-1500:])
+    line = next(ln for ln in p.stdout.splitlines() if " glyphs in " in ln)
+    build = re.search(r"built in (\d+) ms", line)
+    sample = re.search(r"glyphs in (\d+) ms", line)
+    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024
+    return dict(seconds={"batch (wall)": wall,
+                         "build": int(build.group(1)) / 1e3 if build else None,
+                         "sample": int(sample.group(1)) / 1e3 if sample else None},
+                peak=peak, base=0, line=line.strip())
+
+
+def phase_addon(a) -> dict:
+    """The Scatter operator (the panel's path) on a volume object: cold, then re-scatter."""
+    import bpy
+    import ptree_addon
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    ptree_addon.register()
+    c = Clock()
+    vol = bpy.data.volumes.new("cloud")
+    vol.filepath = a.file
+    obj = bpy.data.objects.new("cloud", vol)
+    bpy.context.scene.collection.objects.link(obj)
+    bpy.context.view_layer.objects.active = obj
+
+    def scatter(seed):
+        r = bpy.ops.ptree.scatter_glyphs(sparse="ON", orient="NONE", count=a.count, seed=seed)
+        assert r == {'FINISHED'}, r
+    c.step("scatter (cold)", scatter, a.seed)
+    c.step("re-scatter (tree cached)", scatter, a.seed + 1)
+    return c.result()
+
+
 PHASES = {"make": phase_make, "sparse": phase_sparse, "dense": phase_dense,
-          "native": phase_native}
+          "native": phase_native, "batch": phase_batch, "addon": phase_addon}
 
 
 # ------------------------------------------------------------------------------ the driver
@@ -193,7 +240,7 @@ def _mib(n) -> str:
     return f"{n / MiB:8.0f} MiB"
 
 
-def report(a, made, sp, de, na) -> None:
+def report(a, made, sp, de, na, ba=None, ad=None) -> None:
     import numpy as np
     print(f"\nbox {tuple(sp['shape'])} = {np.prod(sp['shape']) / 1e6:.0f} M voxels, "
           f"{sp['active'] / 1e6:.1f} M active; openvdb holds {_mib(sp['vdb_mem'])}; "
@@ -213,6 +260,11 @@ def report(a, made, sp, de, na) -> None:
         d = de["seconds"]
         rows.append(("dense", d["read_vdb (dense copy)"] + d["build"] + d["sample"],
                      d["re-scatter (tree built)"], de))
+    if ba:
+        rows.append(("batch", ba["seconds"]["batch (wall)"], float("nan"), ba))
+    if ad:
+        d = ad["seconds"]
+        rows.append(("add-on", d["scatter (cold)"], d["re-scatter (tree cached)"], ad))
     if na:
         n = na["seconds"]
         rows.append(("native", n["first evaluation (cold)"], n["re-evaluation"], na))
@@ -230,6 +282,8 @@ def report(a, made, sp, de, na) -> None:
         ours, theirs = np.load(a.out_sparse), np.load(a.out_dense)
         same = all(np.array_equal(ours[k], theirs[k]) for k in ("x", "pdf"))
         print(f"  sparse == dense, points and pdfs bit for bit: {same}")
+    if ba:
+        print(f"  batch: {ba['line']}")
     print(f"  load average {'/'.join(f'{v:.2f}' for v in os.getloadavg())}")
 
 
@@ -243,6 +297,7 @@ def main():
     ap.add_argument("--cache-mib", type=int, default=1024)
     ap.add_argument("--dense", choices=("auto", "yes", "no"), default="auto")
     ap.add_argument("--no-native", action="store_true")
+    ap.add_argument("--no-batch", action="store_true", help="skip the batch and add-on paths")
     ap.add_argument("--dir", default=os.path.join(tempfile.gettempdir(), "ptree_bench_sparse"))
     ap.add_argument("--phase", choices=tuple(PHASES), help=argparse.SUPPRESS)
     ap.add_argument("--file", help=argparse.SUPPRESS)
@@ -271,7 +326,11 @@ def main():
     dense = a.dense == "yes" or (a.dense == "auto" and 5 * 4 * box < 0.5 * avail)
     de = run("dense", a, out=a.out_dense) if dense else None
     na = None if a.no_native else run("native", a, mass=made["sum"])
-    report(a, made, sp, de, na)
+    ba = ad = None
+    if not a.no_batch:
+        ba = run("batch", a, out=a.out_sparse)
+        ad = run("addon", a, out=a.out_sparse)
+    report(a, made, sp, de, na, ba, ad)
 
 
 if __name__ == "__main__":
