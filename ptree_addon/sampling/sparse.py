@@ -14,7 +14,7 @@ without a clamp, GRADIENT and VECTOR orientation, the curve pattern, the relax, 
 Memory: the loaded grid (openvdb's ``memUsage``), the tree's kept levels
 (``layout.tree_bytes`` of the occupied bricks) and a pass's scratch, checked against the budget
 after the occupancy probes and before pass 1 reads a brick; the brick cache gets what is left,
-up to ``core.bricks.DEFAULT_CACHE_BYTES``. The record keeps the openvdb grid alive and counts it
+half of what is left, up to ``CACHE_BYTES``. The record keeps the openvdb grid alive and counts it
 in ``nbytes``.
 """
 from __future__ import annotations
@@ -41,6 +41,7 @@ __all__ = ["SparseError", "SparseTree", "build", "need", "refusal", "SCRATCH_BYT
 # a pass's scratch beside the kept levels: a batch of bricks read (float32 and float64 masses)
 # and 2^16 samples rebuilding their cells (~40 MiB, core.bricks)
 SCRATCH_BYTES = 3 * 4 * DEFAULT_BATCH_VOXELS + (40 << 20)
+CACHE_BYTES = max(DEFAULT_CACHE_BYTES, 1 << 30)   # a re-scatter reads no brick again (issue 22)
 
 
 class SparseError(SettingsError):
@@ -156,7 +157,8 @@ def build(vol: SparseVolume, settings, progress: Optional[Callable] = None,
     tree_need = layout.tree_bytes(n_occ) + SCRATCH_BYTES
     check_loaded(s.mem_bytes, budget, held, path, name, more=tree_need,
                  more_what=f"the brick tree over {n_occ:,} bricks")
-    cache = int(min(DEFAULT_CACHE_BYTES, budget - held_bytes - s.mem_bytes - tree_need))
+    # the bricks' importance kept for the next scatter: half the room left, up to CACHE_BYTES
+    cache = int(min(CACHE_BYTES, (budget - held_bytes - s.mem_bytes - tree_need) // 2))
     t0 = time.perf_counter()
     raw = vdb_bricks.brick_reader(s.grid, s.lo, s.shape, layout.extent, path, name)
     counting = [True, 0]
