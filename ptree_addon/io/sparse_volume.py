@@ -42,9 +42,13 @@ class FileHead:
 
 def file_head(path, grid: str = "density") -> FileHead:
     """The active box and in-memory size of ``grid`` from the file's metadata alone (~0.3 ms;
-    the file's header checked by ``vdb_header`` first). ``ReadError`` for a bad file."""
+    the file's header checked by ``vdb_header`` first); nothing known (None) for a grid the
+    file does not have as a float grid. ``ReadError`` for a bad file."""
     path = os.fspath(path)
-    inspect_vdb(path, grid)                       # nothing native sees an unchecked file
+    info = inspect_vdb(path, grid)                # nothing native sees an unchecked file
+    desc = next((d for d in info.grids if d.name == grid), None)
+    if info.has_offsets and (desc is None or desc.kind != "FLOAT"):
+        return FileHead(None, None)               # the reader's refusal names the grids
     vdb = native.import_openvdb()
     head = native_call(vdb, "read the grid metadata", path, grid, vdb.readGridMetadata, path,
                        grid)

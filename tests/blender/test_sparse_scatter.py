@@ -82,6 +82,10 @@ def test_auto_is_sparse_where_the_dense_build_does_not_fit(scene, tmp_path):
     pipeline.CACHE.clear()
     with pytest.raises(RuntimeError, match="5 dense copies of the"):
         bpy.ops.ptree.scatter_glyphs(sparse="OFF", orient="NONE", count=1000, budget=0.12)
+    # the dense refusal says what the sparse path would need changed
+    with pytest.raises(RuntimeError, match=r"5 dense copies.*brick by brick \(Sparse\) it "
+                                           r"would fit, but orientation GRADIENT.*orient NONE"):
+        bpy.ops.ptree.scatter_glyphs(sparse="AUTO", orient="GRADIENT", count=1000, budget=0.12)
     (p_auto, pdf_auto, _), built = scatter("AUTO", count=1000, seed=4, budget=0.12)
     assert isinstance(built, sparse.SparseTree) and built.nbytes < 0.12 * 2**30
     (p_on, pdf_on, _), _ = scatter("ON", count=1000, seed=4, budget=0.12)

@@ -169,17 +169,24 @@ def use_sparse(v: dict, path, not_file: bool, budget: int, held_bytes: int = 0) 
         if why:
             raise sparse.SparseError(why)
         return True
-    if blocked or sparse.refusal(v):
+    if blocked:
         return False
     head = sparse_volume.file_head(path, v["grid"])
     if head.shape is None or head.mem_bytes is None:
         return False
-    held_total = held_beside(held_bytes, v)[0]
+    held_total, held_what = held_beside(held_bytes, v)
     try:
         check_budget(head.shape, copies=pipeline.build_copies(int(np.prod(head.shape))),
-                     budget=budget, held=held_total)
-    except BudgetError:         # sparse where it fits; else the dense refusal says what does
-        return sparse.need(head.shape, head.mem_bytes, head.voxels) + held_total <= budget
+                     budget=budget, held=held_total, held_what=held_what)
+    except BudgetError as e:    # sparse where it fits; else the dense refusal says what does
+        if sparse.need(head.shape, head.mem_bytes, head.voxels) + held_total > budget:
+            return False
+        why = sparse.refusal(v)
+        if why is None:
+            return True
+        why = why.replace(", or sparse OFF", "")
+        raise BudgetError(f"{e.args[0]}; read brick by brick (Sparse) it would fit, but {why}",
+                          e.factor, path, v["grid"]) from None
     return False
 
 
