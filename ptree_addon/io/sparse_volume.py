@@ -20,13 +20,13 @@ import numpy as np
 
 from . import vdb_bricks
 from . import vdb_native as native
-from .errors import BudgetError
+from .errors import BudgetError, ReadError
 from .memory import FIX, default_budget, size_text
 from .placement import Placement
 from .vdb_header import inspect_vdb
 from .vdb_native import native_call
 
-__all__ = ["FileHead", "SparseVolume", "file_head", "read_sparse", "check_loaded"]
+__all__ = ["FileHead", "SparseVolume", "file_head", "read_box", "read_sparse", "check_loaded"]
 
 
 @dataclass(frozen=True)
@@ -111,10 +111,28 @@ class SparseVolume:
         self.placement = self.placed().moved(object_to_world)
         self.index_to_world = self.placement.index_to_world
 
+    def read_box(self, j0, j1) -> np.ndarray:
+        return read_box(self.sparse, j0, j1, self.source, self.name)
+
     def values_at(self, ijk) -> np.ndarray:
         """(n,) float32 values at integer voxels ``ijk`` (n, 3) of the active box."""
         s = self.sparse
         return vdb_bricks.values_at(s.grid, s.lo, ijk, self.source, self.name)
+
+
+def read_box(sparse: vdb_bricks.SparseGrid, j0, j1, path: str = "", name: str = "") -> np.ndarray:
+    """The voxels [j0, j1) of the active box (what the dense copy holds there), float32, by
+    one ``copyToArray`` into a fresh C-contiguous buffer."""
+    j0, j1 = (np.asarray(j, dtype=np.int64).reshape(3) for j in (j0, j1))
+    out = np.empty(tuple(int(n) for n in j1 - j0), dtype=np.float32)
+    vdb = native.import_openvdb()
+    try:
+        sparse.grid.copyToArray(out, tuple(int(v) for v in sparse.lo + j0))
+    except native.native_errors(vdb) as e:
+        raise ReadError(f"openvdb could not copy the box {tuple(int(v) for v in j0)} .. "
+                        f"{tuple(int(v) for v in j1)}: {type(e).__name__}: {e}", path,
+                        name) from e
+    return out
 
 
 def read_sparse(path, grid: str = "density", budget: Optional[int] = None,

@@ -347,15 +347,17 @@ def directions_at(built: GridTree, x: np.ndarray, M: np.ndarray):
     # the whole field once it is made (memoised with the tree), or when these points pay for it
     # and it fits the budget beside the tree (12 bytes a voxel in 3D); else point by point,
     # which needs only the points' own blocks (issue 26: work in pieces rather than refuse)
-    field_bytes = 4 * grid.values.ndim * grid.values.size
-    if "gradient_field" in built.__dict__ or (fields.whole_gradient_pays(n, grid.values.shape)
-                                               and built.affords(field_bytes)):
+    if isinstance(built, sparse.SparseTree):
+        g_index = built.gradient_at(x)      # brick by brick, with a halo (the dense field's)
+    elif "gradient_field" in built.__dict__ or (fields.whole_gradient_pays(n, grid.values.shape)
+                                               and built.affords(4 * grid.values.ndim
+                                                                 * grid.values.size)):
         g_index = fields.trilinear_at(built.gradient_field, x)
     else:
         g_index = fields.gradient_at(grid.values, x, whole=False)   # (n, k) per index step
     # the world gradient of a field given in index coordinates is A^-T g_index for the linear
     # part A of index_to_world (pinv covers an image's 3x2 plane map)
-    B = np.linalg.pinv(np.asarray(M, dtype=np.float64)[:3, :grid.values.ndim])
+    B = np.linalg.pinv(np.asarray(M, dtype=np.float64)[:3, :built.k])
     d, mag = _unit(g_index @ B.astype(np.float32))
     if not np.isfinite(mag).all():        # float32 overflow of a huge gradient: redo in float64
         d, mag = _unit(g_index.astype(np.float64) @ B)

@@ -6,10 +6,12 @@ and the cache read, ``SparseTree``: the same protocol as ``pipeline.GridTree`` (
 
 Supported: the element-wise importance modes (VALUE with negatives CLIP/ABS/ERROR, ISOSURFACE,
 either with a clamp; gamma needs a clamp, since without one it is relative to the whole grid's
-maximum), orientation NONE, orders 0-2, slices, slabs, plane objects and regions. Order-0
-positions and pdfs are the dense path's bit for bit (``tests/blender/test_sparse_scatter.py``).
-Refused with a ``SparseError`` naming what to change: GRADIENT and CONTOUR importance, gamma
-without a clamp, GRADIENT and VECTOR orientation, the curve pattern, the relax, tolerance > 0.
+maximum), orientation NONE and GRADIENT (``SparseTree.gradient_at``: brick by brick with a halo),
+orders 0-2, slices, slabs, plane objects and regions. Order-0 positions and pdfs, and the
+gradient directions, are the dense path's bit for bit (``tests/blender/test_sparse_scatter.py``).
+Refused by ``settings.rules.sparse_refusal`` (``SparseError``) naming what to change: GRADIENT
+and CONTOUR importance, gamma without a clamp, VECTOR orientation, the curve pattern, the relax,
+tolerance > 0.
 
 Memory: the loaded grid (openvdb's ``memUsage``), the tree's kept levels
 (``layout.tree_bytes`` of the occupied bricks) and a pass's scratch, checked against the budget
@@ -106,9 +108,32 @@ class SparseTree:
     def importance_at(self, x: np.ndarray) -> np.ndarray:
         return _importance(self.values_at(x), self.settings, self.spacing)
 
+    def gradient_at(self, x: np.ndarray) -> np.ndarray:
+        """(N, 3) Zucker-Hummel gradients (per index step) at index points ``x``, brick by
+        brick: each brick's points from the brick read with a halo of 2 voxels (the
+        interpolation's corners and their neighbours), clipped to the grid as the dense field
+        is, so the values are ``fields.gradient_at`` of the dense grid's, bit for bit."""
+        x = np.asarray(x, dtype=np.float64)
+        out = np.empty((x.shape[0], 3), dtype=np.float32)
+        ext = np.array(self.tree.layout.extent, dtype=np.int64)
+        shape = np.array(self.tree.shape, dtype=np.int64)
+        b = self._voxels(x) // ext
+        key = np.ravel_multi_index(b.T, tuple(int(n) for n in -(-shape // ext)))
+        order = np.argsort(key, kind="stable")
+        cuts = np.flatnonzero(np.diff(key[order])) + 1
+        for idx in np.split(order, cuts):
+            if idx.size == 0:
+                continue
+            o = b[idx[0]] * ext
+            j0, j1 = np.maximum(o - 2, 0), np.minimum(o + ext + 2, shape)
+            box = self.grid.read_box(j0, j1)
+            out[idx] = fields.gradient_at(box, x[idx] - j0, whole=False)
+        return out
+
     @property
     def gradient_field(self):
-        raise SparseError(refusal({"orient": "GRADIENT"}) or "no gradient field sparse")
+        raise SparseError("the sparse path has no whole gradient field: gradients are taken "
+                          "brick by brick (gradient_at)")
 
     @property
     def bin_masses(self):

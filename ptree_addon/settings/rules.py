@@ -75,9 +75,9 @@ def sparse_refusal(v, name=lambda s: s) -> Optional[str]:
         return (f"{name('gamma')} without a clamp is relative to the whole grid's maximum, "
                 f"which the sparse path does not read: set a clamp ({name('use_clamp')}), "
                 f"{name('gamma')} 1, or {sp} OFF")
-    if v.get("orient", "NONE") in ("GRADIENT", "VECTOR"):
-        return (f"orientation {v['orient']} reads the volume around each glyph and is not "
-                f"supported sparse yet: use {name('orient')} NONE, or {sp} OFF")
+    if v.get("orient", "NONE") == "VECTOR":
+        return (f"orientation VECTOR reads a vector grid, which the sparse path does not read "
+                f"yet: use {name('orient')} NONE or GRADIENT, or {sp} OFF")
     if float(v.get("tolerance", 0.0)) > 0.0:
         return (f"the sparse tree is exact: {name('tolerance')} > 0 is not supported sparse; "
                 f"use {name('tolerance')} 0, or {sp} OFF")

@@ -62,6 +62,26 @@ def test_panel_sparse_on_is_the_dense_scatter_bit_for_bit(scene, tmp_path):
     assert np.allclose(glyphs()[0], p1 + np.float32([0, 0, 3]), atol=1e-5)
 
 
+def test_gradient_orientation_brick_by_brick_is_the_dense_one(scene, tmp_path):
+    """Glyph directions and sizes from gradients taken brick by brick with a halo: the dense
+    path's bit for bit (a blob cut by the box's faces: its edges are the grid's)."""
+    v = cloud(40)
+    v[:, :, :3] = 0.5                       # values on the faces: the clipped neighbourhoods
+    volume_object(tmp_path, v, voxel=0.05)
+    for count in (300, 5000):               # the dense path point by point, then whole field
+        got = {}
+        for mode in ("ON", "OFF"):
+            pipeline.CACHE.clear()
+            assert bpy.ops.ptree.scatter_glyphs(sparse=mode, orient="GRADIENT", count=count,
+                                                seed=2) == {'FINISHED'}
+            (out,) = outputs()
+            got[mode] = (positions(out), point_attr(out, "ptree_pdf"),
+                         point_attr(out, "ptree_direction", 3))
+        for a, b in zip(got["ON"], got["OFF"]):
+            assert np.array_equal(a, b)
+        assert np.abs(got["ON"][2]).sum() > 0
+
+
 def test_sparse_orders_1_and_2_match_dense(scene, tmp_path):
     volume_object(tmp_path, cloud(32), voxel=0.1)
     for kw in ({"order": "1"}, {"order": "2"}):
@@ -84,8 +104,9 @@ def test_auto_is_sparse_where_the_dense_build_does_not_fit(scene, tmp_path):
         bpy.ops.ptree.scatter_glyphs(sparse="OFF", orient="NONE", count=1000, budget=0.12)
     # the dense refusal says what the sparse path would need changed
     with pytest.raises(RuntimeError, match=r"5 dense copies.*brick by brick \(Sparse\) it "
-                                           r"would fit, but orientation GRADIENT.*orient NONE"):
-        bpy.ops.ptree.scatter_glyphs(sparse="AUTO", orient="GRADIENT", count=1000, budget=0.12)
+                                           r"would fit, but .*importance CONTOUR"):
+        bpy.ops.ptree.scatter_glyphs(sparse="AUTO", orient="NONE", importance="CONTOUR",
+                                     count=1000, budget=0.12)
     (p_auto, pdf_auto, _), built = scatter("AUTO", count=1000, seed=4, budget=0.12)
     assert isinstance(built, sparse.SparseTree) and built.nbytes < 0.12 * 2**30
     (p_on, pdf_on, _), _ = scatter("ON", count=1000, seed=4, budget=0.12)
@@ -107,7 +128,7 @@ def test_the_grid_itself_over_the_budget_is_refused_before_it_is_read(scene, tmp
 
 def test_what_sparse_does_not_do_yet_is_refused_by_name(scene, tmp_path):
     volume_object(tmp_path, cloud(24), voxel=0.1)
-    for kw, word in (({"orient": "GRADIENT"}, "orient NONE"),
+    for kw, word in (({"orient": "VECTOR"}, "orientation VECTOR"),
                      ({"orient": "NONE", "importance": "GRADIENT"}, "importance GRADIENT"),
                      ({"orient": "NONE", "importance": "CONTOUR"}, "importance CONTOUR"),
                      ({"orient": "NONE", "gamma": 2.0}, "gamma without a clamp"),
@@ -141,6 +162,6 @@ def test_batch_sparse_on_is_the_dense_scatter_bit_for_bit(tmp_path):
         got[mode] = _blend_glyphs(out)
     for a, b in zip(got["ON"], got["OFF"]):
         assert np.array_equal(a, b)
-    r = _batch(["--volume", f, "--sparse", "ON", "--count", "10", "--out",
-                str(tmp_path / "x.blend")])
-    assert r.returncode == 2 and "--orient NONE" in r.stderr, r.stderr[-500:]
+    r = _batch(["--volume", f, "--sparse", "ON", "--importance", "CONTOUR", "--count", "10",
+                "--out", str(tmp_path / "x.blend")])
+    assert r.returncode == 2 and "--sparse OFF" in r.stderr, r.stderr[-500:]
