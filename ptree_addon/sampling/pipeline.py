@@ -37,10 +37,13 @@ def build_copies(cells: int, active_cells: Optional[int] = None) -> float:
     """The build's peak in float32 copies of a grid of ``cells`` voxels: ``BUILD_COPIES``; for
     a grid padded with zeros of zero importance around ``active_cells`` voxels (an animated
     frame on its lattice), the grid and its importance over every voxel (2 copies) and the
-    tree and its scratch over the active ones only (the tree keeps no empty block)."""
+    tree and its scratch over the active ones only (the tree keeps no empty block), with half
+    a copy of the active box more for the read grid the padding is copied from (measured on a
+    192^3 box padded to 256^3: 3.3 copies of the block without it were 4% short)."""
     if active_cells is None or active_cells >= cells:
         return float(BUILD_COPIES)
-    return round((2 * cells + (BUILD_COPIES - 2) * int(active_cells)) / cells, 2)
+    return round((2 * cells + (BUILD_COPIES - 1.5) * int(active_cells)) / cells, 2)
+
 
 # ------------------------------------------------------------------------- settings records
 BuildSettings = table.record(
