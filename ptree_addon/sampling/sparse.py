@@ -30,7 +30,7 @@ import numpy as np
 
 from .. import fields
 from ..core.bricks import DEFAULT_BATCH_VOXELS, DEFAULT_CACHE_BYTES, BrickLayout, BrickTree
-from ..core.brick_layout import DEFAULT_BRICK_BITS, DEFAULT_LEAF_BITS
+from ..core.brick_layout import DEFAULT_BRICK_BITS, DEFAULT_LEAF_BITS, BrickError
 from ..core.errors import PTreeError
 from ..io import placement, vdb_bricks
 from ..io.memory import default_budget
@@ -61,11 +61,25 @@ def need(shape, mem_bytes: int, voxels: Optional[int] = None) -> int:
     """Bytes the sparse build of a grid of ``shape`` (its active box) takes at most, from the
     file's metadata alone: the loaded grid (``mem_bytes``), the tree's kept levels over every
     brick the ``voxels`` active voxels may touch, and a pass's scratch (the cache aside)."""
-    layout = BrickLayout(shape, DEFAULT_BRICK_BITS, DEFAULT_LEAF_BITS)
+    try:
+        layout = _layout(shape)
+    except SparseError:
+        return 1 << 62                 # no brick tree takes this box: it never fits
     bricks = int(np.prod([-(-int(n) // e) for n, e in zip(shape, layout.extent)]))
     if voxels is not None:
         bricks = min(bricks, max(int(voxels), 1))
     return int(mem_bytes) + layout.tree_bytes(bricks) + SCRATCH_BYTES
+
+
+def _layout(shape, path: str = "", name: str = "") -> BrickLayout:
+    """The brick layout of ``shape``; a box too large for its top levels is a ``SparseError``
+    naming the box (not the layout's own parameters)."""
+    try:
+        return BrickLayout(shape, DEFAULT_BRICK_BITS, DEFAULT_LEAF_BITS)
+    except BrickError as e:
+        raise SparseError(f"the active box {tuple(int(n) for n in shape)} of grid {name!r} "
+                          f"is too large for the brick tree ({e}); crop the volume to where "
+                          "its data is") from None
 
 
 def _fields(s) -> dict:
@@ -172,7 +186,7 @@ def build(vol: SparseVolume, settings, progress: Optional[Callable] = None,
     check_loaded(s.mem_bytes, budget, held, path, name)
     spacing = placement.spacing(vol.index_to_world, 3)
     zero_empty = float(_importance(np.zeros((1, 1, 1), np.float32), settings, spacing)[0, 0, 0]) == 0
-    layout = BrickLayout(s.shape, DEFAULT_BRICK_BITS, DEFAULT_LEAF_BITS)
+    layout = _layout(s.shape, path, name)
     occupied = None
     if zero_empty:
         occupied = vdb_bricks.occupied_bricks(s.grid, s.lo, s.shape, layout.extent, path,

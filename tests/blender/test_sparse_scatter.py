@@ -165,3 +165,20 @@ def test_batch_sparse_on_is_the_dense_scatter_bit_for_bit(tmp_path):
     r = _batch(["--volume", f, "--sparse", "ON", "--importance", "CONTOUR", "--count", "10",
                 "--out", str(tmp_path / "x.blend")])
     assert r.returncode == 2 and "--sparse OFF" in r.stderr, r.stderr[-500:]
+
+
+def test_a_box_too_large_for_the_brick_tree_is_refused_naming_it(tmp_path):
+    """Two voxels 2^20 apart: the dense refusal (AUTO: no brick tree takes the box either), or
+    with --sparse ON the box named; no crash, nothing written."""
+    f = str(tmp_path / "far.vdb")
+    code = ("import bpy; bpy.utils.expose_bundled_modules(); import openvdb as vdb\n"
+            "g = vdb.FloatGrid(); g.name = 'density'; a = g.getAccessor()\n"
+            "a.setValueOn((0, 0, 0), 1.0); a.setValueOn((1 << 20,) * 3, 1.0)\n"
+            f"vdb.write({f!r}, grids=[g])\n")
+    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
+    out = str(tmp_path / "x.blend")
+    r = _batch(["--volume", f, "--sparse", "AUTO", "--orient", "NONE", "--out", out])
+    assert r.returncode == 1 and "a dense copy of the 1048577x1048577x1048577" in r.stderr
+    r = _batch(["--volume", f, "--sparse", "ON", "--orient", "NONE", "--out", out])
+    assert r.returncode == 1 and "is too large for the brick tree" in r.stderr, r.stderr[-500:]
+    assert not os.path.exists(out)
