@@ -140,7 +140,7 @@ def _volume(context, v, settings_key, obj=None, frame=None) -> Source:
         budget = memory.budget_bytes(v["budget"])
         if use_sparse(v, frame_path, fluid or packed is not None, budget, held):
             return volume_read.read_volume_sparse(obj, frame_path, v["grid"], budget,
-                                                  held_beside(held, v), frame, sequence)
+                                                  _blender_copy(held), frame, sequence)
         g = volume_read.read_volume_object(obj, v["grid"], vector, frame=frame,
                                            downsample=int(v["downsample"]), budget=budget)
         # the grid keeps its object-space map (Grid.placement): a moved object reuses the tree
@@ -153,8 +153,11 @@ def use_sparse(v: dict, path, not_file: bool, budget: int, held_bytes: int = 0) 
     """Whether a Volume source of settings ``v`` is read sparse (``sampling.sparse``): ``sparse``
     ON (refused, naming why, where the sparse path cannot read it), or AUTO when the dense
     build of the file's active box (from its metadata: nothing read yet) would not fit the
-    budget and the sparse path takes the settings."""
+    budget and the sparse path takes the settings. Reads only build settings (the cache key's):
+    the glyphs' share of the budget and the sample settings are checked by the build and the
+    scatter (``pipeline``)."""
     from ...sampling import pipeline, sparse
+    built_by = {n: v[n] for n in ("importance", "gamma", "use_clamp", "orient", "tolerance")}
     mode = v.get("sparse", "OFF")
     if mode == "OFF":
         return False
@@ -165,7 +168,7 @@ def use_sparse(v: dict, path, not_file: bool, budget: int, held_bytes: int = 0) 
         if blocked:
             raise SourceError(f"the sparse path reads a volume object's own .vdb file, not "
                               f"{blocked}: set Sparse to Off or Auto")
-        why = sparse.refusal(v)          # table.check refused it already, in the caller's words
+        why = sparse.refusal(built_by)   # table.check refused it already, in the caller's words
         if why:
             raise sparse.SparseError(why)
         return True
@@ -174,20 +177,24 @@ def use_sparse(v: dict, path, not_file: bool, budget: int, held_bytes: int = 0) 
     head = sparse_volume.file_head(path, v["grid"])
     if head.shape is None or head.mem_bytes is None:
         return False
-    held_total, held_what = held_beside(held_bytes, v)
+    held_total, held_what = _blender_copy(held_bytes)
     try:
         check_budget(head.shape, copies=pipeline.build_copies(int(np.prod(head.shape))),
                      budget=budget, held=held_total, held_what=held_what)
     except BudgetError as e:    # sparse where it fits; else the dense refusal says what does
         if sparse.need(head.shape, head.mem_bytes, head.voxels) + held_total > budget:
             return False
-        why = sparse.refusal(v)
+        why = sparse.refusal(built_by)
         if why is None:
             return True
         why = why.replace(", or sparse OFF", "")
         raise BudgetError(f"{e.args[0]}; read brick by brick (Sparse) it would fit, but {why}",
                           e.factor, path, v["grid"]) from None
     return False
+
+
+def _blender_copy(held_bytes: int) -> tuple:
+    return (int(held_bytes), "Blender's own copy of the volume" if held_bytes else "")
 
 
 def _on_lattice(g: Grid, v: dict, budget: int, held_bytes: int = 0) -> Grid:
