@@ -73,6 +73,17 @@ def size_text(n: float) -> str:
     return f"{n / 1024:.3g} KiB"
 
 
+class Held(tuple):
+    """(bytes, what) held beside a grid's copies, and ``glyphs``: the points the scatter draws
+    (what a sparse scatter's working memory follows)."""
+    glyphs: int = 1 << 16
+
+    def __new__(cls, nbytes: int, what: str, glyphs: int = 1 << 16):
+        out = super().__new__(cls, (int(nbytes), what))
+        out.glyphs = int(glyphs)
+        return out
+
+
 def held(volume_bytes: int, count: int, candidates: int = 1, drawn: bool = False) -> tuple:
     """(bytes, what) a scatter holds beside its grid's copies: Blender's own copy of a loaded
     volume (``volume_bytes``, what openvdb says the file's grids take) and its glyphs
@@ -81,15 +92,17 @@ def held(volume_bytes: int, count: int, candidates: int = 1, drawn: bool = False
     parts = [(int(volume_bytes), "Blender's own copy of the volume"),
              (glyphs, f"{int(count):,} glyphs")]
     parts = [(b, w) for b, w in parts if b > 0]
-    return sum(b for b, _ in parts), " and ".join(w for _, w in parts)
+    return Held(sum(b for b, _ in parts), " and ".join(w for _, w in parts),
+                int(count) * int(candidates))
 
 
 def with_vectors(held_: tuple, vectors) -> tuple:
     """``held_`` with a vector grid read beside the scalar one (3 floats a voxel)."""
     if vectors is None:
         return held_
-    b, what = held_
-    return b + int(vectors.nbytes), " and ".join(w for w in (what, "the vector grid") if w)
+    b, what = held_[0], held_[1]
+    return Held(b + int(vectors.nbytes), " and ".join(w for w in (what, "the vector grid") if w),
+                getattr(held_, "glyphs", 1 << 16))
 
 
 def bytes_per_glyph(drawn: bool = False) -> int:

@@ -75,7 +75,7 @@ def anchored(grid: Grid, budget: Optional[int] = None, held: tuple = (0, ""),
     from .pipeline import build_copies
     cells = int(np.prod(sizes))
     copies = build_copies(cells, int(np.prod(n)) if zero_padding else None)
-    held_bytes, held_what = held
+    held_bytes, held_what = held[0], held[1]
     if grid.vectors is not None:            # the padded vector grid beside the scalar copies
         held_bytes += 12 * cells
         held_what = " and ".join(w for w in (held_what, "the vector grid") if w)

@@ -43,6 +43,18 @@ __all__ = ["SparseError", "SparseTree", "build", "need", "refusal", "SCRATCH_BYT
 # a pass's scratch beside the kept levels: a batch of bricks read (float32 and float64 masses)
 # and 2^16 samples rebuilding their cells (~40 MiB, core.bricks)
 SCRATCH_BYTES = 3 * 4 * DEFAULT_BATCH_VOXELS + (40 << 20)
+SAMPLE_CHUNK = 1 << 16                  # samples that rebuild their cells at a time (pass 2)
+
+
+def scratch(voxels_read: int, glyphs: int = SAMPLE_CHUNK) -> int:
+    """A pass's scratch for a tree over ``voxels_read`` voxels of occupied bricks drawing
+    ``glyphs`` points: a batch of bricks read (its float32 voxels and their importance, 8 bytes
+    a voxel; the masses are per cell) and the samples rebuilding their cells (640 bytes a
+    sample, 2^16 at a time), so a small grid or a few glyphs are not charged the largest batch
+    (issue 26: the estimate within 25% of the use; 12 bytes a voxel measured 30% high on a
+    192^3 grid, tests/blender/test_memory_budget.py)."""
+    batch = 2 * 4 * min(int(voxels_read), DEFAULT_BATCH_VOXELS)
+    return batch + ((40 << 20) * min(int(glyphs), SAMPLE_CHUNK)) // SAMPLE_CHUNK
 CACHE_BYTES = max(DEFAULT_CACHE_BYTES, 1 << 30)   # a re-scatter reads no brick again (issue 22)
 
 
@@ -57,7 +69,8 @@ def refusal(v: dict, name: Callable = lambda s: s) -> Optional[str]:
     return rules.sparse_refusal(v, name)
 
 
-def need(shape, mem_bytes: int, voxels: Optional[int] = None) -> int:
+def need(shape, mem_bytes: int, voxels: Optional[int] = None,
+         glyphs: int = SAMPLE_CHUNK) -> int:
     """Bytes the sparse build of a grid of ``shape`` (its active box) takes at most, from the
     file's metadata alone: the loaded grid (``mem_bytes``), the tree's kept levels over every
     brick the ``voxels`` active voxels may touch, and a pass's scratch (the cache aside)."""
@@ -68,7 +81,8 @@ def need(shape, mem_bytes: int, voxels: Optional[int] = None) -> int:
     bricks = int(np.prod([-(-int(n) // e) for n, e in zip(shape, layout.extent)]))
     if voxels is not None:
         bricks = min(bricks, max(int(voxels), 1))
-    return int(mem_bytes) + layout.tree_bytes(bricks) + SCRATCH_BYTES
+    read = min(bricks * int(np.prod(layout.extent)), int(np.prod([int(n) for n in shape])))
+    return int(mem_bytes) + layout.tree_bytes(bricks) + scratch(read, glyphs)
 
 
 def _layout(shape, path: str = "", name: str = "") -> BrickLayout:
@@ -193,7 +207,8 @@ def build(vol: SparseVolume, settings, progress: Optional[Callable] = None,
                                               name).origins
     n_occ = len(occupied) if occupied is not None else int(np.prod(
         [-(-n // e) for n, e in zip(s.shape, layout.extent)]))
-    tree_need = layout.tree_bytes(n_occ) + SCRATCH_BYTES
+    read = min(n_occ * int(np.prod(layout.extent)), int(np.prod([int(n) for n in s.shape])))
+    tree_need = layout.tree_bytes(n_occ) + scratch(read, getattr(held, "glyphs", SAMPLE_CHUNK))
     check_loaded(s.mem_bytes, budget, held, path, name, more=tree_need,
                  more_what=f"the brick tree over {n_occ:,} bricks")
     # the bricks' importance kept for the next scatter: half the room left, up to CACHE_BYTES

@@ -21,13 +21,17 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 GIB = 1 << 30
 UNITS = {"KiB": 1 << 10, "MiB": 1 << 20, "GiB": 1 << 30}
 
-CASES = (("--orient NONE", ["--orient", "NONE"]),
-         ("--orient GRADIENT (the default)", []),
-         ("--importance GRADIENT", ["--importance", "GRADIENT"]),
-         ("--order 1 --orient NONE", ["--order", "1", "--orient", "NONE"]),
-         ("--order 2", ["--order", "2"]),
-         ("--slice Z=0.5", ["--slice", "Z=0.5"]),
-         ("--frames 1 (an animated frame)", ["--frames", "1"]))
+DENSE = ["--sparse", "OFF"]           # the dense path, whatever the budget (AUTO would pick)
+CASES = (("--orient NONE", DENSE + ["--orient", "NONE"]),
+         ("--orient GRADIENT (the default)", DENSE),
+         ("--importance GRADIENT", DENSE + ["--importance", "GRADIENT"]),
+         ("--order 1 --orient NONE", DENSE + ["--order", "1", "--orient", "NONE"]),
+         ("--order 2", DENSE + ["--order", "2"]),
+         ("--slice Z=0.5", DENSE + ["--slice", "Z=0.5"]),
+         ("--frames 1 (an animated frame)", DENSE + ["--frames", "1"]),
+         ("--sparse ON --orient NONE", ["--sparse", "ON", "--orient", "NONE"]),
+         ("--sparse ON --order 1 --slice Z=0.5", ["--sparse", "ON", "--orient", "NONE",
+                                                  "--order", "1", "--slice", "Z=0.5"]))
 
 _WRAPPER = """
 import resource, subprocess, sys
@@ -65,22 +69,24 @@ def run(volume: str, args: list, budget: float) -> tuple:
 
 
 def estimate(volume: str, args: list, small_budget: float = 0.03) -> float:
-    """The bytes the build's refusal says the whole scatter needs. Under a tiny budget the
-    reader refuses first (one dense copy); the budget is then raised past the read until the
-    build's own refusal (the grid's dense copies and what is held beside them) is reached."""
-    budget = small_budget
-    for _ in range(4):
+    """The bytes the scatter's last refusal says it needs: under a tiny budget the first check
+    refuses (the reader's dense copy, or a sparse grid's loaded size); the budget is then set
+    just above each refusal's figure until a run is accepted, so every check a scatter passes
+    (the read, the build with what it holds beside) has had its say."""
+    budget, need = small_budget, None
+    for _ in range(6):
         _, code, out, err = run(volume, args, budget)
-        m = re.search(r"(?:need|needs) ([\d.]+) (KiB|MiB|GiB)(?: and .*? more, ([\d.]+) "
-                      r"(KiB|MiB|GiB) in all)?", err)
-        if code == 0 or m is None:
-            raise RuntimeError(f"no refusal to read the estimate from: {err[-800:]}")
-        value, unit = (m.group(3), m.group(4)) if m.group(3) else (m.group(1), m.group(2))
-        need = float(value) * UNITS[unit]
-        if "dense copies" in err:
+        if code == 0:
+            if need is None:
+                raise RuntimeError(f"accepted under {budget} GiB: no estimate to read")
             return need
-        budget = 1.2 * need / GIB                 # past the read: ask the build
-    raise RuntimeError(f"no build refusal reached: {err[-800:]}")
+        m = re.search(r"([\d.]+) (KiB|MiB|GiB) in all", err) or \
+            re.search(r"(?:need|needs) ([\d.]+) (KiB|MiB|GiB)", err)
+        if m is None:
+            raise RuntimeError(f"no refusal to read the estimate from: {err[-800:]}")
+        need = float(m.group(1)) * UNITS[m.group(2)] * (1 + 5e-3)   # the figure is rounded
+        budget = need / GIB
+    raise RuntimeError(f"still refused after 6 tries: {err[-800:]}")
 
 
 def measure(small: str, big: str, args: list, count: int, out_blend: str) -> dict:
