@@ -584,7 +584,11 @@ def _slab(grid, seed, order, axis_pick, layer_pick, span, lay):
 
     if order == 0:
         Ls = np.arange(n)
-        overlap = np.maximum(0.0, np.minimum((Ls + 1) * w, hi) - np.maximum(Ls * w, lo))
+        # in index units, exactly: (L + 1) * w against hi = (j0 + span) / n would give a layer
+        # just past the slab an overlap of one rounding error (5 * (1/6) < 5/6 by an ulp), and
+        # expect glyphs in it (hypothesis found that case)
+        j1 = min(n, j0 + span)
+        overlap = np.maximum(0, np.minimum(Ls + 1, j1) - np.maximum(Ls, j0)) * w
         mass = np.array([plane_mass(j) for j in Ls]) * overlap
     else:
         reach = 0.5 * (order + 1)
