@@ -39,6 +39,7 @@ from .errors import ReadError
 from .memory import default_budget, size_text
 from .vdb_header import inspect_vdb
 from .vdb_native import binding_attr, grid_kind, native_call, native_errors
+from .vdb_read import transform_matrix
 
 __all__ = ["SparseGrid", "Occupancy", "open_sparse", "occupied_bricks", "brick_reader",
            "values_at"]
@@ -117,7 +118,7 @@ def open_sparse(path, grid: str = "density", budget: Optional[int] = None) -> Sp
     shift = np.eye(4)
     shift[:3, 3] = lo - 0.5                 # our corner p -> VDB index p + lo - 0.5
     return SparseGrid(grid=g, lo=lo, shape=tuple(int(n) for n in hi - lo + 1),
-                      index_to_world=_matrix(g.transform, path, grid) @ shift,
+                      index_to_world=transform_matrix(g.transform, path, grid) @ shift,
                       background=float(binding_attr(g, "background")), active_voxels=active,
                       mem_bytes=int(native_call(vdb, "measure the grid", path, grid,
                                                 g.memUsage)),
@@ -248,22 +249,3 @@ def _metadata(g) -> dict:
         return dict(g.metadata)
     except Exception:
         return {}
-
-
-def _matrix(transform, path, grid) -> np.ndarray:
-    """The 4x4 (column-vector) matrix of a linear transform, sampled as ``vdb_read`` does
-    (a copy of its private ``_matrix``: that module is not ours to change here)."""
-    if not binding_attr(transform, "isLinear"):
-        raise ReadError("the grid has a non-linear (frustum) transform, which is not supported; "
-                        "resample it to a linear transform first", path, grid)
-    o = np.array(transform.indexToWorld((0.0, 0.0, 0.0)), dtype=np.float64)
-    m = np.eye(4)
-    m[:3, 3] = o
-    for i in range(3):
-        e = [0.0, 0.0, 0.0]
-        e[i] = 1.0
-        m[:3, i] = np.array(transform.indexToWorld(tuple(e)), dtype=np.float64) - o
-    if not np.all(np.isfinite(m)) or np.linalg.det(m[:3, :3]) == 0:
-        raise ReadError("the grid's transform is degenerate or not finite (corrupt?)", path,
-                        grid)
-    return m

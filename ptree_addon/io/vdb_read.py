@@ -94,7 +94,7 @@ def read_vdb(path, grid: str = "density", vector_grid: Optional[str] = None, *,
     # Metadata first: refuse an over-budget grid before its tree is even loaded.
     head = native_call(vdb, "read the grid metadata", path, grid, vdb.readGridMetadata, path,
                        grid)
-    m_vdb = _matrix(head.transform, path, grid)
+    m_vdb = transform_matrix(head.transform, path, grid)
     meta = _meta(head)
     lo, hi = _int3(meta.get("file_bbox_min")), _int3(meta.get("file_bbox_max"))
     if lo is not None and hi is not None and np.all(hi >= lo):
@@ -154,7 +154,7 @@ def _read_vectors(vdb, path: str, grid: str, vector_grid: str, vdesc, m_vdb, lo,
     """The vector grid on the float grid's box (same transform required), in world space:
     ``(vectors, meta)`` with meta its vector type and whether it was stored in local space."""
     vg = _load(vdb, path, vector_grid, vdesc, "VECTOR")
-    vm = _matrix(vg.transform, path, vector_grid)
+    vm = transform_matrix(vg.transform, path, vector_grid)
     if not np.allclose(vm, m_vdb, rtol=1e-9, atol=1e-12 * max(1.0, np.abs(m_vdb).max())):
         raise ReadError(f"the vector grid's transform differs from grid {grid!r}'s, so they "
                         "do not share voxels; resample one onto the other", path, vector_grid)
@@ -169,7 +169,7 @@ def _read_vectors(vdb, path: str, grid: str, vector_grid: str, vdesc, m_vdb, lo,
                      "vector_local_space": bool(vmeta.get("is_local_space"))}
 
 
-def _matrix(transform, path, grid) -> np.ndarray:
+def transform_matrix(transform, path, grid) -> np.ndarray:
     """The 4x4 (column-vector) matrix of a linear openvdb transform.
 
     The bindings expose no matrix getter, so it is sampled: indexToWorld of the origin gives the
